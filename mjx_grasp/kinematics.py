@@ -1,0 +1,130 @@
+"""CR5 kinematics written independently of MuJoCo.
+
+The joint origins below are those of Dobot's public CR5 URDF (``cr5_robot.urdf`` in
+Dobot-Arm/TCP-IP-ROS-6AXis, ``dobot_description``), which match Dobot's published DH values
+d1 = 0.147, a2 = -0.427, a3 = -0.357, d4 = 0.141, d5 = 0.116, d6 = 0.105 (metres).
+Every joint is revolute about its local z axis. ``models/cr5.xml`` is built from the same
+numbers; the tests check both against each other.
+
+This module needs numpy only (the exported-policy runtime and the classic replay use it).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+# --- the CR5 chain: (xyz, rpy) of each joint origin in its parent link's frame ---------------
+D1, A2, A3, D4, D5, D6 = 0.147, -0.427, -0.357, 0.141, 0.116, 0.105
+JOINT_ORIGINS: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (
+    ((0.0, 0.0, D1), (0.0, 0.0, 0.0)),
+    ((0.0, 0.0, 0.0), (math.pi / 2, math.pi / 2, 0.0)),
+    ((A2, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ((A3, 0.0, D4), (0.0, 0.0, -math.pi / 2)),
+    ((0.0, -D5, 0.0), (math.pi / 2, 0.0, 0.0)),
+    ((0.0, D6, 0.0), (-math.pi / 2, 0.0, 0.0)),
+)
+# Datasheet: +-360 deg on every joint except the elbow (+-160 deg); 180 deg/s on every joint.
+JOINT_LIMITS = np.array([[-2 * math.pi, 2 * math.pi]] * 2 + [[-2.79, 2.79]] + [[-2 * math.pi, 2 * math.pi]] * 3)
+MAX_JOINT_SPEED = math.pi
+# Flange to tool centre point (between the fingertips of our gripper), along the flange z axis.
+TCP_OFFSET = 0.12
+# Arm stretched straight up: 0.147 + 0.427 + 0.357 + 0.116 (SPEC 1).
+MAX_REACH = D1 - A2 - A3 + D5
+
+# --- tool-down pose constraint (SPEC 3, the paper's Eq. 3-4 for our joint zeros) ------------
+# With the wrist2 joint (r4) at +pi/2 the flange z axis lies in the arm's vertical plane and
+# turns with r1 + r2 + r3, because the shoulder, elbow and wrist1 axes are parallel. It points
+# straight down when r1 + r2 + r3 = -pi/2. r3 is wrapped to (-pi, pi] (the same orientation, a
+# whole turn apart), which is the piecewise rule on the sign of the other angles.
+WRIST2_TOOL_DOWN = math.pi / 2
+WRIST_SUM_TOOL_DOWN = -math.pi / 2
+# With the tool down the TCP sits this far beyond the wrist1 joint in the arm plane, and below it.
+TCP_FORWARD_OF_WRIST = D5
+TCP_BELOW_WRIST = D6 + TCP_OFFSET
+
+
+def wrap_angle(x: Any, xp: Any = np) -> Any:
+    """Wrap to [-pi, pi); works for numpy and jax.numpy arrays alike."""
+    return xp.mod(x + math.pi, 2 * math.pi) - math.pi
+
+
+def apply_tool_down(q: Any, xp: Any = np) -> Any:
+    """Replace the wrist1/wrist2 angles (r3, r4) of ``q[..., :6]`` so the tool points down.
+
+    Written for numpy or jax.numpy (``xp``), so the MJX environment and the classic twin share
+    one implementation.
+    """
+    r3 = wrap_angle(WRIST_SUM_TOOL_DOWN - q[..., 1] - q[..., 2], xp)
+    r4 = xp.full_like(q[..., 4], WRIST2_TOOL_DOWN)
+    if xp is np:
+        out = np.array(q, dtype=float, copy=True)
+        out[..., 3] = r3
+        out[..., 4] = r4
+        return out
+    return q.at[..., 3].set(r3).at[..., 4].set(r4)
+
+
+# --- homogeneous-transform forward kinematics (the independent reference) --------------------
+def _rot_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx  # URDF convention: fixed-axis roll, pitch, yaw
+
+
+def _transform(rot: np.ndarray, xyz: Any) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = rot
+    t[:3, 3] = xyz
+    return t
+
+
+_ORIGIN_TRANSFORMS = tuple(_transform(_rot_rpy(*rpy), xyz) for xyz, rpy in JOINT_ORIGINS)
+
+
+def forward_kinematics(q: np.ndarray, base: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint anchor positions (6, 3) and the TCP pose (4, 4) for joint angles ``q`` (6,).
+
+    ``base`` is the 4x4 pose of the arm's base frame in the world (identity by default).
+    """
+    t = np.eye(4) if base is None else np.asarray(base, dtype=float)
+    anchors = np.zeros((6, 3))
+    for i, origin in enumerate(_ORIGIN_TRANSFORMS):
+        t = t @ origin
+        anchors[i] = t[:3, 3]
+        c, s = math.cos(q[i]), math.sin(q[i])
+        t = t @ _transform(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), (0, 0, 0))
+    tcp = t @ _transform(np.eye(3), (0.0, 0.0, TCP_OFFSET))
+    return anchors, tcp
+
+
+# --- analytic inverse kinematics with the tool pointing down ---------------------------------
+def tool_down_ik(p: Any, wrist3: Any = 0.0, xp: Any = np) -> tuple[Any, Any]:
+    """Joint angles that put the TCP at ``p`` (..., 3; arm base frame) with the tool down.
+
+    Elbow-up, forward-reaching branch. Returns ``(q, ok)``: ``ok`` is False where the point is
+    out of reach or the elbow leaves its limits. Vectorised; numpy or jax.numpy via ``xp``.
+    """
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    rho2 = x * x + y * y
+    u2 = rho2 - D4 * D4
+    u = xp.sqrt(xp.maximum(u2, 0.0))
+    r0 = xp.arctan2(y, x) + xp.arctan2(D4, u)
+    uw = u - TCP_FORWARD_OF_WRIST
+    zw = z + TCP_BELOW_WRIST - D1
+    l2, l3 = -A2, -A3
+    c = (uw * uw + zw * zw - l2 * l2 - l3 * l3) / (2 * l2 * l3)
+    ok = (u2 > 0) & (c <= 1.0) & (c >= -1.0)
+    r2 = -xp.arccos(xp.clip(c, -1.0, 1.0))  # forearm bent down: elbow up
+    theta1 = xp.arctan2(uw, zw) - xp.arctan2(l3 * xp.sin(-r2), l2 + l3 * xp.cos(-r2))
+    r1 = -theta1
+    ok = ok & (r2 >= JOINT_LIMITS[2, 0]) & (r2 <= JOINT_LIMITS[2, 1])
+    r0 = wrap_angle(r0, xp)
+    zeros = xp.zeros_like(x)
+    q = xp.stack([r0, r1, r2, zeros, zeros, zeros + wrist3], axis=-1)
+    return apply_tool_down(q, xp), ok
