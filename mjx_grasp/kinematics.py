@@ -27,7 +27,9 @@ JOINT_ORIGINS: tuple[tuple[tuple[float, float, float], tuple[float, float, float
     ((0.0, D6, 0.0), (-math.pi / 2, 0.0, 0.0)),
 )
 # Datasheet: +-360 deg on every joint except the elbow (+-160 deg); 180 deg/s on every joint.
-JOINT_LIMITS = np.array([[-2 * math.pi, 2 * math.pi]] * 2 + [[-2.79, 2.79]] + [[-2 * math.pi, 2 * math.pi]] * 3)
+# 2*pi is written as 6.28319, the six digits an MJCF file keeps, so the model and this agree.
+FULL_TURN_LIMIT = 6.28319
+JOINT_LIMITS = np.array([[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 2 + [[-2.79, 2.79]] + [[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 3)
 MAX_JOINT_SPEED = math.pi
 # Flange to tool centre point (between the fingertips of our gripper), along the flange z axis.
 TCP_OFFSET = 0.12

@@ -25,7 +25,7 @@
   <compiler angle="radian" autolimits="true"/>
   <default>
     <default class="cr5">
-      <joint axis="0 0 1" armature="0.1" damping="2" range="-6.283185307179586 6.283185307179586"/>
+      <joint axis="0 0 1" armature="0.1" damping="2" range="-6.28319 6.28319"/>
       <position kp="4000" dampratio="1" forcerange="-150 150"/>
       <geom type="capsule" contype="0" conaffinity="0" density="0" rgba="0.85 0.85 0.88 1"/>
       <default class="visual">
@@ -106,12 +106,12 @@
   </contact>
 
   <actuator>
-    <position name="joint1" class="cr5" joint="joint1" ctrlrange="-6.283185307179586 6.283185307179586"/>
-    <position name="joint2" class="cr5" joint="joint2" ctrlrange="-6.283185307179586 6.283185307179586"/>
+    <position name="joint1" class="cr5" joint="joint1" ctrlrange="-6.28319 6.28319"/>
+    <position name="joint2" class="cr5" joint="joint2" ctrlrange="-6.28319 6.28319"/>
     <position name="joint3" class="cr5" joint="joint3" ctrlrange="-2.79 2.79"/>
-    <position name="joint4" class="cr5" joint="joint4" ctrlrange="-6.283185307179586 6.283185307179586" forcerange="-28 28" kp="1500"/>
-    <position name="joint5" class="cr5" joint="joint5" ctrlrange="-6.283185307179586 6.283185307179586" forcerange="-28 28" kp="1500"/>
-    <position name="joint6" class="cr5" joint="joint6" ctrlrange="-6.283185307179586 6.283185307179586" forcerange="-28 28" kp="1500"/>
+    <position name="joint4" class="cr5" joint="joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
+    <position name="joint5" class="cr5" joint="joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
+    <position name="joint6" class="cr5" joint="joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
     <position name="finger_left" class="finger" joint="finger_left"/>
     <position name="finger_right" class="finger" joint="finger_right"/>
   </actuator>
