@@ -34,7 +34,8 @@ class State:
     """One environment; every field gets a leading batch axis under vmap."""
 
     data: mjx.Data
-    q: jax.Array  # (2, 6) arm joint angles (tool-down constraint applied)
+    q: jax.Array  # (2, 6) commanded joint angles (tool-down constraint applied); the dynamic
+    #               physics tracks them with position actuators, the kinematic one sets them
     obs: jax.Array  # (2, 22) observation at the start of the next step
     final_obs: jax.Array  # (2, 22) observation reached by the last step, before any auto-reset
     reward: jax.Array  # (2,) reward of the last step
@@ -71,7 +72,7 @@ class ReachEnv:
         self.home_anchors = d.xanchor[self.index.arm_joint_ids].copy()  # (2, 6, 3)
         self.home_tcp = d.site_xpos[self.index.tcp_site].copy()  # (2, 3)
         self._home_data = mjx.put_data(self.mj_model, d)
-        self._home_data = mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, self._home_data))
+        self._home_data = jax.jit(lambda d: mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, d)))(self._home_data)
         # which contact slots belong to which arm (slots are fixed by the static pair list)
         slot_geoms = np.asarray(self._home_data._impl.contact.geom)
         arm_of = self.index.geom_arm
@@ -92,7 +93,7 @@ class ReachEnv:
         collided = jnp.any(jnp.asarray(self.slot_agent) & (dist < 0)[None, :], axis=-1)
         return anchors, tcp, collided
 
-    def _fresh(self, key: jax.Array, step_size: jax.Array, mode: Any = None) -> State:
+    def _fresh(self, key: jax.Array, step_size: jax.Array, mode: Any = -1) -> State:
         """A new episode at the home pose; the home pose's kinematics is precomputed."""
         k_task, k_next = jax.random.split(key)
         task = tasks.sample_task(k_task, self.scene, self.cfg, mode)
@@ -117,7 +118,8 @@ class ReachEnv:
                 "episode_collisions": jnp.zeros(N_AGENTS, jnp.int32), "running_collisions": jnp.zeros(N_AGENTS, jnp.int32)}
 
     # ------------------------------------------------------------------------ public ----
-    def reset(self, key: jax.Array, mode: Any = None) -> State:
+    def reset(self, key: jax.Array, mode: Any = -1) -> State:
+        """A new episode; ``mode`` tasks.SINGLE or tasks.DUAL, or -1 for the training mix."""
         return self._fresh(key, jnp.asarray(self.cfg.step_size, jnp.float32), mode)
 
     def physics(self, data: mjx.Data, q: jax.Array) -> mjx.Data:
@@ -141,8 +143,6 @@ class ReachEnv:
         q_new = kinematics.apply_tool_down(q_new, jnp)
         q_new = jnp.where(active[:, None], q_new, state.q)  # done agents hold still
         data = self.physics(state.data, q_new)
-        if cfg.physics == "dynamic":
-            q_new = data.qpos[jnp.asarray(self.index.arm_qpos)]
         anchors, tcp, collided = self._read(data)
         dist = jnp.linalg.norm(state.task.targets - tcp, axis=-1)
         hold = reward_lib.update_hold(state.hold, dist, rcfg, jnp)

@@ -6,6 +6,8 @@ once and keeps the first valid one, so a reset costs the same in every environme
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -119,13 +121,12 @@ def sample_rod_targets(key: jax.Array, lo: jax.Array, hi: jax.Array, scene: Scen
     return jnp.stack([p1[i], p2[i]]), ok[i]
 
 
-def sample_task(key: jax.Array, scene: SceneConfig, env: EnvConfig, mode: jax.Array | None = None) -> Task:
-    """A random task. ``mode`` fixes SINGLE or DUAL; by default DUAL with probability p_dual."""
+def sample_task(key: jax.Array, scene: SceneConfig, env: EnvConfig, mode: Any = -1) -> Task:
+    """A random task. ``mode`` SINGLE or DUAL fixes it; -1 draws DUAL with probability p_dual."""
     k_coal, k_mode, k_arm, k_single, k_dual = jax.random.split(key, 5)
     pos, quat, lo, hi = sample_coal(k_coal, scene, env)
-    if mode is None:
-        mode = jnp.where(jax.random.uniform(k_mode) < env.p_dual, DUAL, SINGLE)
-    mode = jnp.asarray(mode, jnp.int32)
+    drawn = jnp.where(jax.random.uniform(k_mode) < env.p_dual, DUAL, SINGLE)
+    mode = jnp.where(jnp.asarray(mode) < 0, drawn, mode).astype(jnp.int32)
     arm = jax.random.randint(k_arm, (), 0, 2)
     single_p, single_ok = sample_single_target(k_single, arm, lo, hi, scene, env)
     dual_p, dual_ok = sample_rod_targets(k_dual, lo, hi, scene, env)

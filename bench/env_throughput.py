@@ -1,0 +1,73 @@
+"""Env-steps/s of the MJX reaching env (full step: physics, collision, reward, obs, auto-reset)
+per batch size, compile time apart, and of the classic twin in a Python loop, in one run.
+Last line: JSON. Usage: python bench/env_throughput.py [--batches 1 16 64 256 1024]"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import jax
+import numpy as np
+
+from mjx_grasp import tasks
+from mjx_grasp.env import ReachEnv
+from mjx_grasp.twin import ClassicReachEnv
+
+
+def mjx_rate(env: ReachEnv, batch: int, steps: int, repeats: int) -> tuple[float, float]:
+    def run(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (batch, 2, 6), minval=-1, maxval=1)
+            return jax.vmap(env.step)(s, a), None
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+    f = jax.jit(run)
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(f(state, jax.random.PRNGKey(1)))
+    compile_s = time.perf_counter() - t0
+    rates = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(f(state, jax.random.PRNGKey(2 + r)))
+        rates.append(batch * steps / (time.perf_counter() - t0))
+    return statistics.median(rates), compile_s
+
+
+def classic_rate(steps: int) -> float:
+    twin = ClassicReachEnv()
+    task = tasks.to_numpy(jax.jit(ReachEnv().reset)(jax.random.PRNGKey(0)).task)
+    rng = np.random.default_rng(0)
+    twin.reset(task)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        out = twin.step(rng.uniform(-1, 1, (2, 6)))
+        if out.terminated or out.truncated:
+            twin.reset(task)
+    return steps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 16, 64, 256, 1024])
+    p.add_argument("--steps", type=int, default=64)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args()
+    env = ReachEnv()
+    by_batch = {}
+    for b in args.batches:
+        rate, comp = mjx_rate(env, b, args.steps, args.repeats)
+        by_batch[str(b)] = {"env_steps_per_s": round(rate, 1), "compile_s": round(comp, 2)}
+        print(f"batch {b:5d}: {rate:10.1f} env-steps/s (compile {comp:.1f} s)", flush=True)
+    best = max(by_batch, key=lambda k: by_batch[k]["env_steps_per_s"])
+    classic = classic_rate(5000)
+    print(f"classic twin: {classic:.1f} env-steps/s")
+    print(json.dumps({"mjx_best": {"batch": int(best), **by_batch[best]},
+                      "classic_env_steps_per_s": round(classic, 1), "by_batch": by_batch}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,217 @@
+"""The MJX reaching environment and its classic twin (SPEC 3)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp import kinematics, reward as reward_lib, tasks
+from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
+from mjx_grasp.env import ReachEnv
+from mjx_grasp.twin import ClassicReachEnv
+
+
+@pytest.fixture(scope="module")
+def env() -> ReachEnv:
+    return ReachEnv()
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    return {"reset": jax.jit(env.reset), "step": jax.jit(env.step),
+            "vstep": jax.jit(jax.vmap(env.step)), "vreset": jax.jit(jax.vmap(env.reset))}
+
+
+def test_targets_avoid_grown_coal_boxes_and_are_reachable():
+    scene, cfg = SceneConfig(), EnvConfig()
+    keys = jax.random.split(jax.random.PRNGKey(3), 3000)
+    t = tasks.to_numpy(jax.jit(jax.vmap(lambda k: tasks.sample_task(k, scene, cfg)))(keys))
+    assert t.valid.all()
+    bases = np.array(scene.arm_bases)
+    for arm in range(2):
+        sel = t.has_target[:, arm]
+        p = t.targets[sel, arm]
+        rel = p - bases[arm]
+        _, ok = kinematics.tool_down_ik(rel)
+        assert ok.all() and (np.linalg.norm(rel, axis=1) <= kinematics.MAX_REACH).all()
+        lo, hi = t.coal_lo[sel], t.coal_hi[sel]
+        inside = np.all((p[:, None, :2] >= lo[:, :, :2] - cfg.coal_margin) & (p[:, None, :2] <= hi[:, :, :2] + cfg.coal_margin), -1)
+        assert not inside.any()
+        # each arm's area
+        assert ((p[:, 1] < 0) if arm == 0 else (p[:, 1] > 0)).all()
+    # the mix: about half dual, single tasks split between arms, primary region about 70 %
+    assert 0.45 < (t.mode == tasks.DUAL).mean() < 0.55
+    single = t.mode == tasks.SINGLE
+    arm0 = t.has_target[single, 0]
+    assert 0.45 < arm0.mean() < 0.55
+    p = np.where(arm0[:, None], t.targets[single, 0], t.targets[single, 1])
+    b = np.where(arm0[:, None], bases[0], bases[1])
+    primary = np.linalg.norm(p[:, :2] - b[:, :2], axis=1) <= cfg.primary_radius
+    assert 0.65 < primary.mean() < 0.75
+    # dual targets: one rod, grasp points at the configured separation
+    dual = t.mode == tasks.DUAL
+    sep = np.linalg.norm(t.targets[dual, 1] - t.targets[dual, 0], axis=1)
+    assert (sep >= cfg.rod_grasp_separation[0] - 1e-5).all() and (sep <= cfg.rod_grasp_separation[1] + 1e-5).all()
+
+
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_tool_points_down_for_any_shoulder_and_elbow(xp):
+    rng = np.random.default_rng(0)
+    lo, hi = kinematics.JOINT_LIMITS.T
+    q = rng.uniform(lo, hi, size=(500, 6))
+    qc = np.asarray(kinematics.apply_tool_down(xp.asarray(q), xp))
+    np.testing.assert_array_equal(qc[:, [0, 1, 2, 5]], q[:, [0, 1, 2, 5]].astype(qc.dtype))
+    for row in qc:
+        _, tcp = kinematics.forward_kinematics(row.astype(float))
+        np.testing.assert_allclose(tcp[:3, 2], [0, 0, -1], atol=1e-6)
+
+
+def test_reward_terms_on_hand_built_cases():
+    cfg = RewardConfig()
+    d = np.array([0.5, 0.15, 0.05, 0.005])
+    np.testing.assert_allclose(reward_lib.distance_term(d, cfg, np), [-0.5, -0.15 + 0.1, -0.05 + 0.3, -0.005 + 0.6])
+    np.testing.assert_allclose(reward_lib.guidance_term(np.array([0.1, 0.2, 0.2]), np.array([0.2, 0.1, 0.2]), cfg, np),
+                               [0.05, -0.1, 0.0])
+    def only(**on):
+        flags = {"use_distance": False, "use_guidance": False, "use_done": False, "use_collision": False}
+        return dataclasses.replace(cfg, **{**flags, **on})
+
+    one = np.ones(2)
+    r = reward_lib.reward(one, one, np.array([True, False]), np.array([False, False]), np.array([True, True]),
+                          only(use_collision=True), np)
+    np.testing.assert_allclose(r, [-1.0, 0.0])
+    r = reward_lib.reward(one, one, np.array([False, False]), np.array([True, False]), np.array([True, True]),
+                          only(use_done=True), np)
+    np.testing.assert_allclose(r, [10.0, 0.0])
+    r = reward_lib.reward(one, 2 * one, np.array([True, True]), np.array([True, True]), np.array([False, True]), cfg, np)
+    assert r[0] == 0.0  # an agent with no live target gets nothing
+
+
+def _at_home_target(env, state, arm_targets_home=(True, True)):
+    tcp = jnp.asarray(env.home_tcp)
+    task = state.task.replace(targets=tcp, has_target=jnp.array(arm_targets_home))
+    return state.replace(task=task, done=~task.has_target, dist=jnp.zeros(2), obs=state.obs)
+
+
+def test_done_bonus_after_exactly_50_consecutive_steps(env, fns):
+    s = _at_home_target(env, fns["reset"](jax.random.PRNGKey(0)))
+    zero = jnp.zeros((2, 6))
+    bonus_steps = []
+    for t in range(1, 60):
+        s = fns["step"](s, zero)
+        r = np.asarray(s.reward)
+        if (r > 5).any():
+            bonus_steps.append(t)
+            assert np.allclose(r, 10.0 + 0.6)  # done bonus + R_add, distance 0, no guidance change
+        if t == 50:
+            # both agents done: the episode terminated (and auto-reset into a new one)
+            assert bool(s.terminated) and bool(s.metrics["episode_success"]) and int(s.step_count) == 0
+            break
+    assert bonus_steps == [50]
+
+
+def test_done_agent_holds_still_and_episode_ends_when_all_done(env, fns):
+    s = fns["reset"](jax.random.PRNGKey(1), tasks.DUAL)
+    s = s.replace(done=jnp.array([True, False]))
+    q0 = np.asarray(s.q)
+    s2 = fns["step"](s, jnp.ones((2, 6)))
+    np.testing.assert_array_equal(np.asarray(s2.q)[0], q0[0])
+    assert not np.allclose(np.asarray(s2.q)[1], q0[1])
+    assert float(s2.reward[0]) == 0.0
+
+
+def test_episode_truncates_at_the_step_limit(env, fns):
+    s = fns["reset"](jax.random.PRNGKey(2))
+    s = s.replace(step_count=jnp.asarray(env.cfg.episode_length - 1, jnp.int32))
+    s = fns["step"](s, jnp.zeros((2, 6)))
+    assert bool(s.truncated) and int(s.step_count) == 0  # auto-reset happened
+    assert bool(s.metrics["episode_done"]) and not bool(s.metrics["episode_success"])
+
+
+def _posed(env, fns, q):
+    s = fns["reset"](jax.random.PRNGKey(4), tasks.DUAL)
+    s = s.replace(q=jnp.asarray(q, jnp.float32))
+    return fns["step"](s, jnp.zeros((2, 6)))
+
+
+def test_collisions_detected_for_hand_placed_contacts_and_absent_at_home(env, fns):
+    home = env.home_q.copy()
+    assert not np.asarray(_posed(env, fns, home).collided).any()
+    # both arms send their TCP to the same point between them
+    meet = np.array([0.6, 0.0, SceneConfig().belt_top + 0.15])
+    q = home.copy()
+    for arm in range(2):
+        q[arm], ok = kinematics.tool_down_ik(meet - np.array(SceneConfig().arm_bases[arm]))
+        assert ok
+    assert np.asarray(_posed(env, fns, q).collided).tolist() == [True, True]
+    # arm 1 pushes its TCP 5 cm below the belt top
+    below = np.array([0.6, -0.5, SceneConfig().belt_top - 0.05]) - np.array(SceneConfig().arm_bases[0])
+    q1, ok = kinematics.tool_down_ik(below)
+    assert ok
+    q = home.copy()
+    q[0] = q1
+    assert np.asarray(_posed(env, fns, q).collided).tolist() == [True, False]
+
+
+def test_vmap_of_64_envs_equals_64_single_runs(env, fns):
+    keys = jax.random.split(jax.random.PRNGKey(5), 64)
+    sb = fns["vreset"](keys)
+    singles = [fns["reset"](k) for k in keys]
+    acts = jax.random.uniform(jax.random.PRNGKey(6), (5, 64, 2, 6), minval=-1, maxval=1)
+    for a in acts:
+        sb = fns["vstep"](sb, a)
+        singles = [fns["step"](s, a[i]) for i, s in enumerate(singles)]
+    for i in (0, 17, 63):
+        np.testing.assert_allclose(np.asarray(sb.obs[i]), np.asarray(singles[i].obs), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sb.reward[i]), np.asarray(singles[i].reward), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(sb.obs), np.stack([np.asarray(s.obs) for s in singles]), atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", [tasks.SINGLE, tasks.DUAL])
+def test_mjx_and_classic_twin_agree_over_a_full_episode(env, fns, mode):
+    twin = ClassicReachEnv()
+    s = fns["reset"](jax.random.PRNGKey(10 + mode), mode)
+    obs = twin.reset(tasks.to_numpy(s.task))
+    np.testing.assert_allclose(obs, np.asarray(s.obs), atol=1e-5)
+    rng = np.random.default_rng(mode)
+    # smooth random actions (a random walk) so that the arm wanders without flailing
+    a = np.zeros((2, 6))
+    for t in range(env.cfg.episode_length):
+        a = np.clip(0.9 * a + 0.3 * rng.normal(size=(2, 6)), -1, 1)
+        s = fns["step"](s, jnp.asarray(a, jnp.float32))
+        out = twin.step(a.astype(np.float32))
+        np.testing.assert_allclose(out.obs, np.asarray(s.final_obs), atol=1e-5, err_msg=f"step {t}")
+        np.testing.assert_allclose(out.reward, np.asarray(s.reward), atol=1e-5, err_msg=f"step {t}")
+        assert out.collided.tolist() == np.asarray(s.collided).tolist()
+        if out.terminated or out.truncated:
+            break
+    assert t == env.cfg.episode_length - 1 or out.terminated
+
+
+@pytest.mark.long
+def test_dynamic_step_agrees_with_kinematic_step_when_quasi_static():
+    cfg = EnvConfig(physics="dynamic", dynamic_substeps=50, step_size=0.01)
+    dyn = ReachEnv(cfg)
+    kin = ReachEnv(dataclasses.replace(cfg, physics="kinematic"))
+    key = jax.random.PRNGKey(0)
+    sd, sk = jax.jit(dyn.reset)(key), jax.jit(kin.reset)(key)
+    step_d, step_k = jax.jit(dyn.step), jax.jit(kin.step)
+    a = jnp.array([[0.5, -0.5, 0.5, 0, 0, 0.3], [-0.5, 0.5, -0.5, 0, 0, -0.3]])
+    for _ in range(20):
+        sd, sk = step_d(sd, a), step_k(sk, a)
+    tcp_d = np.asarray(sd.final_obs[:, 18:21])
+    tcp_k = np.asarray(sk.final_obs[:, 18:21])
+    moved = np.linalg.norm(np.asarray(kin.home_tcp) - (np.asarray(sk.task.targets) - tcp_k), axis=-1)
+    assert (moved > 0.02).all()  # the arms really moved
+    np.testing.assert_allclose(tcp_d, tcp_k, atol=5e-3)  # within 5 mm of the commanded pose
+
+
+def test_bad_config_values_are_refused():
+    from mjx_grasp.config import ConfigError
+
+    with pytest.raises(ConfigError, match="p_primary"):
+        EnvConfig(p_primary=1.5).validate()
+    with pytest.raises(ConfigError, match="physics"):
+        EnvConfig(physics="warp").validate()
