@@ -118,3 +118,104 @@ class EnvConfig:
 def to_dict(cfg: Any) -> dict[str, Any]:
     """Plain-JSON view of a config dataclass (tuples become lists)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+# -------------------------------------------------------------------------------- agent -----
+@dataclass(frozen=True)
+class AgentConfig:
+    """MATD3 / MADDPG (SPEC 4, the paper's Tables 1-2)."""
+
+    algo: str = "matd3"  # "matd3" (twin critics, smoothing, delay) or "maddpg"
+    actor_hidden: tuple[int, ...] = (256, 128, 64)
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    actor_lr: float = 5e-4
+    critic_lr: float = 5e-4
+    gamma: float = 0.99
+    tau: float = 0.0005
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    batch_size: int = 256
+    per: bool = True
+    per_alpha: float = 0.4
+    per_beta: tuple[float, float] = (0.4, 1.0)
+    per_beta_frames: float = 1e5  # sampled frames over which beta reaches its final value
+    per_eps: float = 1e-6
+    priority_combine: str = "mean"  # how both agents' TD errors make one priority: mean | max
+
+    def validate(self) -> None:
+        _check(self.algo in ("matd3", "maddpg"), f"agent.algo must be 'matd3' or 'maddpg', got {self.algo!r}")
+        _check(0 < self.gamma < 1, f"agent.gamma must be in (0, 1), got {self.gamma}")
+        _check(0 < self.tau <= 1, f"agent.tau must be in (0, 1], got {self.tau}")
+        _check(self.actor_lr > 0 and self.critic_lr > 0, "agent learning rates must be > 0")
+        _check(self.batch_size >= 1, f"agent.batch_size must be >= 1, got {self.batch_size}")
+        _check(self.policy_delay >= 1, f"agent.policy_delay must be >= 1, got {self.policy_delay}")
+        _check(self.priority_combine in ("mean", "max"), f"agent.priority_combine must be mean or max, got {self.priority_combine!r}")
+        _check(self.per_alpha >= 0 and self.per_eps > 0, "agent.per_alpha must be >= 0 and per_eps > 0")
+
+
+# -------------------------------------------------------------------------------- train -----
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training schedule. One iteration = num_envs x steps_per_iter env steps, then
+    updates_per_iter gradient updates, all in one jitted call."""
+
+    total_env_steps: int = 1_500_000
+    num_envs: int = 32
+    steps_per_iter: int = 8
+    updates_per_iter: int = 16
+    replay_capacity: int = 20_000
+    warmup_env_steps: int = 5_000  # uniform random actions first
+    explore_noise: tuple[float, float] = (0.5, 0.2)  # linear decay over training
+    step_size_schedule: tuple[float, float] = (0.2, 0.1)
+    step_size_switch: float = 0.5  # fraction of training (the paper: episode 300 of 600)
+    eval_every_env_steps: int = 50_000
+    eval_episodes: int = 50  # per mode
+    eval_noise: float = 0.01
+    eval_seed: int = 12345
+    checkpoint_every_iters: int = 200
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def validate(self) -> None:
+        _check(self.total_env_steps >= 1, "train.total_env_steps must be >= 1")
+        _check(self.num_envs >= 1 and self.steps_per_iter >= 1, "train.num_envs and steps_per_iter must be >= 1")
+        _check(self.updates_per_iter >= 0, "train.updates_per_iter must be >= 0")
+        _check(self.replay_capacity >= self.num_envs * self.steps_per_iter,
+               f"train.replay_capacity ({self.replay_capacity}) must hold one iteration's "
+               f"{self.num_envs * self.steps_per_iter} transitions")
+        _check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
+        _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
+        _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
+        self.env.validate()
+        self.agent.validate()
+
+    @property
+    def env_steps_per_iter(self) -> int:
+        return self.num_envs * self.steps_per_iter
+
+    @property
+    def iterations(self) -> int:
+        return -(-self.total_env_steps // self.env_steps_per_iter)
+
+
+def preset(name: str) -> TrainConfig:
+    """cpu: the default, the fastest route to a good policy on a laptop CPU (about 15 min on
+    2 cores). Why these numbers: one MATD3 update at batch 256 costs ~10 ms on 2 cores while a
+    batched env step costs ~0.07 ms, so data is cheap and updates are dear; 32 envs x 8 steps
+    give 256 fresh transitions per 16 updates (update-to-data 1/16), which keeps the replay
+    (2e4, the paper's size) fresh while spending ~90 % of the time on learning.
+    paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
+    smoke: under a minute, for tests and CI."""
+    if name == "cpu":
+        return TrainConfig()
+    if name == "paper":
+        return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
+                           warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
+    if name == "smoke":
+        return TrainConfig(total_env_steps=8_192, num_envs=16, steps_per_iter=16, updates_per_iter=8,
+                           replay_capacity=4_096, warmup_env_steps=1_024, eval_every_env_steps=4_096,
+                           eval_episodes=8, checkpoint_every_iters=8,
+                           agent=AgentConfig(batch_size=64, actor_hidden=(64, 64), critic_hidden=(64, 64)))
+    raise ConfigError(f"unknown preset {name!r}; choose cpu, paper or smoke")

@@ -1,0 +1,293 @@
+"""The jitted training loop: one call steps N envs K times (scan), adds the transitions to the
+replay, and runs U updates (scan). The host loop only logs, evaluates and checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import pathlib
+import pickle
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_grasp import tasks
+from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
+from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig
+from mjx_grasp.env import ReachEnv, State
+from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
+
+CHECKPOINT_NAME = "checkpoint.pkl"
+BEST_POLICY = "best_policy.pkl"
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (NaN loss, bad run directory); the message is one line."""
+
+
+@struct.dataclass
+class TrainState:
+    agent: AgentState
+    replay: ReplayState
+    env: State
+    rng: jax.Array
+    env_steps: jax.Array  # () int32
+    iteration: jax.Array  # () int32
+    frames_sampled: jax.Array  # () float32, for the PER beta schedule
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.env = ReachEnv(cfg.env)
+        self.eval_env = ReachEnv(dataclasses.replace(cfg.env, action_noise=cfg.eval_noise))
+        self.agent = MultiAgentTD3(cfg.agent)
+        buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
+        self.replay = buf_cls(cfg.replay_capacity, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
+        self.iterate = jax.jit(self._iterate, donate_argnums=0)
+        self.evaluate = jax.jit(self._evaluate)
+
+    # ------------------------------------------------------------------------ state ----
+    def init(self) -> TrainState:
+        k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
+        env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
+        z2, zo, za = jnp.zeros(2), jnp.zeros((2, 22)), jnp.zeros((2, 6))
+        example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(2, bool),
+                             truncated=jnp.zeros((), bool), active=jnp.zeros(2, bool))
+        ts = TrainState(agent=self.agent.init(k_agent), replay=self.replay.init(example), env=env_state,
+                        rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
+                        frames_sampled=jnp.zeros((), jnp.float32))
+        # every leaf its own buffer: the iteration donates the state (targets start as copies)
+        return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), ts)
+
+    def schedules(self, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Exploration sigma and joint step size at this point of training."""
+        frac = jnp.clip(env_steps.astype(jnp.float32) / self.cfg.total_env_steps, 0.0, 1.0)
+        n0, n1 = self.cfg.explore_noise
+        s0, s1 = self.cfg.step_size_schedule
+        return n0 + frac * (n1 - n0), jnp.where(frac < self.cfg.step_size_switch, s0, s1)
+
+    # -------------------------------------------------------------------- iteration ----
+    def _iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        cfg = self.cfg
+        sigma, step_size = self.schedules(ts.env_steps)
+        k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
+        env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size))
+        warm = ts.env_steps < cfg.warmup_env_steps
+
+        def env_step(s: State, key: jax.Array):
+            k_n, k_u = jax.random.split(key)
+            a = self.agent.act(ts.agent.actor, s.obs)
+            a = jnp.clip(a + sigma * jax.random.normal(k_n, a.shape), -1.0, 1.0)
+            a = jnp.where(warm, jax.random.uniform(k_u, a.shape, minval=-1.0, maxval=1.0), a)
+            nxt = jax.vmap(self.env.step)(s, a)
+            newly = nxt.was_active & ~s.done & (nxt.final_obs[..., -1] > 0.5)
+            tr = Transition(obs=s.obs, action=a, reward=nxt.reward, next_obs=nxt.final_obs, terminal=newly,
+                            truncated=nxt.truncated, active=nxt.was_active)
+            return nxt, (tr, nxt.metrics)
+
+        env_state, (trs, mets) = jax.lax.scan(env_step, env_state, jax.random.split(k_roll, cfg.steps_per_iter))
+        flat = jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), trs)
+        replay = self.replay.add(ts.replay, flat)
+
+        def update(carry, key):
+            agent, replay, frames = carry
+            k_s, k_u = jax.random.split(key)
+            beta = beta_schedule(frames, *cfg.agent.per_beta, cfg.agent.per_beta_frames)
+            batch, idx, w = self.replay.sample(replay, k_s, cfg.agent.batch_size, beta)
+            agent, td, losses = self.agent.update(agent, batch, w, k_u)
+            replay = self.replay.update_priorities(replay, idx, td)
+            return (agent, replay, frames + cfg.agent.batch_size), losses
+
+        can_learn = (~warm) & (replay.size >= cfg.agent.batch_size)
+
+        def learn(args):
+            agent, replay, frames = args
+            (agent, replay, frames), losses = jax.lax.scan(update, (agent, replay, frames),
+                                                           jax.random.split(k_upd, cfg.updates_per_iter))
+            return agent, replay, frames, {"critic_loss": jnp.mean(losses["critic_loss"]),
+                                           "actor_loss": jnp.nanmean(losses["actor_loss"])}
+
+        def skip(args):
+            agent, replay, frames = args
+            return agent, replay, frames, {"critic_loss": jnp.zeros(()), "actor_loss": jnp.zeros(())}
+
+        agent, replay, frames, losses = jax.lax.cond(can_learn, learn, skip, (ts.agent, replay, ts.frames_sampled))
+        ended = mets["episode_done"]
+        n_ended = jnp.maximum(ended.sum(), 1)
+        stats = {**losses, "sigma": sigma, "step_size": step_size, "episodes": ended.sum(),
+                 "train_success": jnp.sum(ended & mets["episode_success"]) / n_ended,
+                 "return_arm1": jnp.sum(jnp.where(ended, mets["episode_return"][..., 0], 0.0)) / n_ended,
+                 "return_arm2": jnp.sum(jnp.where(ended, mets["episode_return"][..., 1], 0.0)) / n_ended,
+                 "train_steps": jnp.sum(jnp.where(ended, mets["episode_steps"], 0)) / n_ended,
+                 "learned": can_learn}
+        ts = ts.replace(agent=agent, replay=replay, env=env_state, rng=k_next,
+                        env_steps=ts.env_steps + cfg.env_steps_per_iter, iteration=ts.iteration + 1,
+                        frames_sampled=frames)
+        return ts, stats
+
+    # ------------------------------------------------------------------- evaluation ----
+    def _evaluate(self, actor: Any, mode: int) -> dict[str, jax.Array]:
+        """Deterministic actor on a fixed set of test episodes; success and completion steps."""
+        return evaluate_actor(self.eval_env, self.agent, actor, mode, self.cfg.eval_episodes, self.cfg.eval_seed)
+
+
+def evaluate_actor(env: ReachEnv, agent: MultiAgentTD3, actor: Any, mode: int, episodes: int, seed: int
+                   ) -> dict[str, jax.Array]:
+    keys = jax.random.split(jax.random.PRNGKey(seed + 7919 * mode), episodes)
+    state = jax.vmap(lambda k: env.reset(k, mode))(keys)
+    state = state.replace(step_size=jnp.full_like(state.step_size, env.cfg.step_size))
+
+    def body(carry, _):
+        s, finished, success, steps = carry
+        s = jax.vmap(env.step)(s, agent.act(actor, s.obs))
+        first = s.metrics["episode_done"] & ~finished
+        success = jnp.where(first, s.metrics["episode_success"], success)
+        steps = jnp.where(first, s.metrics["episode_steps"], steps)
+        return (s, finished | first, success, steps), None
+
+    init = (state, jnp.zeros(episodes, bool), jnp.zeros(episodes, bool), jnp.zeros(episodes, jnp.int32))
+    (_, _, success, steps), _ = jax.lax.scan(body, init, None, length=env.cfg.episode_length)
+    mean_steps = jnp.sum(jnp.where(success, steps, 0)) / jnp.maximum(success.sum(), 1)
+    return {"success_rate": success.mean(), "mean_steps": mean_steps, "success": success, "steps": steps}
+
+
+# ---------------------------------------------------------------------- persistence ----
+def _atomic_write(path: pathlib.Path, payload: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(payload)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save_checkpoint(run_dir: pathlib.Path, ts: TrainState, extra: dict) -> None:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(ts)]
+    _atomic_write(run_dir / CHECKPOINT_NAME, pickle.dumps({"leaves": leaves, "extra": extra}))
+
+
+def load_checkpoint(run_dir: pathlib.Path, template: TrainState) -> tuple[TrainState, dict]:
+    path = run_dir / CHECKPOINT_NAME
+    if not path.is_file():
+        raise TrainingError(f"no checkpoint to resume in {run_dir}")
+    try:
+        blob = pickle.loads(path.read_bytes())
+    except Exception as e:  # noqa: BLE001 - any unreadable file is the same problem to the user
+        raise TrainingError(f"checkpoint {path} is unreadable: {e}") from e
+    treedef = jax.tree_util.tree_structure(template)
+    tmpl = jax.tree_util.tree_leaves(template)
+    if len(blob["leaves"]) != len(tmpl) or any(a.shape != np.shape(b) for a, b in zip(blob["leaves"], tmpl)):
+        raise TrainingError(f"checkpoint {path} does not match this configuration")
+    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in blob["leaves"]]), blob["extra"]
+
+
+def config_to_json(cfg: TrainConfig) -> str:
+    return json.dumps(dataclasses.asdict(cfg), indent=2)
+
+
+def config_from_json(text: str) -> TrainConfig:
+    d = json.loads(text)
+    env = d.pop("env")
+    reward = env.pop("reward")
+    agent = d.pop("agent")
+    tup = lambda dd: {k: tuple(v) if isinstance(v, list) else v for k, v in dd.items()}  # noqa: E731
+    return TrainConfig(**tup(d), env=EnvConfig(**tup(env), reward=RewardConfig(**tup(reward))), agent=AgentConfig(**tup(agent)))
+
+
+def save_policy(path: pathlib.Path, actor: Any, cfg: TrainConfig, info: dict) -> None:
+    """The actors' parameters with the config that made them (the export module reads this)."""
+    params = jax.tree_util.tree_map(np.asarray, actor)
+    _atomic_write(path, pickle.dumps({"actor": params, "config": json.loads(config_to_json(cfg)), "info": info}))
+
+
+# ----------------------------------------------------------------------- host loop ----
+METRIC_FIELDS = ["iteration", "env_steps", "wall_s", "updates_per_s", "critic_loss", "actor_loss", "sigma", "step_size",
+                 "episodes", "train_success", "return_arm1", "return_arm2", "train_steps",
+                 "eval_single_success", "eval_single_steps", "eval_dual_success", "eval_dual_steps"]
+
+
+def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progress: bool = True,
+          stop_after_iters: int | None = None) -> dict:
+    """Run (or resume) training in ``run_dir``; returns the final summary."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(cfg)
+    ts = trainer.init()
+    best = {"score": -1.0, "eval": None}
+    if resume:
+        ts, extra = load_checkpoint(run_dir, ts)
+        best = extra.get("best", best)
+    else:
+        (run_dir / "config.json").write_text(config_to_json(cfg))
+        with open(run_dir / "metrics.csv", "w", newline="") as f:
+            csv.writer(f).writerow(METRIC_FIELDS)
+    writer = None
+    try:
+        from tensorboardX import SummaryWriter
+
+        writer = SummaryWriter(str(run_dir / "tb"))
+    except ImportError:  # optional
+        pass
+    start_iter = int(ts.iteration)
+    n_iters = cfg.iterations
+    evals_every = max(1, cfg.eval_every_env_steps // cfg.env_steps_per_iter)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
+                   unit="env-step", unit_scale=True, dynamic_ncols=True)
+    t0 = time.perf_counter()
+    last_eval: dict[str, float] = {}
+    done_iters = 0
+    for it in range(start_iter, n_iters):
+        t_it = time.perf_counter()
+        ts, stats = trainer.iterate(ts)
+        stats = jax.device_get(stats)
+        dt = time.perf_counter() - t_it
+        for name in ("critic_loss", "actor_loss"):
+            if not np.isfinite(stats[name]):
+                raise TrainingError(f"{name} is {stats[name]} at iteration {it + 1} (env step {int(ts.env_steps)}); "
+                                    f"the last good checkpoint in {run_dir} is left as it was")
+        row = {"iteration": it + 1, "env_steps": int(ts.env_steps), "wall_s": round(time.perf_counter() - t0, 3),
+               "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
+               **{k: float(stats[k]) for k in ("critic_loss", "actor_loss", "sigma", "step_size", "episodes",
+                                               "train_success", "return_arm1", "return_arm2", "train_steps")}}
+        if (it + 1) % evals_every == 0 or it + 1 == n_iters:
+            ev = {m: jax.device_get(trainer.evaluate(ts.agent.actor, mode)) for m, mode in
+                  (("single", tasks.SINGLE), ("dual", tasks.DUAL))}
+            last_eval = {f"eval_{m}_success": float(ev[m]["success_rate"]) for m in ev}
+            last_eval.update({f"eval_{m}_steps": float(ev[m]["mean_steps"]) for m in ev})
+            row.update(last_eval)
+            score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
+            if score > best["score"]:
+                best = {"score": score, "eval": dict(last_eval), "env_steps": int(ts.env_steps)}
+                save_policy(run_dir / BEST_POLICY, ts.agent.actor, cfg, best)
+        with open(run_dir / "metrics.csv", "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in METRIC_FIELDS])
+        if writer is not None:
+            for k, v in row.items():
+                if k not in ("iteration", "env_steps") and v != "":
+                    writer.add_scalar(k, v, row["env_steps"])
+        done_iters += 1
+        if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters:
+            save_checkpoint(run_dir, ts, {"best": best})
+        if bar is not None:
+            bar.update(cfg.env_steps_per_iter)
+            bar.set_postfix(upd_s=row["updates_per_s"], succ_single=last_eval.get("eval_single_success", float("nan")),
+                            succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
+        if stop_after_iters is not None and done_iters >= stop_after_iters:
+            break
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    return {"env_steps": int(ts.env_steps), "updates": int(ts.agent.updates), "best": best, "last_eval": last_eval,
+            "wall_s": time.perf_counter() - t0, "state": ts}
