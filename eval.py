@@ -1,0 +1,87 @@
+"""Evaluate trained reaching policies.
+
+    python eval.py reach RUN_DIR_OR_POLICY --episodes 50 --mode single --noise 0.01 --seed 0 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import pathlib
+import pickle
+import sys
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _load_policy(path: pathlib.Path) -> dict:
+    if path.is_dir():
+        path = path / "best_policy.pkl"
+    if not path.is_file():
+        raise FileNotFoundError(f"policy file not found: {path}")
+    try:
+        blob = pickle.loads(path.read_bytes())
+        blob["actor"], blob["config"]
+    except Exception as e:  # noqa: BLE001 - any unreadable file is one problem to the user
+        raise ValueError(f"{path} is not a policy written by train.py ({e})") from e
+    return blob
+
+
+def reach(args: argparse.Namespace) -> dict:
+    import jax
+
+    from mjx_grasp import tasks
+    from mjx_grasp.agents import MultiAgentTD3
+    from mjx_grasp.env import ReachEnv
+    from mjx_grasp.training import config_from_json, evaluate_actor
+
+    blob = _load_policy(args.policy)
+    cfg = config_from_json(json.dumps(blob["config"]))
+    step = cfg.step_size_schedule[1]  # the policy's final step size
+    env = ReachEnv(dataclasses.replace(cfg.env, action_noise=args.noise, step_size=step))
+    agent = MultiAgentTD3(cfg.agent)
+    mode = tasks.SINGLE if args.mode == "single" else tasks.DUAL
+    out = jax.device_get(jax.jit(lambda a: evaluate_actor(env, agent, a, mode, args.episodes, args.seed))(blob["actor"]))
+    k = int(out["success"].sum())
+    lo, hi = wilson_interval(k, args.episodes)
+    return {"success_rate": k / args.episodes, "ci95": [round(lo, 4), round(hi, 4)],
+            "mean_steps": float(out["mean_steps"]), "episodes": args.episodes, "mode": args.mode, "noise": args.noise}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("reach", help="success rate and completion steps of the reaching policy")
+    r.add_argument("policy", type=pathlib.Path, help="a run directory or its best_policy.pkl")
+    r.add_argument("--episodes", type=int, default=50)
+    r.add_argument("--mode", choices=["single", "dual"], default="single")
+    r.add_argument("--noise", type=float, default=0.0)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--json", action="store_true", help="print only the JSON line")
+    args = p.parse_args(argv)
+    try:
+        if args.episodes < 1 or args.noise < 0:
+            raise ValueError("--episodes must be >= 1 and --noise >= 0")
+        result = reach(args)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not args.json:
+        print(f"{args.mode}: success {result['success_rate']:.1%} (95% CI {result['ci95'][0]:.1%}-{result['ci95'][1]:.1%}), "
+              f"mean steps {result['mean_steps']:.1f} over {args.episodes} episodes")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
