@@ -228,13 +228,9 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
         (run_dir / "config.json").write_text(config_to_json(cfg))
         with open(run_dir / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(METRIC_FIELDS)
-    writer = None
-    try:
-        from tensorboardX import SummaryWriter
+    from tensorboardX import SummaryWriter
 
-        writer = SummaryWriter(str(run_dir / "tb"))
-    except ImportError:  # optional
-        pass
+    writer = SummaryWriter(str(run_dir / "tb"))
     start_iter = int(ts.iteration)
     n_iters = cfg.iterations
     evals_every = max(1, cfg.eval_every_env_steps // cfg.env_steps_per_iter)
@@ -272,10 +268,9 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
                 save_policy(run_dir / BEST_POLICY, ts.agent.actor, cfg, best)
         with open(run_dir / "metrics.csv", "a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in METRIC_FIELDS])
-        if writer is not None:
-            for k, v in row.items():
-                if k not in ("iteration", "env_steps") and v != "":
-                    writer.add_scalar(k, v, row["env_steps"])
+        for k, v in row.items():
+            if k not in ("iteration", "env_steps") and v != "":
+                writer.add_scalar(k, v, row["env_steps"])
         done_iters += 1
         if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters:
             save_checkpoint(run_dir, ts, {"best": best})
@@ -287,7 +282,6 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
             break
     if bar is not None:
         bar.close()
-    if writer is not None:
-        writer.close()
+    writer.close()
     return {"env_steps": int(ts.env_steps), "updates": int(ts.agent.updates), "best": best, "last_eval": last_eval,
             "wall_s": time.perf_counter() - t0, "state": ts}
