@@ -30,22 +30,25 @@ def _rate(fn, state, *args):
     return statistics.median(rates), state
 
 
-def bench_ours(capacity: int) -> dict:
-    buf = PrioritizedReplay(capacity, alpha=0.4)
+def _bench_ops(init, add, sample, update) -> dict:
+    """Time add, sample and update of one buffer, each jitted with its state donated."""
     batch = jax.tree_util.tree_map(lambda x: jnp.ones((ADD, *x.shape)), EXAMPLE)
-    state = buf.init(EXAMPLE)
-    add = jax.jit(buf.add, donate_argnums=0)
+    state = init(EXAMPLE)
+    add = jax.jit(add, donate_argnums=0)
     for _ in range(8):
         state = add(state, batch)
     add_rate, state = _rate(add, state, batch)
-    key = jax.random.PRNGKey(0)
-    sample = jax.jit(lambda s, k: (s, buf.sample(s, k, SAMPLE, 0.4)), donate_argnums=0)
-    sample_rate, state = _rate(lambda s, k: sample(s, k)[0], state, key)
+    sample_j = jax.jit(lambda s, k: (s, sample(s, k)), donate_argnums=0)
+    sample_rate, state = _rate(lambda s, k: sample_j(s, k)[0], state, jax.random.PRNGKey(0))
     idx = jnp.arange(SAMPLE) * 3
-    td = jnp.linspace(0.1, 2.0, SAMPLE)
-    upd = jax.jit(buf.update_priorities, donate_argnums=0)
-    upd_rate, _ = _rate(upd, state, idx, td)
+    values = jnp.linspace(0.1, 2.0, SAMPLE)
+    upd_rate, _ = _rate(jax.jit(update, donate_argnums=0), state, idx, values)
     return {"add_per_s": round(add_rate), "sample_per_s": round(sample_rate), "update_per_s": round(upd_rate)}
+
+
+def bench_ours(capacity: int) -> dict:
+    buf = PrioritizedReplay(capacity, alpha=0.4)
+    return _bench_ops(buf.init, buf.add, lambda s, k: buf.sample(s, k, SAMPLE, 0.4), buf.update_priorities)
 
 
 def bench_flashbax(capacity: int) -> dict | None:
@@ -55,20 +58,7 @@ def bench_flashbax(capacity: int) -> dict | None:
         return None
     buf = fbx.make_prioritised_flat_buffer(max_length=capacity, min_length=1, sample_batch_size=SAMPLE,
                                            add_batch_size=ADD, priority_exponent=0.4)
-    state = buf.init(EXAMPLE)
-    batch = jax.tree_util.tree_map(lambda x: jnp.ones((ADD, *x.shape)), EXAMPLE)
-    add = jax.jit(buf.add, donate_argnums=0)
-    for _ in range(8):
-        state = add(state, batch)
-    add_rate, state = _rate(add, state, batch)
-    key = jax.random.PRNGKey(0)
-    sample = jax.jit(lambda s, k: (s, buf.sample(s, k)), donate_argnums=0)
-    sample_rate, state = _rate(lambda s, k: sample(s, k)[0], state, key)
-    idx = jnp.arange(SAMPLE) * 3
-    pr = jnp.linspace(0.1, 2.0, SAMPLE)
-    upd = jax.jit(buf.set_priorities, donate_argnums=0)
-    upd_rate, _ = _rate(upd, state, idx, pr)
-    return {"add_per_s": round(add_rate), "sample_per_s": round(sample_rate), "update_per_s": round(upd_rate)}
+    return _bench_ops(buf.init, buf.add, buf.sample, buf.set_priorities)
 
 
 def main() -> None:
