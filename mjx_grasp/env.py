@@ -23,10 +23,7 @@ from mujoco import mjx
 from mjx_grasp import kinematics, reward as reward_lib, scene as scene_lib, tasks
 from mjx_grasp.config import EnvConfig, SceneConfig
 
-OBS_SIZE = 22  # 6 joint positions (18) + target - TCP (3) + done flag (1)
-ACT_SIZE = 6
-N_AGENTS = 2
-OBS_NAMES = tuple(f"joint{j + 1}_{c}" for j in range(6) for c in "xyz") + ("dx", "dy", "dz", "done")
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE, observe  # noqa: F401
 
 
 @struct.dataclass
@@ -82,10 +79,6 @@ class ReachEnv:
         self.q_high = np.asarray(kinematics.JOINT_LIMITS[:, 1])
 
     # ----------------------------------------------------------------------- helpers ----
-    def _observe(self, anchors: jax.Array, tcp: jax.Array, targets: jax.Array, done: jax.Array) -> jax.Array:
-        delta = targets - tcp
-        return jnp.concatenate([anchors.reshape(N_AGENTS, 18), delta, done[:, None].astype(jnp.float32)], -1)
-
     def _read(self, data: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:
         anchors = data.xanchor[self.index.arm_joint_ids]
         tcp = data.site_xpos[self.index.tcp_site]
@@ -100,8 +93,8 @@ class ReachEnv:
         data = self._home_data.replace(mocap_pos=self._home_data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos),
                                        mocap_quat=self._home_data.mocap_quat.at[self.index.coal_mocap].set(task.coal_quat))
         done = ~task.has_target  # an idle arm is done from the start and holds its home pose
-        tcp = jnp.asarray(self.home_tcp)
-        obs = self._observe(jnp.asarray(self.home_anchors), tcp, task.targets, done)
+        tcp = jnp.asarray(self.home_tcp, jnp.float32)
+        obs = observe(jnp.asarray(self.home_anchors, jnp.float32), tcp, task.targets, done, jnp)
         dist = jnp.linalg.norm(task.targets - tcp, axis=-1)
         zero2 = jnp.zeros(N_AGENTS)
         return State(data=data, q=jnp.asarray(self.home_q), obs=obs, final_obs=obs, reward=zero2, done=done,
@@ -149,7 +142,7 @@ class ReachEnv:
         newly_done = active & (hold >= rcfg.done_hold_steps)
         done = state.done | newly_done
         r = reward_lib.reward(dist, state.dist, collided, newly_done, active, rcfg, jnp)
-        obs = self._observe(anchors, tcp, state.task.targets, done)
+        obs = observe(anchors, tcp, state.task.targets, done, jnp)
         steps = state.step_count + 1
         terminated = jnp.all(done)
         truncated = (steps >= cfg.episode_length) & ~terminated

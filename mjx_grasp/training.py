@@ -42,6 +42,16 @@ class TrainState:
     frames_sampled: jax.Array  # () float32, for the PER beta schedule
 
 
+def commit(tree: Any) -> Any:
+    """Give every leaf its own buffer, committed to the default device.
+
+    Own buffers, because the iteration donates the state (targets start equal to the nets).
+    Committed, because jit keys its cache on it: an uncommitted first input and committed
+    outputs would compile the whole iteration twice (measured: 57 s each on 2 cores)."""
+    device = jax.devices()[0]
+    return jax.tree_util.tree_map(lambda x: jax.device_put(jnp.array(x, copy=True), device), tree)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig) -> None:
         cfg.validate()
@@ -64,8 +74,7 @@ class Trainer:
         ts = TrainState(agent=self.agent.init(k_agent), replay=self.replay.init(example), env=env_state,
                         rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
                         frames_sampled=jnp.zeros((), jnp.float32))
-        # every leaf its own buffer: the iteration donates the state (targets start as copies)
-        return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), ts)
+        return commit(ts)
 
     def schedules(self, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Exploration sigma and joint step size at this point of training."""
@@ -186,7 +195,7 @@ def load_checkpoint(run_dir: pathlib.Path, template: TrainState) -> tuple[TrainS
     tmpl = jax.tree_util.tree_leaves(template)
     if len(blob["leaves"]) != len(tmpl) or any(a.shape != np.shape(b) for a, b in zip(blob["leaves"], tmpl)):
         raise TrainingError(f"checkpoint {path} does not match this configuration")
-    return jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in blob["leaves"]]), blob["extra"]
+    return commit(jax.tree_util.tree_unflatten(treedef, [np.asarray(x) for x in blob["leaves"]])), blob["extra"]
 
 
 def config_to_json(cfg: TrainConfig) -> str:

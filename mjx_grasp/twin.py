@@ -15,8 +15,7 @@ import numpy as np
 
 from mjx_grasp import kinematics, reward as reward_lib, scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
-
-N_AGENTS = 2
+from mjx_grasp.observation import N_AGENTS, observe
 
 
 @dataclass
@@ -44,9 +43,7 @@ class ClassicReachEnv:
 
     def _observe(self) -> np.ndarray:
         d = self.data
-        anchors = d.xanchor[self.index.arm_joint_ids].reshape(N_AGENTS, 18)
-        tcp = d.site_xpos[self.index.tcp_site]
-        return np.concatenate([anchors, self.targets - tcp, self.done[:, None].astype(float)], -1)
+        return observe(d.xanchor[self.index.arm_joint_ids], d.site_xpos[self.index.tcp_site], self.targets, self.done, np)
 
     def _collisions(self) -> np.ndarray:
         out = np.zeros(N_AGENTS, bool)
