@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import pathlib
@@ -39,6 +38,8 @@ def _load_policy(path: pathlib.Path) -> dict:
 
 def reach(args: argparse.Namespace) -> dict:
     import jax
+    import jax.numpy as jnp
+    import numpy as np
 
     from mjx_grasp import tasks
     from mjx_grasp.agents import MultiAgentTD3
@@ -48,14 +49,16 @@ def reach(args: argparse.Namespace) -> dict:
     blob = _load_policy(args.policy)
     cfg = config_from_json(json.dumps(blob["config"]))
     step = cfg.step_size_schedule[1]  # the policy's final step size
-    env = ReachEnv(dataclasses.replace(cfg.env, action_noise=args.noise, step_size=step))
+    env = ReachEnv(cfg.env)
     agent = MultiAgentTD3(cfg.agent)
-    mode = tasks.SINGLE if args.mode == "single" else tasks.DUAL
-    out = jax.device_get(jax.jit(lambda a: evaluate_actor(env, agent, a, mode, args.episodes, args.seed))(blob["actor"]))
-    k = int(out["success"].sum())
+    modes = jnp.full(args.episodes, tasks.SINGLE if args.mode == "single" else tasks.DUAL)
+    out = jax.device_get(jax.jit(lambda a: evaluate_actor(env, agent, a, modes, args.seed, step, args.noise))(blob["actor"]))
+    success = np.asarray(out["success"])
+    k = int(success.sum())
     lo, hi = wilson_interval(k, args.episodes)
+    mean_steps = float(np.asarray(out["steps"])[success].mean()) if k else None
     return {"success_rate": k / args.episodes, "ci95": [round(lo, 4), round(hi, 4)],
-            "mean_steps": float(out["mean_steps"]), "episodes": args.episodes, "mode": args.mode, "noise": args.noise}
+            "mean_steps": mean_steps, "episodes": args.episodes, "mode": args.mode, "noise": args.noise}
 
 
 def main(argv: list[str] | None = None) -> int:

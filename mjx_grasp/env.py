@@ -45,6 +45,7 @@ class State:
     dist: jax.Array  # (2,) |target - TCP|
     step_count: jax.Array  # () steps taken in this episode
     step_size: jax.Array  # () rad per unit action (the trainer's schedule sets it)
+    action_noise: jax.Array  # () sigma of Gaussian noise on the executed action (robustness tests)
     collided: jax.Array  # (2,) collision in the last step
     rng: jax.Array
     metrics: dict[str, jax.Array]  # finished-episode statistics of the last step
@@ -100,7 +101,9 @@ class ReachEnv:
         return State(data=data, q=jnp.asarray(self.home_q), obs=obs, final_obs=obs, reward=zero2, done=done,
                      was_active=jnp.zeros(N_AGENTS, bool), terminated=jnp.array(False), truncated=jnp.array(False),
                      task=task, hold=jnp.zeros(N_AGENTS, jnp.int32), dist=dist, step_count=jnp.array(0, jnp.int32),
-                     step_size=jnp.asarray(step_size, jnp.float32), collided=jnp.zeros(N_AGENTS, bool), rng=k_next,
+                     step_size=jnp.asarray(step_size, jnp.float32),
+                     action_noise=jnp.asarray(self.cfg.action_noise, jnp.float32),
+                     collided=jnp.zeros(N_AGENTS, bool), rng=k_next,
                      metrics=self._empty_metrics())
 
     @staticmethod
@@ -129,8 +132,7 @@ class ReachEnv:
         cfg, rcfg = self.cfg, self.cfg.reward
         k_noise, k_reset, k_next = jax.random.split(state.rng, 3)
         a = jnp.clip(action, cfg.action_low, cfg.action_high)
-        if cfg.action_noise > 0:
-            a = a + cfg.action_noise * jax.random.normal(k_noise, a.shape)
+        a = a + state.action_noise * jax.random.normal(k_noise, a.shape)
         active = ~state.done
         q_new = jnp.clip(state.q + state.step_size * a, self.q_low, self.q_high)
         q_new = kinematics.apply_tool_down(q_new, jnp)
@@ -158,8 +160,9 @@ class ReachEnv:
                    "running_collisions": jnp.where(ended, 0, cols)}
         stepped = State(data=data, q=q_new, obs=obs, final_obs=obs, reward=r, done=done, was_active=active,
                         terminated=terminated, truncated=truncated, task=state.task, hold=hold, dist=dist,
-                        step_count=steps, step_size=state.step_size, collided=collided, rng=k_next, metrics=metrics)
-        fresh = self._fresh(k_reset, state.step_size)
+                        step_count=steps, step_size=state.step_size, action_noise=state.action_noise,
+                        collided=collided, rng=k_next, metrics=metrics)
+        fresh = self._fresh(k_reset, state.step_size).replace(action_noise=state.action_noise)
         # auto-reset: the new episode's fields, but this step's outcome (reward, flags, final_obs)
         fresh = fresh.replace(final_obs=obs, reward=r, was_active=active, terminated=terminated, truncated=truncated,
                               collided=collided, metrics=metrics)

@@ -57,7 +57,6 @@ class Trainer:
         cfg.validate()
         self.cfg = cfg
         self.env = ReachEnv(cfg.env)
-        self.eval_env = ReachEnv(dataclasses.replace(cfg.env, action_noise=cfg.eval_noise))
         self.agent = MultiAgentTD3(cfg.agent)
         buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
         self.replay = buf_cls(cfg.replay_capacity, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
@@ -143,16 +142,40 @@ class Trainer:
         return ts, stats
 
     # ------------------------------------------------------------------- evaluation ----
-    def _evaluate(self, actor: Any, mode: int) -> dict[str, jax.Array]:
-        """Deterministic actor on a fixed set of test episodes; success and completion steps."""
-        return evaluate_actor(self.eval_env, self.agent, actor, mode, self.cfg.eval_episodes, self.cfg.eval_seed)
+    def _evaluate(self, actor: Any, step_size: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic actor on the fixed test episodes of both modes, in one batch."""
+        e = self.cfg.eval_episodes
+        modes = jnp.concatenate([jnp.full(e, tasks.SINGLE), jnp.full(e, tasks.DUAL)])
+        out = evaluate_actor(self.env, self.agent, actor, modes, self.cfg.eval_seed, step_size, self.cfg.eval_noise)
+        res = {}
+        for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
+            succ, steps = out["success"][sl], out["steps"][sl]
+            res[f"eval_{name}_success"] = succ.mean()
+            res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
+        return res
 
 
-def evaluate_actor(env: ReachEnv, agent: MultiAgentTD3, actor: Any, mode: int, episodes: int, seed: int
+def eval_episode_keys(modes: jax.Array, seed: int) -> jax.Array:
+    """The fixed test set: episode i of a mode always gets the same key, whatever else runs."""
+    base = jax.random.PRNGKey(seed)
+    index = jnp.cumsum(jnp.ones_like(modes)) - 1  # position of each episode
+    first_of_mode = jnp.where(modes == tasks.DUAL, jnp.sum(modes != tasks.DUAL), 0)
+    return jax.vmap(lambda m, i: jax.random.fold_in(jax.random.fold_in(base, m), i))(modes, index - first_of_mode)
+
+
+def evaluate_actor(env: ReachEnv, agent: MultiAgentTD3, actor: Any, modes: jax.Array, seed: int,
+                   step_size: jax.Array | float | None = None, action_noise: jax.Array | float = 0.0
                    ) -> dict[str, jax.Array]:
-    keys = jax.random.split(jax.random.PRNGKey(seed + 7919 * mode), episodes)
-    state = jax.vmap(lambda k: env.reset(k, mode))(keys)
-    state = state.replace(step_size=jnp.full_like(state.step_size, env.cfg.step_size))
+    """Run one episode per entry of ``modes`` with the deterministic actor (SPEC 6).
+
+    Returns per-episode ``success`` (every targeted arm done) and ``steps`` (completion step).
+    Modes must come grouped (all SINGLE first, then DUAL) for the fixed keys to line up.
+    """
+    n = modes.shape[0]
+    state = jax.vmap(env.reset)(eval_episode_keys(modes, seed), modes)
+    size = env.cfg.step_size if step_size is None else step_size
+    state = state.replace(step_size=jnp.full_like(state.step_size, size),
+                          action_noise=jnp.full_like(state.action_noise, action_noise))
 
     def body(carry, _):
         s, finished, success, steps = carry
@@ -162,10 +185,9 @@ def evaluate_actor(env: ReachEnv, agent: MultiAgentTD3, actor: Any, mode: int, e
         steps = jnp.where(first, s.metrics["episode_steps"], steps)
         return (s, finished | first, success, steps), None
 
-    init = (state, jnp.zeros(episodes, bool), jnp.zeros(episodes, bool), jnp.zeros(episodes, jnp.int32))
+    init = (state, jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.zeros(n, jnp.int32))
     (_, _, success, steps), _ = jax.lax.scan(body, init, None, length=env.cfg.episode_length)
-    mean_steps = jnp.sum(jnp.where(success, steps, 0)) / jnp.maximum(success.sum(), 1)
-    return {"success_rate": success.mean(), "mean_steps": mean_steps, "success": success, "steps": steps}
+    return {"success": success, "steps": steps}
 
 
 # ---------------------------------------------------------------------- persistence ----
@@ -223,16 +245,63 @@ METRIC_FIELDS = ["iteration", "env_steps", "wall_s", "updates_per_s", "critic_lo
                  "eval_single_success", "eval_single_steps", "eval_dual_success", "eval_dual_steps"]
 
 
+def _truncate_metrics(path: pathlib.Path, last_iteration: int) -> None:
+    """Drop rows written after the checkpoint we resume from (they will be redone)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= last_iteration]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(keep)
+    os.replace(tmp, path)
+
+
+def plot_learning_curve(run_dir: pathlib.Path) -> pathlib.Path | None:
+    """learning_curve.png: evaluation success per mode and per-arm training return."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    ev = [r for r in rows if r["eval_single_success"] != ""]
+    if not ev:
+        return None
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    x = [int(r["env_steps"]) for r in ev]
+    a1.plot(x, [100 * float(r["eval_single_success"]) for r in ev], marker="o", label="single arm")
+    a1.plot(x, [100 * float(r["eval_dual_success"]) for r in ev], marker="s", label="dual arm")
+    a1.set(xlabel="env steps", ylabel="evaluation success (%)", ylim=(-2, 102), title="Reaching success")
+    a1.legend()
+    xs = [int(r["env_steps"]) for r in rows if float(r["episodes"]) > 0]
+    for arm in ("return_arm1", "return_arm2"):
+        a2.plot(xs, [float(r[arm]) for r in rows if float(r["episodes"]) > 0], lw=0.8, label=arm.replace("_", " "))
+    a2.set(xlabel="env steps", ylabel="episode return (training)", title="Reward per arm")
+    a2.legend()
+    fig.tight_layout()
+    out = run_dir / "learning_curve.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progress: bool = True,
-          stop_after_iters: int | None = None) -> dict:
-    """Run (or resume) training in ``run_dir``; returns the final summary."""
+          stop_after_iters: int | None = None, trainer: Trainer | None = None) -> dict:
+    """Run (or resume) training in ``run_dir``; returns the final summary.
+
+    ``trainer`` lets callers (tests, suites) reuse compiled functions for the same config;
+    ``stop_after_iters`` ends early as a kill would (the last checkpoint stays as written)."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(cfg)
+    trainer = trainer if trainer is not None else Trainer(cfg)
+    if trainer.cfg != cfg:
+        raise TrainingError("the trainer given was built for another configuration")
     ts = trainer.init()
     best = {"score": -1.0, "eval": None}
     if resume:
         ts, extra = load_checkpoint(run_dir, ts)
         best = extra.get("best", best)
+        _truncate_metrics(run_dir / "metrics.csv", int(ts.iteration))
     else:
         (run_dir / "config.json").write_text(config_to_json(cfg))
         with open(run_dir / "metrics.csv", "w", newline="") as f:
@@ -266,10 +335,9 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
                **{k: float(stats[k]) for k in ("critic_loss", "actor_loss", "sigma", "step_size", "episodes",
                                                "train_success", "return_arm1", "return_arm2", "train_steps")}}
         if (it + 1) % evals_every == 0 or it + 1 == n_iters:
-            ev = {m: jax.device_get(trainer.evaluate(ts.agent.actor, mode)) for m, mode in
-                  (("single", tasks.SINGLE), ("dual", tasks.DUAL))}
-            last_eval = {f"eval_{m}_success": float(ev[m]["success_rate"]) for m in ev}
-            last_eval.update({f"eval_{m}_steps": float(ev[m]["mean_steps"]) for m in ev})
+            _, step_size = trainer.schedules(ts.env_steps)
+            ev = jax.device_get(trainer.evaluate(ts.agent.actor, step_size))
+            last_eval = {k: float(v) for k, v in ev.items()}
             row.update(last_eval)
             score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
             if score > best["score"]:
@@ -292,5 +360,6 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     if bar is not None:
         bar.close()
     writer.close()
+    plot_learning_curve(run_dir)
     return {"env_steps": int(ts.env_steps), "updates": int(ts.agent.updates), "best": best, "last_eval": last_eval,
             "wall_s": time.perf_counter() - t0, "state": ts}

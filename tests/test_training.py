@@ -1,0 +1,97 @@
+"""The training loop: one jitted iteration, exact resume, NaN guard, run-directory contents."""
+
+import dataclasses
+import pickle
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_grasp import training
+from mjx_grasp.config import preset
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    base = preset("smoke")
+    return dataclasses.replace(base, total_env_steps=8 * base.env_steps_per_iter, warmup_env_steps=base.env_steps_per_iter,
+                               checkpoint_every_iters=4, eval_every_env_steps=4 * base.env_steps_per_iter, eval_episodes=4)
+
+
+@pytest.fixture(scope="module")
+def trainer(cfg):
+    return training.Trainer(cfg)
+
+
+@pytest.fixture(scope="module")
+def full_run(cfg, trainer, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("full")
+    return run_dir, training.train(cfg, run_dir, progress=False, trainer=trainer)
+
+
+def _leaves(ts):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(ts)]
+
+
+def test_one_iteration_is_one_device_call(trainer):
+    ts = trainer.init()
+    ts, stats = trainer.iterate(ts)  # compiled (or cached) here
+    jax.block_until_ready(stats)
+    with jax.transfer_guard("disallow"):
+        ts, stats = trainer.iterate(ts)
+        jax.block_until_ready(stats)
+    assert int(ts.iteration) == 2
+
+
+def test_run_directory_holds_every_artifact(full_run, cfg):
+    run_dir, summary = full_run
+    for name in ("config.json", "metrics.csv", "checkpoint.pkl", "best_policy.pkl", "learning_curve.png"):
+        assert (run_dir / name).is_file(), name
+    assert any((run_dir / "tb").iterdir())
+    rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + cfg.iterations
+    assert summary["env_steps"] == cfg.total_env_steps
+    assert summary["updates"] == (cfg.iterations - 1) * cfg.updates_per_iter  # no updates during warm-up
+    assert training.config_from_json((run_dir / "config.json").read_text()) == cfg
+
+
+def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer, tmp_path):
+    _, uninterrupted = full_run
+    training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=6)  # killed after iter 6
+    ckpt, _ = training.load_checkpoint(tmp_path, trainer.init())
+    assert int(ckpt.iteration) == 4  # the last checkpoint; iterations 5-6 are redone
+    resumed = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
+    for a, b in zip(_leaves(uninterrupted["state"]), _leaves(resumed["state"])):
+        np.testing.assert_array_equal(a, b)
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(1, cfg.iterations + 1))
+
+
+def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer, tmp_path, monkeypatch):
+    training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=4)
+    before = (tmp_path / "checkpoint.pkl").read_bytes()
+    real = trainer.iterate
+
+    def poisoned(ts):
+        ts, stats = real(ts)
+        if int(ts.iteration) == 6:
+            stats = {**stats, "critic_loss": np.float32(np.nan)}
+        return ts, stats
+
+    monkeypatch.setattr(trainer, "iterate", poisoned)
+    with pytest.raises(training.TrainingError, match="critic_loss is nan at iteration 6"):
+        training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
+    assert (tmp_path / "checkpoint.pkl").read_bytes() == before
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_checkpoint_of_another_config_is_refused(cfg, trainer, full_run, tmp_path):
+    run_dir, _ = full_run
+    blob = pickle.loads((run_dir / "checkpoint.pkl").read_bytes())
+    blob["leaves"] = blob["leaves"][:-1]
+    (tmp_path / "checkpoint.pkl").write_bytes(pickle.dumps(blob))
+    with pytest.raises(training.TrainingError, match="does not match"):
+        training.load_checkpoint(tmp_path, trainer.init())
+    (tmp_path / "checkpoint.pkl").write_bytes(b"garbage")
+    with pytest.raises(training.TrainingError, match="unreadable"):
+        training.load_checkpoint(tmp_path, trainer.init())
