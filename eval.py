@@ -1,6 +1,7 @@
-"""Evaluate trained reaching policies.
+"""Evaluate and export trained reaching policies.
 
-    python eval.py reach RUN_DIR_OR_POLICY --episodes 50 --mode single --noise 0.01 --seed 0 --json
+    python eval.py reach RUN_DIR --episodes 50 --mode single --noise 0.01 --seed 0 --json
+    python eval.py export RUN_DIR --out policy.npz [--onnx policy.onnx]
 """
 
 from __future__ import annotations
@@ -61,6 +62,23 @@ def reach(args: argparse.Namespace) -> dict:
             "mean_steps": mean_steps, "episodes": args.episodes, "mode": args.mode, "noise": args.noise}
 
 
+def export(args: argparse.Namespace) -> int:
+    from mjx_grasp.export import ExportError, export_npz, export_onnx
+    from mjx_grasp.policy import PolicyFileError, load_policy
+
+    try:
+        out = export_npz(args.run, args.out)
+        load_policy(out)  # read back what was written
+        written = [str(out)]
+        if args.onnx is not None:
+            written.append(str(export_onnx(args.run, args.onnx)))
+    except (ExportError, PolicyFileError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps({"written": written}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -71,7 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--noise", type=float, default=0.0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--json", action="store_true", help="print only the JSON line")
+    x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
+    x.add_argument("run", type=pathlib.Path, help="a run directory or its best_policy.pkl")
+    x.add_argument("--out", type=pathlib.Path, required=True)
+    x.add_argument("--onnx", type=pathlib.Path, default=None)
     args = p.parse_args(argv)
+    if args.cmd == "export":
+        return export(args)
     try:
         if args.episodes < 1 or args.noise < 0:
             raise ValueError("--episodes must be >= 1 and --noise >= 0")

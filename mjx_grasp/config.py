@@ -209,7 +209,11 @@ def preset(name: str) -> TrainConfig:
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: under a minute, for tests and CI."""
     if name == "cpu":
-        return TrainConfig()
+        # Measured on 2 cores: with the paper's 2e4 replay the 32 envs refill it every ~80
+        # iterations and evaluation success swung (94 % single-arm at 0.85 M steps, 26 % at
+        # 1.0 M); a 2e5 replay keeps the approach phase in memory. The finer step size is where
+        # the 50-step hold becomes reachable, so it starts at 30 % of training.
+        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3)
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)

@@ -1,0 +1,126 @@
+"""Export trained actors to a self-describing ``.npz`` (numpy runtime: ``mjx_grasp.policy``)
+and to ONNX. Needs neither JAX nor MuJoCo."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import pickle
+from typing import Any
+
+import numpy as np
+
+from mjx_grasp import kinematics
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE
+from mjx_grasp.policy import FORMAT, FORMAT_VERSION, layer_key, params_checksum
+
+JOINT_NAMES = tuple(f"arm{a + 1}_joint{k + 1}" for a in range(N_AGENTS) for k in range(6))
+
+
+class ExportError(ValueError):
+    """The run directory or policy to export is missing or unusable; one-line message."""
+
+
+def load_trained(source: str | pathlib.Path) -> dict[str, Any]:
+    """The ``best_policy.pkl`` written by training (a run directory or the file itself)."""
+    path = pathlib.Path(source)
+    if path.is_dir():
+        path = path / "best_policy.pkl"
+    if not path.is_file():
+        raise ExportError(f"no trained policy at {path}")
+    try:
+        blob = pickle.loads(path.read_bytes())
+        blob["actor"]["params"], blob["config"]
+    except Exception as e:  # noqa: BLE001 - any unreadable file is one problem to the user
+        raise ExportError(f"{path} is not a policy written by train.py ({e})") from e
+    return blob
+
+
+def actor_layers(actor_params: dict) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Per agent, the (kernel, bias) of each Dense layer, from the stacked flax parameters."""
+    names = sorted(actor_params["params"], key=lambda n: int(n.split("_")[1]))
+    return [[(np.asarray(actor_params["params"][n]["kernel"][j], np.float32),
+              np.asarray(actor_params["params"][n]["bias"][j], np.float32)) for n in names]
+            for j in range(N_AGENTS)]
+
+
+def build_meta(layers, config: dict, info: dict, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    sizes = [layers[0][0][0].shape[0]] + [w.shape[1] for w, _ in layers[0]]
+    env = config["env"]
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION,
+        "network": {"type": "mlp", "agents": N_AGENTS, "sizes": sizes, "hidden_activation": "relu",
+                    "output_activation": "tanh", "dtype": "float32",
+                    "forward": "x = relu(x @ kernel + bias) for each hidden layer; a = tanh(x @ kernel + bias)"},
+        "observation": {"size": OBS_SIZE, "names": list(OBS_NAMES), "units": "metres, world frame",
+                        "description": "world positions of the arm's 6 joint anchors, target minus TCP, done flag (0/1)"},
+        "action": {"size": ACT_SIZE, "low": env["action_low"], "high": env["action_high"],
+                   "step_size": config["step_size_schedule"][-1],
+                   "meaning": "joint increments: q_next = clip(q + step_size * clip(a, low, high), joint limits), "
+                              "then the pose constraint replaces joints 4 and 5 (their outputs are ignored)"},
+        "joints": {"names": list(JOINT_NAMES), "limits": kinematics.JOINT_LIMITS.tolist(),
+                   "max_speed_rad_s": kinematics.MAX_JOINT_SPEED},
+        "pose_constraint": {"mode": "tool_down", "joint4": "wrap(-pi/2 - joint2 - joint3) to [-pi, pi)",
+                            "joint5": "+pi/2"},
+        "hold": {"radius_m": env["reward"]["done_radius"], "steps": env["reward"]["done_hold_steps"],
+                 "note": "an arm is done once its TCP stayed within radius of the target for this many steps; "
+                         "done arms hold still"},
+        "training_config": config, "training_info": info,
+        "checksum": {"algorithm": "sha256", "params": params_checksum(arrays)},
+    }
+
+
+def export_npz(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
+    """Write the policy file atomically: a temporary file beside ``out``, then a rename."""
+    blob = load_trained(source)
+    layers = actor_layers(blob["actor"])
+    arrays = {layer_key(j, i, part): arr for j, agent in enumerate(layers) for i, (w, b) in enumerate(agent)
+              for part, arr in (("kernel", w), ("bias", b))}
+    meta = build_meta(layers, blob["config"], blob.get("info", {}), arrays)
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp.npz")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
+    """One ONNX model with both actors: inputs obs_arm1 / obs_arm2 (batch, 22), outputs
+    action_arm1 / action_arm2 (batch, 6)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    layers = actor_layers(load_trained(source)["actor"])
+    nodes, inits, inputs, outputs = [], [], [], []
+    for j, agent in enumerate(layers):
+        x = f"obs_arm{j + 1}"
+        inputs.append(helper.make_tensor_value_info(x, TensorProto.FLOAT, ["batch", OBS_SIZE]))
+        for i, (w, b) in enumerate(agent):
+            wn, bn, y = f"a{j}_w{i}", f"a{j}_b{i}", f"a{j}_h{i}"
+            inits += [numpy_helper.from_array(w, wn), numpy_helper.from_array(b, bn)]
+            nodes.append(helper.make_node("Gemm", [x, wn, bn], [y + "_lin"]))
+            act = "Tanh" if i == len(agent) - 1 else "Relu"
+            out_name = f"action_arm{j + 1}" if i == len(agent) - 1 else y
+            nodes.append(helper.make_node(act, [y + "_lin"], [out_name]))
+            x = out_name
+        outputs.append(helper.make_tensor_value_info(x, TensorProto.FLOAT, ["batch", ACT_SIZE]))
+    graph = helper.make_graph(nodes, "mjx_grasp_actors", inputs, outputs, inits)
+    # IR version 10 (ONNX 1.16) so that older runtimes on robot controllers can read it too
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="mjx-grasp", ir_version=10)
+    onnx.checker.check_model(model)
+    out = pathlib.Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    try:
+        tmp.write_bytes(model.SerializeToString())
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out

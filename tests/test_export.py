@@ -1,0 +1,160 @@
+"""Policy export: the npz file, its numpy runtime (no JAX), ONNX, and every bad file refused."""
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp import export
+from mjx_grasp.agents import MultiAgentTD3
+from mjx_grasp.config import AgentConfig, TrainConfig
+from mjx_grasp.policy import PolicyFileError, load_policy
+from mjx_grasp.training import config_to_json, save_policy
+
+import eval as eval_cli
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A policy file as training writes it, with random (untrained) full-size actors."""
+    cfg = TrainConfig(agent=AgentConfig())
+    agent = MultiAgentTD3(cfg.agent)
+    actor = agent.init(jax.random.PRNGKey(0)).actor
+    run = tmp_path_factory.mktemp("run")
+    save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.5})
+    (run / "config.json").write_text(config_to_json(cfg))
+    return run, agent, actor
+
+
+@pytest.fixture(scope="module")
+def exported(trained, tmp_path_factory):
+    run, _, _ = trained
+    out = tmp_path_factory.mktemp("out")
+    return export.export_npz(run, out / "policy.npz"), export.export_onnx(run, out / "policy.onnx")
+
+
+def _obs(n, seed=0):
+    return np.random.default_rng(seed).normal(size=(n, 2, 22)).astype(np.float32)
+
+
+def test_numpy_and_onnx_match_the_jax_actor(trained, exported):
+    _, agent, actor = trained
+    npz, onnx_path = exported
+    obs = _obs(512)
+    ref = np.asarray(agent.act(actor, jnp.asarray(obs)))
+    policy = load_policy(npz)
+    a1, a2 = policy(obs[:, 0], obs[:, 1])
+    np.testing.assert_allclose(np.stack([a1, a2], 1), ref, atol=1e-6)
+    s1, s2 = policy(obs[0, 0], obs[0, 1])  # a single observation
+    np.testing.assert_allclose(np.stack([s1, s2]), ref[0], atol=1e-6)
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    o1, o2 = sess.run(None, {"obs_arm1": obs[:, 0], "obs_arm2": obs[:, 1]})
+    np.testing.assert_allclose(np.stack([o1, o2], 1), ref, atol=1e-6)
+
+
+def test_the_file_describes_itself(exported):
+    meta = load_policy(exported[0]).meta
+    assert meta["network"]["sizes"] == [22, 256, 128, 64, 6]
+    assert len(meta["observation"]["names"]) == 22 and meta["observation"]["names"][-1] == "done"
+    assert meta["action"]["step_size"] == 0.1
+    assert len(meta["joints"]["names"]) == 12 and meta["pose_constraint"]["mode"] == "tool_down"
+    assert meta["training_config"]["agent"]["algo"] == "matd3"
+
+
+def test_numpy_runtime_works_where_jax_cannot_be_imported(exported):
+    code = ("import sys; sys.modules['jax'] = None; sys.modules['mujoco'] = None\n"
+            "import numpy as np\n"
+            "from mjx_grasp.policy import load_policy\n"
+            f"p = load_policy({str(exported[0])!r})\n"
+            "a1, a2 = p(np.zeros(22), np.zeros(22)); print(a1.shape, a2.shape)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert out.stdout.strip() == "(6,) (6,)"
+
+
+def _rewrite(src, dst, edit):
+    with np.load(src, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files}
+    edit(arrays)
+    with open(dst, "wb") as f:
+        np.savez(f, **arrays)
+    return dst
+
+
+def _meta_edit(fn):
+    def edit(arrays):
+        meta = json.loads(str(arrays["meta"]))
+        fn(meta)
+        arrays["meta"] = np.array(json.dumps(meta))
+    return edit
+
+
+@pytest.mark.parametrize("case,message", [
+    ("missing", "not found"),
+    ("truncated", "truncated or corrupted"),
+    ("checksum", "checksum mismatch"),
+    ("newer", "format version 2"),
+    ("shape", "shapes"),
+    ("nan", "NaN"),
+])
+def test_bad_files_are_refused(exported, tmp_path, case, message, capsys):
+    good = exported[0]
+    bad = tmp_path / "bad.npz"
+    if case == "missing":
+        bad = tmp_path / "nothing.npz"
+    elif case == "truncated":
+        bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif case == "checksum":
+        _rewrite(good, bad, lambda a: a.__setitem__("agent0.layer1.bias", a["agent0.layer1.bias"] + 1e-3))
+    elif case == "newer":
+        _rewrite(good, bad, _meta_edit(lambda m: m.__setitem__("format_version", 2)))
+    elif case == "shape":
+        _rewrite(good, bad, lambda a: a.__setitem__("agent1.layer0.kernel", a["agent1.layer0.kernel"][:, :100]))
+    elif case == "nan":
+        def poison(a):
+            a["agent0.layer2.kernel"] = a["agent0.layer2.kernel"].copy()
+            a["agent0.layer2.kernel"][0, 0] = np.nan
+        _rewrite(good, bad, poison)
+    with pytest.raises(PolicyFileError, match=message):
+        load_policy(bad)
+    # and at the command line: one line, non-zero exit
+    code = ("import sys\nfrom mjx_grasp.policy import load_policy, PolicyFileError\n"
+            f"try:\n    load_policy({str(bad)!r})\nexcept PolicyFileError as e:\n"
+            "    print(f'error: {e}', file=sys.stderr); sys.exit(2)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_export_is_atomic(trained, tmp_path, monkeypatch):
+    run, _, _ = trained
+    target = tmp_path / "policy.npz"
+
+    def broken_savez(f, **arrays):
+        f.write(b"PK\x03\x04 half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(export.np, "savez", broken_savez)
+    with pytest.raises(OSError, match="disk full"):
+        export.export_npz(run, target)
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_export_command_line(trained, tmp_path, capsys):
+    run, _, _ = trained
+    assert eval_cli.main(["export", str(run), "--out", str(tmp_path / "p.npz"), "--onnx", str(tmp_path / "p.onnx")]) == 0
+    assert (tmp_path / "p.npz").is_file() and (tmp_path / "p.onnx").is_file()
+    assert eval_cli.main(["export", str(tmp_path / "missing"), "--out", str(tmp_path / "q.npz")]) == 2
+    assert "no trained policy" in capsys.readouterr().err
+    assert not (tmp_path / "q.npz").exists()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "best_policy.pkl").write_bytes(pickle.dumps({"nope": 1}))
+    assert eval_cli.main(["export", str(bad), "--out", str(tmp_path / "r.npz")]) == 2
