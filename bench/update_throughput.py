@@ -62,10 +62,12 @@ def ceiling_rate(cfg: AgentConfig) -> float:
     shapes = matmul_shapes(cfg)
     mats = [(jnp.ones((m, k)) * 0.01, jnp.ones((k, n)) * 0.01) for m, k, n in shapes]
 
-    def products(ms):
-        return sum(jnp.sum(a @ b) for a, b in ms)
+    def products(ms, acc):
+        # acc * 0 ties every product to the loop carry (no hoisting out of the loop) and max
+        # keeps XLA from rewriting sum(a @ b) as a product of sums
+        return acc + sum(jnp.max((a + acc * 0.0) @ b) for a, b in ms)
 
-    f = jax.jit(lambda ms: jax.lax.fori_loop(0, CALLS, lambda i, acc: acc + products(ms), 0.0))
+    f = jax.jit(lambda ms: jax.lax.fori_loop(0, CALLS, lambda i, acc: products(ms, acc), 0.0))
     jax.block_until_ready(f(mats))
     rates = []
     for _ in range(REPEATS):

@@ -63,7 +63,8 @@ class MultiAgentTD3:
         actor = jax.vmap(lambda k: self.actor_net.init(k, jnp.zeros(OBS)))(jax.random.split(ka, N_AGENTS))
         ck = jax.random.split(kc, N_AGENTS * self.twins).reshape(N_AGENTS, self.twins, -1)
         critic = jax.vmap(jax.vmap(lambda k: self.critic_net.init(k, jnp.zeros(N_AGENTS * OBS), jnp.zeros(N_AGENTS * ACT))))(ck)
-        return AgentState(actor=actor, critic=critic, target_actor=actor, target_critic=critic,
+        copy = lambda tree: jax.tree_util.tree_map(jnp.copy, tree)  # noqa: E731 - own buffers (donation)
+        return AgentState(actor=actor, critic=critic, target_actor=copy(actor), target_critic=copy(critic),
                           actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
                           updates=jnp.zeros((), jnp.int32))
 

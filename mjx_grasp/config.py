@@ -202,10 +202,10 @@ class TrainConfig:
 
 def preset(name: str) -> TrainConfig:
     """cpu: the default, the fastest route to a good policy on a laptop CPU (about 15 min on
-    2 cores). Why these numbers: one MATD3 update at batch 256 costs ~10 ms on 2 cores while a
-    batched env step costs ~0.07 ms, so data is cheap and updates are dear; 32 envs x 8 steps
-    give 256 fresh transitions per 16 updates (update-to-data 1/16), which keeps the replay
-    (2e4, the paper's size) fresh while spending ~90 % of the time on learning.
+    2 cores). Why these numbers: one MATD3 update at batch 256 costs ~9 ms on 2 cores while a
+    batched env step costs ~0.05 ms, so data is cheap and updates are dear; 32 envs x 8 steps
+    give 256 fresh transitions per 16 updates (update-to-data 1/16), so ~90 % of the time goes
+    to learning and every transition is still replayed ~16 times on average.
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: under a minute, for tests and CI."""
     if name == "cpu":

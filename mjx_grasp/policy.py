@@ -58,8 +58,12 @@ class Policy:
             raise ValueError(f"observation of agent {agent} has {x.shape[-1]} floats, the policy expects {self.obs_size}")
         last = len(self.layers[agent]) - 1
         for i, (w, b) in enumerate(self.layers[agent]):
-            x = x @ w + b
-            x = np.tanh(x) if i == last else np.maximum(x, 0.0)
+            x = x @ w
+            x += b  # in place: a single observation costs a few microseconds per layer
+            if i == last:
+                np.tanh(x, out=x)
+            else:
+                np.maximum(x, 0.0, out=x)
         return x
 
     def __call__(self, obs_arm1: np.ndarray, obs_arm2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

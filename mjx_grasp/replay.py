@@ -7,14 +7,18 @@ Both share one functional API over any pytree of transitions (Flashbax-style):
 Python over items or tree nodes, and the state is plain arrays (checkpoint it as it is).
 Donate the state to jitted callers (``donate_argnums``) so adds write in place.
 
-Sum tree: ``tree`` has 2P entries for P = the next power of two >= capacity; leaf i sits at
-P + i, node k holds tree[2k] + tree[2k+1], tree[0] is unused. After every write the parents of
-the written leaves are recomputed level by level *from their children* (not updated by
-deltas), so the sums cannot drift: each node is always the float32 sum of its two children,
-and the root's error against the exact sum is bounded by log2(P) roundings (about
-log2(P) * 6e-8 relative), whatever the history. Sampling descends into a child only when
-its sum is positive, so a leaf of priority zero (an empty slot or a zero priority) can never
-be drawn, even when rounding puts the sampled mass past the last positive leaf.
+Sum tree: a K-ary tree (K = 8 by default) flattened level by level into one array ``tree``:
+the root first, then its K children, and so on down to the K^D >= capacity leaves. Node j of
+level d holds the sum of its K children. Wide nodes keep the tree shallow (7 levels at 1e6
+items against 20 for a binary tree), so a batched write or a batched descent is 7 vectorised
+steps, not 20 (measured on 2 cores, bench/replay_throughput.py: K = 8 beat K = 2, 4 and 16
+over add, sample and update together). After every write the parents of the written leaves are recomputed level by
+level *from their children* (never updated by deltas), so the sums cannot drift: each node is
+always the float32 sum of its K children, and the root's error against the exact sum is
+bounded by D log2(K) roundings (about 1.3e-6 relative at 1e6 items), whatever the history.
+Sampling only ever enters a child whose sum is positive, so a leaf of priority zero (an empty
+slot or a zero priority) can never be drawn, even when rounding puts the sampled mass past the
+last positive child.
 """
 
 from __future__ import annotations
@@ -55,34 +59,61 @@ def _batch_size(batch: Pytree) -> int:
 
 
 class PrioritizedReplay:
-    """Proportional prioritized replay (Schaul et al.) on a sum tree; config is static."""
+    """Proportional prioritized replay (Schaul et al.) on a K-ary sum tree; config is static."""
 
-    def __init__(self, capacity: int, alpha: float = 0.4, eps: float = 1e-6) -> None:
+    def __init__(self, capacity: int, alpha: float = 0.4, eps: float = 1e-6, branching: int = 8) -> None:
         if capacity < 1:
             raise ValueError(f"replay capacity must be >= 1, got {capacity}")
         if alpha < 0 or eps <= 0:
             raise ValueError(f"PER needs alpha >= 0 and eps > 0, got alpha={alpha}, eps={eps}")
-        self.capacity, self.alpha, self.eps = capacity, alpha, eps
-        self.depth = max(1, math.ceil(math.log2(capacity)))
-        self.leaves = 1 << self.depth
+        if branching < 2:
+            raise ValueError(f"sum-tree branching must be >= 2, got {branching}")
+        self.capacity, self.alpha, self.eps, self.k = capacity, alpha, eps, branching
+        self.depth = max(1, math.ceil(math.log(capacity, branching) - 1e-9))
+        sizes = [branching ** d for d in range(self.depth + 1)]
+        self.offsets = [sum(sizes[:d]) for d in range(self.depth + 1)]
+        self.leaves = self.offsets[-1]  # flat index of leaf 0
+        self.tree_size = sum(sizes)
+        self._dropped = branching ** (self.depth + 1)  # an item index that is out of range at every level
 
     def init(self, example: Pytree) -> ReplayState:
-        return ReplayState(data=_alloc(self.capacity, example), tree=jnp.zeros(2 * self.leaves, jnp.float32),
+        return ReplayState(data=_alloc(self.capacity, example), tree=jnp.zeros(self.tree_size, jnp.float32),
                            max_priority=jnp.ones((), jnp.float32), insert=jnp.zeros((), jnp.int32),
                            size=jnp.zeros((), jnp.int32))
 
+    def _children(self, tree: jax.Array, level: int, node: jax.Array) -> jax.Array:
+        """(n, K) sums of the children (on level + 1) of nodes ``node`` of ``level``."""
+        idx = self.offsets[level + 1] + node[:, None] * self.k + jnp.arange(self.k)
+        return tree.at[idx].get(mode="fill", fill_value=0.0)
+
+    @staticmethod
+    def _sum(child: jax.Array) -> jax.Array:
+        """Sum over the last axis in a fixed pairwise order with plain adds: the same bits
+        eagerly and under jit (an XLA reduction may reassociate differently when fused)."""
+        width = child.shape[-1]
+        pad = (1 << (width - 1).bit_length()) - width
+        x = jnp.pad(child, [(0, 0), (0, pad)]) if pad else child
+        while x.shape[-1] > 1:
+            x = x[:, 0::2] + x[:, 1::2]
+        return x[:, 0]
+
+    def _cumsum(self, child: jax.Array) -> jax.Array:
+        """Running sum over the K children, left to right, with plain adds (deterministic)."""
+        cols = [child[:, 0]]
+        for j in range(1, self.k):
+            cols.append(cols[-1] + child[:, j])
+        return jnp.stack(cols, axis=-1)
+
     def _set_leaves(self, tree: jax.Array, idx: jax.Array, values: jax.Array) -> jax.Array:
-        node = idx + self.leaves
-        tree = tree.at[node].set(values, mode="drop")
-
-        def level(_, carry):  # one vectorised gather/scatter per level, leaves to root
-            tree, node = carry
-            node = node // 2
-            return tree.at[node].set(tree[2 * node] + tree[2 * node + 1], mode="drop"), node
-
-        # fori_loop, not a Python loop: XLA then updates the donated tree in place (measured
-        # 1.8x faster than the unrolled levels at 2^20 leaves on 2 CPU cores)
-        return jax.lax.fori_loop(0, self.depth, level, (tree, node))[0]
+        """Write leaves ``idx`` (out-of-range indices are dropped), then rebuild their ancestors."""
+        tree = tree.at[self.leaves + idx].set(values, mode="drop")
+        node = idx
+        for level in range(self.depth - 1, -1, -1):  # D static steps (7 at 1e6), each vectorised
+            node = node // self.k
+            in_level = node < self.k ** level
+            target = jnp.where(in_level, self.offsets[level] + node, self.tree_size)
+            tree = tree.at[target].set(self._sum(self._children(tree, level, node)), mode="drop")
+        return tree
 
     def add(self, state: ReplayState, batch: Pytree) -> ReplayState:
         """Write a batch (leading axis n <= capacity) at the ring position, max priority each."""
@@ -100,23 +131,23 @@ class PrioritizedReplay:
                ) -> tuple[Pytree, jax.Array, jax.Array]:
         """Stratified proportional sampling: one draw in each of ``batch_size`` equal slices of
         the total priority, all descents of the tree at once."""
-        total = state.tree[1]
-        u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
         tree = state.tree
-
-        def descend(_, carry):
-            u, node = carry
-            left, right = tree[2 * node], tree[2 * node + 1]
-            go_right = ((u >= left) & (right > 0)) | (left <= 0)
-            return jnp.where(go_right, u - left, u), 2 * node + go_right.astype(jnp.int32)
-
-        _, node = jax.lax.fori_loop(0, self.depth, descend, (u, jnp.ones((batch_size,), jnp.int32)))
-        idx = node - self.leaves
-        p = state.tree[node]
-        prob = p / total
-        w = (state.size.astype(jnp.float32) * prob) ** (-jnp.asarray(beta, jnp.float32))
-        w = w / jnp.max(w)
-        return _gather(state.data, idx), idx, w
+        total = tree[0]
+        u = (jnp.arange(batch_size) + jax.random.uniform(key, (batch_size,))) / batch_size * total
+        node = jnp.zeros((batch_size,), jnp.int32)
+        rows = jnp.arange(batch_size)
+        for level in range(self.depth):
+            child = self._children(tree, level, node)  # (B, K)
+            csum = self._cumsum(child)
+            positive = child > 0
+            hit = (u[:, None] < csum) & positive
+            last_positive = self.k - 1 - jnp.argmax(positive[:, ::-1], axis=-1)
+            c = jnp.where(hit.any(-1), jnp.argmax(hit, axis=-1), last_positive)
+            u = jnp.maximum(u - (csum[rows, c] - child[rows, c]), 0.0)
+            node = node * self.k + c
+        p = tree[self.leaves + node]
+        w = (state.size.astype(jnp.float32) * p / total) ** (-jnp.asarray(beta, jnp.float32))
+        return _gather(state.data, node), node, w / jnp.max(w)
 
     def update_priorities(self, state: ReplayState, idx: jax.Array, td_errors: jax.Array) -> ReplayState:
         """Set priority (|td| + eps)^alpha; for an index given twice, the last value wins."""
@@ -124,8 +155,7 @@ class PrioritizedReplay:
         n = idx.shape[0]
         later_same = (idx[None, :] == idx[:, None]) & (jnp.arange(n)[None, :] > jnp.arange(n)[:, None])
         keep = ~jnp.any(later_same, axis=1)
-        target = jnp.where(keep, idx, self.capacity + self.leaves)  # dropped writes go out of bounds
-        tree = self._set_leaves(state.tree, target, p)
+        tree = self._set_leaves(state.tree, jnp.where(keep, idx, self._dropped), p)
         return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, jnp.max(p)))
 
 

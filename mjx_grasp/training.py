@@ -292,6 +292,7 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
 
     ``trainer`` lets callers (tests, suites) reuse compiled functions for the same config;
     ``stop_after_iters`` ends early as a kill would (the last checkpoint stays as written)."""
+    t0 = time.perf_counter()  # wall_s counts setup and compile too
     run_dir.mkdir(parents=True, exist_ok=True)
     trainer = trainer if trainer is not None else Trainer(cfg)
     if trainer.cfg != cfg:
@@ -318,7 +319,6 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
 
         bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
-    t0 = time.perf_counter()
     last_eval: dict[str, float] = {}
     done_iters = 0
     for it in range(start_iter, n_iters):

@@ -18,15 +18,20 @@ def _items(start, n):
     return {"obs": jnp.broadcast_to(v[:, None, None], (n, 2, 3)), "r": v}
 
 
-@pytest.fixture(scope="module")
-def per():
-    return PrioritizedReplay(capacity=100, alpha=0.5, eps=1e-6)  # not a power of two
+@pytest.fixture(scope="module", params=[8, 3])
+def per(request):
+    # capacity not a power of the branching; branching 3 makes a 5-level tree of 100 items
+    return PrioritizedReplay(capacity=100, alpha=0.5, eps=1e-6, branching=request.param)
 
 
 def _check_tree(buf, state):
+    """Every node equals the sum of its children; the root equals the sum of the priorities."""
     tree = np.asarray(state.tree, np.float64)
-    for k in range(1, buf.leaves):
-        assert np.isclose(tree[k], tree[2 * k] + tree[2 * k + 1], rtol=1e-6, atol=0)
+    for level in range(buf.depth):
+        nodes = tree[buf.offsets[level]:buf.offsets[level + 1]]
+        children = tree[buf.offsets[level + 1]:buf.offsets[level + 1] + len(nodes) * buf.k].reshape(-1, buf.k)
+        np.testing.assert_allclose(nodes, children.sum(1), rtol=1e-6, atol=0)
+    assert np.isclose(tree[0], np.asarray(buf.priorities(state), np.float64).sum(), rtol=1e-5)
 
 
 def test_partial_fill_never_samples_empty_slots(per):
