@@ -218,8 +218,12 @@ def preset(name: str) -> TrainConfig:
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
     if name == "smoke":
-        return TrainConfig(total_env_steps=8_192, num_envs=16, steps_per_iter=16, updates_per_iter=8,
-                           replay_capacity=4_096, warmup_env_steps=1_024, eval_every_env_steps=4_096,
-                           eval_episodes=8, checkpoint_every_iters=8,
-                           agent=AgentConfig(batch_size=64, actor_hidden=(64, 64), critic_hidden=(64, 64)))
+        # Small networks and an easier hold (5 steps within 5 cm) so that learning shows within
+        # a minute of updates; the task, reward terms and algorithm are otherwise the real ones.
+        easy = RewardConfig(done_radius=0.05, done_hold_steps=5)
+        return TrainConfig(total_env_steps=65_536, num_envs=32, steps_per_iter=8, updates_per_iter=16,
+                           replay_capacity=65_536, warmup_env_steps=2_048, eval_every_env_steps=16_384,
+                           eval_episodes=16, checkpoint_every_iters=64, step_size_switch=0.3,
+                           env=EnvConfig(reward=easy),
+                           agent=AgentConfig(batch_size=128, actor_hidden=(64, 64), critic_hidden=(64, 64)))
     raise ConfigError(f"unknown preset {name!r}; choose cpu, paper or smoke")

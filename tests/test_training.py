@@ -95,3 +95,15 @@ def test_checkpoint_of_another_config_is_refused(cfg, trainer, full_run, tmp_pat
     (tmp_path / "checkpoint.pkl").write_bytes(b"garbage")
     with pytest.raises(training.TrainingError, match="unreadable"):
         training.load_checkpoint(tmp_path, trainer.init())
+
+
+@pytest.mark.long
+def test_smoke_preset_learns(tmp_path):
+    cfg = preset("smoke")
+    trainer = training.Trainer(cfg)
+    final_step = cfg.step_size_schedule[-1]
+    untrained = jax.device_get(trainer.evaluate(trainer.init().agent.actor, final_step))
+    summary = training.train(cfg, tmp_path, progress=False, trainer=trainer)
+    trained = jax.device_get(trainer.evaluate(summary["state"].agent.actor, final_step))
+    score = lambda ev: float(ev["eval_single_success"]) + float(ev["eval_dual_success"])  # noqa: E731
+    assert score(trained) >= score(untrained) + 0.2, (untrained, trained)
