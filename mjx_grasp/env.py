@@ -26,9 +26,16 @@ from mjx_grasp.config import EnvConfig, SceneConfig
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE, observe  # noqa: F401
 
 
+# fields of mjx.Data that the physics reads from the previous step (everything else it rewrites)
+_CARRIED = ("time", "qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart")
+
+
 @struct.dataclass
 class State:
-    """One environment; every field gets a leading batch axis under vmap."""
+    """One environment; every field gets a leading batch axis under vmap.
+
+    After an auto-reset ``data`` holds the new episode's joint angles and coal lumps; its
+    derived fields (body positions, contacts) are those of the last step until the next one."""
 
     data: mjx.Data
     q: jax.Array  # (2, 6) commanded joint angles (tool-down constraint applied); the dynamic
@@ -166,7 +173,12 @@ class ReachEnv:
         # auto-reset: the new episode's fields, but this step's outcome (reward, flags, final_obs)
         fresh = fresh.replace(final_obs=obs, reward=r, was_active=active, terminated=terminated, truncated=truncated,
                               collided=collided, metrics=metrics)
-        return jax.tree_util.tree_map(lambda f, s: jnp.where(ended, f, s), fresh, stepped)
+        pick = lambda f, s: jnp.where(ended, f, s)  # noqa: E731
+        # Of mjx.Data only the fields that carry state from step to step are reset; the rest
+        # (positions, contacts, ...) is derived and recomputed by the next step's physics.
+        data = stepped.data.replace(**{k: pick(getattr(fresh.data, k), getattr(stepped.data, k)) for k in _CARRIED})
+        out = jax.tree_util.tree_map(pick, fresh.replace(data=None), stepped.replace(data=None))
+        return out.replace(data=data)
 
     # ------------------------------------------------------------------- conveniences ----
     @staticmethod
