@@ -21,10 +21,12 @@ from mjx_grasp import tasks
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig
 from mjx_grasp.env import ReachEnv, State
+from mjx_grasp.export import export_npz
 from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
 
-CHECKPOINT_NAME = "checkpoint.pkl"
-BEST_POLICY = "best_policy.pkl"
+CHECKPOINT_NAME = "checkpoints/checkpoint.pkl"  # the whole training state, replaced atomically
+BEST_POLICY = "best_policy.pkl"  # the actors at the best evaluation, as training keeps them
+BEST_POLICY_EXPORT = "best_policy.npz"  # the same, in the self-describing format (mjx_grasp.policy)
 
 
 class TrainingError(RuntimeError):
@@ -202,6 +204,7 @@ def _atomic_write(path: pathlib.Path, payload: bytes) -> None:
 
 def save_checkpoint(run_dir: pathlib.Path, ts: TrainState, extra: dict) -> None:
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(ts)]
+    (run_dir / CHECKPOINT_NAME).parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(run_dir / CHECKPOINT_NAME, pickle.dumps({"leaves": leaves, "extra": extra}))
 
 
@@ -343,6 +346,7 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
             if score > best["score"]:
                 best = {"score": score, "eval": dict(last_eval), "env_steps": int(ts.env_steps)}
                 save_policy(run_dir / BEST_POLICY, ts.agent.actor, cfg, best)
+                export_npz(run_dir / BEST_POLICY, run_dir / BEST_POLICY_EXPORT)
         with open(run_dir / "metrics.csv", "a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in METRIC_FIELDS])
         for k, v in row.items():

@@ -45,7 +45,8 @@ def test_one_iteration_is_one_device_call(trainer):
 
 def test_run_directory_holds_every_artifact(full_run, cfg):
     run_dir, summary = full_run
-    for name in ("config.json", "metrics.csv", "checkpoint.pkl", "best_policy.pkl", "learning_curve.png"):
+    for name in ("config.json", "metrics.csv", "checkpoints/checkpoint.pkl", "best_policy.pkl", "best_policy.npz",
+                 "learning_curve.png"):
         assert (run_dir / name).is_file(), name
     assert any((run_dir / "tb").iterdir())
     rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
@@ -69,7 +70,7 @@ def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer,
 
 def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer, tmp_path, monkeypatch):
     training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=4)
-    before = (tmp_path / "checkpoint.pkl").read_bytes()
+    before = (tmp_path / training.CHECKPOINT_NAME).read_bytes()
     real = trainer.iterate
 
     def poisoned(ts):
@@ -81,18 +82,19 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer
     monkeypatch.setattr(trainer, "iterate", poisoned)
     with pytest.raises(training.TrainingError, match="critic_loss is nan at iteration 6"):
         training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
-    assert (tmp_path / "checkpoint.pkl").read_bytes() == before
-    assert not list(tmp_path.glob("*.tmp"))
+    assert (tmp_path / training.CHECKPOINT_NAME).read_bytes() == before
+    assert not list(tmp_path.rglob("*.tmp"))
 
 
 def test_checkpoint_of_another_config_is_refused(cfg, trainer, full_run, tmp_path):
     run_dir, _ = full_run
-    blob = pickle.loads((run_dir / "checkpoint.pkl").read_bytes())
+    blob = pickle.loads((run_dir / training.CHECKPOINT_NAME).read_bytes())
     blob["leaves"] = blob["leaves"][:-1]
-    (tmp_path / "checkpoint.pkl").write_bytes(pickle.dumps(blob))
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / training.CHECKPOINT_NAME).write_bytes(pickle.dumps(blob))
     with pytest.raises(training.TrainingError, match="does not match"):
         training.load_checkpoint(tmp_path, trainer.init())
-    (tmp_path / "checkpoint.pkl").write_bytes(b"garbage")
+    (tmp_path / training.CHECKPOINT_NAME).write_bytes(b"garbage")
     with pytest.raises(training.TrainingError, match="unreadable"):
         training.load_checkpoint(tmp_path, trainer.init())
 
