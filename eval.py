@@ -71,7 +71,10 @@ def export(args: argparse.Namespace) -> int:
         load_policy(out)  # read back what was written
         written = [str(out)]
         if args.onnx is not None:
-            written.append(str(export_onnx(args.run, args.onnx)))
+            try:
+                written.append(str(export_onnx(args.run, args.onnx)))
+            except ImportError:
+                raise ExportError("ONNX export needs the onnx package: pip install -e '.[export]'") from None
     except (ExportError, PolicyFileError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
