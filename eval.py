@@ -10,7 +10,6 @@ import argparse
 import json
 import math
 import pathlib
-import pickle
 import sys
 
 
@@ -24,19 +23,6 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _load_policy(path: pathlib.Path) -> dict:
-    if path.is_dir():
-        path = path / "best_policy.pkl"
-    if not path.is_file():
-        raise FileNotFoundError(f"policy file not found: {path}")
-    try:
-        blob = pickle.loads(path.read_bytes())
-        blob["actor"], blob["config"]
-    except Exception as e:  # noqa: BLE001 - any unreadable file is one problem to the user
-        raise ValueError(f"{path} is not a policy written by train.py ({e})") from e
-    return blob
-
-
 def reach(args: argparse.Namespace) -> dict:
     import jax
     import jax.numpy as jnp
@@ -47,7 +33,9 @@ def reach(args: argparse.Namespace) -> dict:
     from mjx_grasp.env import ReachEnv
     from mjx_grasp.training import config_from_json, evaluate_actor
 
-    blob = _load_policy(args.policy)
+    from mjx_grasp.export import load_trained
+
+    blob = load_trained(args.policy)
     cfg = config_from_json(json.dumps(blob["config"]))
     step = cfg.step_size_schedule[1]  # the policy's final step size
     env = ReachEnv(cfg.env)
@@ -103,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.episodes < 1 or args.noise < 0:
             raise ValueError("--episodes must be >= 1 and --noise >= 0")
         result = reach(args)
-    except (FileNotFoundError, ValueError) as e:
+    except ValueError as e:  # ExportError (missing or unreadable policy) is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
     if not args.json:

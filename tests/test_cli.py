@@ -15,7 +15,7 @@ def test_wilson_interval_known_values():
 
 def test_eval_refuses_a_missing_policy(tmp_path, capsys):
     assert eval_cli.main(["reach", str(tmp_path / "nope")]) == 2
-    assert "policy file not found" in capsys.readouterr().err
+    assert "no trained policy" in capsys.readouterr().err
 
 
 def test_eval_refuses_a_corrupt_policy(tmp_path, capsys):
