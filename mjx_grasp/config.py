@@ -120,6 +120,59 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+# ----------------------------------------------------------------------------- sequence -----
+@dataclass(frozen=True)
+class SequenceConfig:
+    """The scripted grasp, lift, transfer and place of the classic-MuJoCo replay (SPEC 5)."""
+
+    # A control step is a blocking joint move, like the CR5 controller's own MovJ: the position
+    # actuators get the new set-point and physics runs (2 ms steps) until every arm joint is
+    # within ``settle_tolerance`` of it, at least ``control_substeps`` steps (40 ms keeps the
+    # policy's 0.1 rad steps below the CR5's pi rad/s) and at most ``max_substeps``. Without
+    # the settling, the servo lag of the heavy arm turned the policy's approach into a limit
+    # cycle 3 cm from the target (the policy was trained on joints that reach their set-point).
+    control_substeps: int = 20
+    max_substeps: int = 200
+    settle_tolerance: float = 2e-3  # rad
+    # The scripted phases follow their waypoints without stopping, no joint faster than this.
+    script_joint_speed: float = 0.5  # rad/s
+    interp_steps: int = 100  # N of the paper's Eq. 27-41 (lift, transfer, place)
+    align_steps: int = 25  # joint-space move from the reached pose to the grasp yaw
+    descend_steps: int = 50
+    grip_max_steps: int = 50  # close until both fingers hold, at most this long
+    grip_settle_steps: int = 5  # steps both fingers must keep contact before lifting
+    open_steps: int = 25
+    retreat_steps: int = 50
+    settle_steps: int = 50  # after retreating: the object must come to rest
+    # Lift above the grasp height: the object's bottom then clears the platform top (z = 0,
+    # 0.22 m above the belt) by ~8 cm on the way to the placement area.
+    lift_height: float = 0.30
+    retreat_height: float = 0.12
+    fingertip_clearance: float = 0.005  # fingertips above the belt at the grasp
+    palm_clearance: float = 0.012  # object top below the palm at the grasp
+    pregrasp_clearance: float = 0.08  # fingertips above the object top at the pre-grasp point (the policy never saw the object: approach from well above it)
+    place_clearance: float = 0.008  # release this far above the table
+    rod_end_margin: float = 0.06  # dual grasp points at least this far in from the ends
+    rod_separations: tuple[float, ...] = (0.7, 0.6, 0.5, 0.4)  # grasp separations tried, widest first
+    fence_margin: float = 0.03  # the virtual fence: min distance between the two arms' links
+    # Dropped = the fingers lost the object for this many control steps, or it moved this far
+    # in the gripper frame (out of the grip even if a finger still brushes it). Smaller shifts
+    # with the fingers holding are slip, reported as max_slip_mm.
+    lost_contact_steps: int = 5
+    drop_distance: float = 0.05
+    rest_speed: float = 0.02  # m/s: the object is at rest below this speed
+    plan_tries: int = 50  # object poses drawn before a task is declared infeasible
+
+    def validate(self) -> None:
+        for name in ("control_substeps", "interp_steps", "align_steps", "descend_steps", "grip_max_steps",
+                     "open_steps", "retreat_steps", "settle_steps", "plan_tries"):
+            _check(getattr(self, name) >= 1, f"sequence.{name} must be >= 1, got {getattr(self, name)}")
+        _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
+        _check(self.fence_margin >= 0, f"sequence.fence_margin must be >= 0, got {self.fence_margin}")
+        _check(len(self.rod_separations) >= 1 and all(s > 0 for s in self.rod_separations),
+               "sequence.rod_separations needs positive values")
+
+
 # -------------------------------------------------------------------------------- agent -----
 @dataclass(frozen=True)
 class AgentConfig:

@@ -33,6 +33,11 @@ JOINT_LIMITS = np.array([[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 2 + [[-2.79, 2.7
 MAX_JOINT_SPEED = math.pi
 # Flange to tool centre point (between the fingertips of our gripper), along the flange z axis.
 TCP_OFFSET = 0.12
+# The gripper of models/cr5.xml, measured from the flange: finger pads from 0.06 to 0.14 m,
+# the palm's lowest point at 0.095 m. A grasp must keep the fingertips above the belt and the
+# object's top below the palm.
+FINGERTIP_BEYOND_TCP = 0.14 - TCP_OFFSET
+PALM_ABOVE_TCP = TCP_OFFSET - 0.095
 # Arm stretched straight up: 0.147 + 0.427 + 0.357 + 0.116 (SPEC 1).
 MAX_REACH = D1 - A2 - A3 + D5
 
@@ -130,3 +135,31 @@ def tool_down_ik(p: Any, wrist3: Any = 0.0, xp: Any = np) -> tuple[Any, Any]:
     zeros = xp.zeros_like(x)
     q = xp.stack([r0, r1, r2, zeros, zeros, zeros + wrist3], axis=-1)
     return apply_tool_down(q, xp), ok
+
+
+# --- finger direction with the tool down --------------------------------------------------
+# With the tool down the fingers close along the tool y axis, whose world yaw is
+# r0 - r5 + pi (tests/test_sequence.py checks it against forward_kinematics).
+def finger_yaw(q: np.ndarray) -> float:
+    """World yaw of the finger closing axis for a tool-down pose ``q``."""
+    return float(wrap_angle(q[0] - q[5] + math.pi))
+
+
+def wrist3_for_yaw(r0: float, yaw: float, near: float = 0.0) -> float:
+    """The wrist3 angle that closes the fingers along world yaw ``yaw`` (either direction:
+    the gripper is symmetric) nearest to ``near``."""
+    base = r0 + math.pi - yaw
+    k = np.round((near - base) / math.pi)
+    return float(base + k * math.pi)
+
+
+def unwrap_near(q: np.ndarray, q_ref: np.ndarray, joints: tuple[int, ...] = (0, 3, 5)) -> np.ndarray:
+    """Shift the full-turn joints of ``q`` by whole turns to lie nearest ``q_ref`` (continuous paths)."""
+    out = np.array(q, dtype=float, copy=True)
+    for j in joints:
+        out[j] += 2 * math.pi * np.round((q_ref[j] - out[j]) / (2 * math.pi))
+    return out
+
+
+def within_limits(q: np.ndarray) -> bool:
+    return bool(np.all(q >= JOINT_LIMITS[:, 0]) and np.all(q <= JOINT_LIMITS[:, 1]))

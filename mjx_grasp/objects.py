@@ -116,9 +116,13 @@ def _rough_rock(rng: np.random.Generator, size: float, n_points: int = 40) -> tr
     return trimesh.Trimesh(pts).convex_hull
 
 
+GRASP_CLEARANCE = 0.02  # m of opening left beside the widest single-arm object
+
+
 def make_gangue(rng: np.random.Generator) -> ForeignObject:
-    """Rock, 50-200 mm, roughly equidimensional; capped so it fits the 140 mm gripper."""
-    return _finish("gangue", _rough_rock(rng, rng.uniform(0.05, GRIPPER_MAX_OPENING)))
+    """Rock, roughly equidimensional, 50 mm up to what the 140 mm gripper takes with clearance
+    (the paper's gangue reaches 200 mm; larger rocks need a larger gripper)."""
+    return _finish("gangue", _rough_rock(rng, rng.uniform(0.05, GRIPPER_MAX_OPENING - GRASP_CLEARANCE)))
 
 
 def make_coal(rng: np.random.Generator) -> ForeignObject:

@@ -37,6 +37,7 @@ N_ARM_JOINTS = 6
 
 WORLD_BIT, BELT_BIT, COAL_BIT, OBJECT_BIT, CARRIER_BIT = 1, 2, 512, 64, 1024
 DISTAL_BITS, PROXIMAL_BITS, FINGER_BITS = (4, 8), (16, 32), (128, 256)
+PLACEMENT_RIM_HALF_THICKNESS = 0.01
 # geoms of one arm that are checked against its own shoulder / upper arm
 SELF_PAIRS = (("palm", "shoulder"), ("palm", "upper_arm"), ("wrist2", "upper_arm"), ("wrist2", "shoulder"))
 
@@ -114,7 +115,7 @@ def build_spec(scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig())
     cx, cy, hx, hy = (qx0 + qx1) / 2, (by0 + by1) / 2, (qx1 - qx0) / 2, (by1 - by0) / 2
     # Arms meet the placement table through the cell floor plane; the boxes carry objects.
     _box(place, "placement", (hx, hy, half_t), (cx, cy, scene.belt_top - half_t), (0.35, 0.45, 0.35, 1), CARRIER_BIT, OBJECT_BIT)
-    rim, rh = 0.01, scene.placement_rim_height / 2
+    rim, rh = PLACEMENT_RIM_HALF_THICKNESS, scene.placement_rim_height / 2
     for name, half, pos in (("rim_near", (rim, hy, rh), (qx1 - rim, cy, scene.belt_top + rh)),
                             ("rim_far", (rim, hy, rh), (qx0 + rim, cy, scene.belt_top + rh)),
                             ("rim_left", (hx, rim, rh), (cx, by0 + rim, scene.belt_top + rh)),

@@ -105,6 +105,12 @@
     <exclude body1="finger_left" body2="finger_right"/>
   </contact>
 
+  <equality>
+    <!-- the fingers move as one, like a parallel gripper's linkage: a held object cannot push
+         the fingers sideways out of the grip -->
+    <joint name="finger_coupling" joint1="finger_left" joint2="finger_right" polycoef="0 1 0 0 0" solref="0.005 1"/>
+  </equality>
+
   <actuator>
     <position name="joint1" class="cr5" joint="joint1" ctrlrange="-6.28319 6.28319"/>
     <position name="joint2" class="cr5" joint="joint2" ctrlrange="-6.28319 6.28319"/>

@@ -210,6 +210,11 @@
     <exclude body1="arm2_finger_left" body2="arm2_finger_right"/>
   </contact>
 
+  <equality>
+    <joint name="arm1_finger_coupling" joint1="arm1_finger_left" joint2="arm1_finger_right" solref="0.005"/>
+    <joint name="arm2_finger_coupling" joint1="arm2_finger_left" joint2="arm2_finger_right" solref="0.005"/>
+  </equality>
+
   <actuator>
     <general name="arm1_joint1" class="arm1_cr5" joint="arm1_joint1" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -69.8149"/>
     <general name="arm1_joint2" class="arm1_cr5" joint="arm1_joint2" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -137.548"/>
