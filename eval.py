@@ -1,6 +1,7 @@
-"""Evaluate and export trained reaching policies.
+"""Evaluate, replay and export trained reaching policies.
 
     python eval.py reach RUN_DIR --episodes 50 --mode single --noise 0.01 --seed 0 --json
+    python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
     python eval.py export RUN_DIR --out policy.npz [--onnx policy.onnx]
 """
 
@@ -8,19 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 import sys
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+from mjx_grasp.evaluation import wilson_interval  # noqa: E402  (the CLI's public helper)
 
 
 def reach(args: argparse.Namespace) -> dict:
@@ -70,6 +63,63 @@ def export(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_policy_file(path: pathlib.Path) -> pathlib.Path:
+    """A policy file, or a run directory's exported best policy."""
+    if path.is_dir():
+        candidate = path / "best_policy.npz"
+        if not candidate.is_file():
+            raise ValueError(f"{path} holds no best_policy.npz: export one with `python eval.py export {path} --out FILE`")
+        return candidate
+    return path
+
+
+def replay(args: argparse.Namespace) -> int:
+    import os
+
+    if args.video is not None:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
+    from mjx_grasp import evaluation
+    from mjx_grasp.media import VideoRecorder
+    from mjx_grasp.policy import PolicyFileError, load_policy
+
+    try:
+        if args.episodes < 1 or args.noise < 0:
+            raise ValueError("--episodes must be >= 1 and --noise >= 0")
+        if args.policy is None and args.reach == "policy":
+            raise ValueError("give a POLICY file or run directory (or --reach ik for the scripted diagnostic)")
+        policy = load_policy(resolve_policy_file(args.policy)) if args.policy is not None else None
+    except (ValueError, PolicyFileError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    video = VideoRecorder(args.video, width=args.video_size[0], height=args.video_size[1]) if args.video else None
+
+    def show(i: int, summary: dict) -> None:
+        if args.json:
+            print(json.dumps({"episode": i, **summary}), flush=True)
+        else:
+            print(f"episode {i:3d} {summary['kind']:<9} {summary['grasp']:<6} {summary['outcome']:<16} "
+                  f"reach {summary['reach_steps']:3d} steps  {summary['detail']}", flush=True)
+
+    try:
+        result = evaluation.replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
+                                         plots_dir=args.plots, on_episode=show, progress=not args.json,
+                                         reach=args.reach)
+    finally:
+        if video is not None:
+            try:
+                written = video.close()
+            except Exception as e:  # a missing codec or GL library must not cost the results
+                print(f"error: could not write the video: {e}", file=sys.stderr)
+            else:
+                if written is not None and not args.json:
+                    print(f"video: {written}")
+    if not args.json:
+        print(f"success {result['success_rate']:.1%} (95% CI {result['ci95'][0]:.1%}-{result['ci95'][1]:.1%}) "
+              f"over {result['episodes']} episodes; failures {result['failures']}")
+    print(json.dumps(result))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -80,6 +130,18 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--noise", type=float, default=0.0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--json", action="store_true", help="print only the JSON line")
+    rp = sub.add_parser("replay", help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
+    rp.add_argument("policy", type=pathlib.Path, nargs="?", help="an exported policy .npz, or a run directory")
+    rp.add_argument("--reach", choices=["policy", "ik"], default="policy",
+                    help="ik: a diagnostic that reaches the pre-grasp points by IK instead of the policy")
+    rp.add_argument("--object", choices=["gangue", "wood", "long_wood", "rod", "mixed"], default="mixed")
+    rp.add_argument("--episodes", type=int, default=50)
+    rp.add_argument("--seed", type=int, default=0)
+    rp.add_argument("--noise", type=float, default=0.0, help="sigma of Gaussian noise on the policy's actions")
+    rp.add_argument("--json", action="store_true", help="one JSON line per episode, then the summary")
+    rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
+    rp.add_argument("--video-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
+    rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
     x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
     x.add_argument("run", type=pathlib.Path, help="a run directory or its best_policy.pkl")
     x.add_argument("--out", type=pathlib.Path, required=True)
@@ -87,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.cmd == "export":
         return export(args)
+    if args.cmd == "replay":
+        return replay(args)
     try:
         if args.episodes < 1 or args.noise < 0:
             raise ValueError("--episodes must be >= 1 and --noise >= 0")

@@ -136,6 +136,7 @@ class SequenceConfig:
     settle_tolerance: float = 2e-3  # rad
     # The scripted phases follow their waypoints without stopping, no joint faster than this.
     script_joint_speed: float = 0.5  # rad/s
+    integral_gain: float = 0.5  # per control step: the joint controller's integral action
     interp_steps: int = 100  # N of the paper's Eq. 27-41 (lift, transfer, place)
     align_steps: int = 25  # joint-space move from the reached pose to the grasp yaw
     descend_steps: int = 50

@@ -45,6 +45,7 @@ OUTCOMES = ("success", "reach_timeout", "grip_failed", "dropped", "collision", "
 OBJECT_KINDS = ("gangue", "wood", "long_wood", "rod")
 FINGERS_OPEN, FINGERS_CLOSED = 0.07, 0.0
 REPLAY_NOSLIP_ITERATIONS = 5
+INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
 PLACEMENT_RIM_WALL = 2 * scene_lib.PLACEMENT_RIM_HALF_THICKNESS
 # An object in the replay touches everything that can carry, hold or hit it.
@@ -269,6 +270,9 @@ class ReplayWorld:
         self.arm_collision_geoms = [
             np.array([g for g in range(m.ngeom) if self.index.geom_arm[g] == a and m.geom_contype[g] | m.geom_conaffinity[g]])
             for a in range(N_AGENTS)]
+        act = self.index.arm_act.ravel()
+        # kv / kp of each arm joint's position servo (biasprm holds -kp, -kv)
+        self.servo_lead = m.actuator_biasprm[act, 2] / m.actuator_biasprm[act, 1]
         mujoco.mj_resetDataKeyframe(m, self.data, 0)
         mujoco.mj_forward(m, self.data)
 
@@ -396,6 +400,7 @@ class Plan:
     tcp: np.ndarray  # (K, 2, 3) planned TCP positions
     attached_from: int  # first step with the object in the gripper (the lift's start)
     attached_until: int  # first step after the release
+    slowdown: np.ndarray  # (K,) duration factor of each step: segments ease in and out
 
 
 def wrist3_branches(r0: float, yaw: float) -> np.ndarray:
@@ -433,7 +438,8 @@ def _ik_path(points: np.ndarray, base: np.ndarray, q_prev: np.ndarray, yaw: floa
 
 def _lerp(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
     """n points from a (exclusive) to b (inclusive): the paper's r_i = i / N, i = 1..N."""
-    r = (np.arange(1, n + 1) / n)[:, None]
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    r = (np.arange(1, n + 1) / n).reshape((n,) + (1,) * max(a.ndim, 1))
     return (1 - r) * a + r * b
 
 
@@ -567,8 +573,22 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
         base[:3, 3] = bases[a]
         for k in range(len(q_all)):
             tcp[k, a] = kinematics.forward_kinematics(q_all[k, a], base)[1][:3, 3]
-    return Plan(q=q_all, fingers=np.concatenate(segs_f), phase=np.array(segs_p), tcp=tcp,
-                attached_from=attached_from, attached_until=attached_until)
+    phase = np.array(segs_p)
+    return Plan(q=q_all, fingers=np.concatenate(segs_f), phase=phase, tcp=tcp,
+                attached_from=attached_from, attached_until=attached_until, slowdown=_ease(phase))
+
+
+EASE_STEPS = 4  # steps at each end of a segment that take longer (up to 3x), so the motion
+#                 starts and stops gently: the servos then track the waypoints within a millimetre
+
+
+def _ease(phase: np.ndarray) -> np.ndarray:
+    out = np.ones(len(phase))
+    edges = np.r_[0, np.flatnonzero(np.diff(phase)) + 1, len(phase)]
+    for start, end in zip(edges[:-1], edges[1:]):
+        j = np.arange(end - start)
+        out[start:end] += 2 * (np.maximum(0, 1 - j / EASE_STEPS) + np.maximum(0, 1 - (end - start - 1 - j) / EASE_STEPS))
+    return out
 
 
 # ----------------------------------------------------------------------------- episode -----
@@ -627,6 +647,7 @@ class Episode:
         self.collisions: list[str] = []
         self.q_cmd = world.home_q.copy()
         self.max_slip = 0.0  # how far the object moved in the gripper while carried
+        self.integral = np.zeros_like(self.q_cmd)
         self.sim_time = 0.0
         self.finger_cmd = np.full(N_AGENTS, FINGERS_OPEN)
 
@@ -639,7 +660,7 @@ class Episode:
         if dist < self.seq.fence_margin:
             raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
 
-    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str) -> None:
+    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, slowdown: float = 1.0) -> None:
         """Check the command, move to it, log the result.
 
         The set-point is ramped linearly from the last command. In the reach the move then
@@ -658,14 +679,23 @@ class Episode:
         ramp = self.seq.control_substeps
         if not settle:
             seconds = float(np.max(np.abs(q_cmd - q_from))) / self.seq.script_joint_speed
-            ramp = max(ramp, int(math.ceil(seconds / w.model.opt.timestep)))
+            ramp = int(math.ceil(slowdown * max(ramp, seconds / w.model.opt.timestep)))
+        # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
+        velocity = ((q_cmd - q_from) / (ramp * w.model.opt.timestep)).ravel()
         for n in range(1, (self.seq.max_substeps if settle else ramp) + 1):
-            d.ctrl[arm_act] = (q_from + (q_cmd - q_from) * min(1.0, n / ramp)).ravel()
+            moving = n < ramp
+            d.ctrl[arm_act] = (q_from + (q_cmd - q_from) * min(1.0, n / ramp)).ravel() + (
+                w.servo_lead * velocity if moving else 0.0) + self.integral.ravel()
             mujoco.mj_step(w.model, d)
             if settle and n >= ramp and n % 5 == 0:
                 if np.max(np.abs(d.qpos[arm_qpos] - self.q_cmd.ravel())) < self.seq.settle_tolerance:
                     break
         self.sim_time = d.time
+        # integral action of the joint controller: the set-point drifts to cancel steady errors
+        # under load (a held object's weight, two arms sharing a rod), as an industrial
+        # controller's payload compensation does
+        err = self.q_cmd - d.qpos[w.index.arm_qpos]
+        self.integral = np.clip(self.integral + self.seq.integral_gain * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
         # fingers may touch the object from the descent on (straddling it, holding it, letting go)
         hits = w.arm_collisions(d, fingers_on_object=PHASES.index(phase) >= PHASES.index("descend"))
         if hits:
@@ -712,7 +742,23 @@ class Episode:
         return False, env.episode_length
 
     # -- the whole episode ----------------------------------------------------------------
-    def run(self) -> EpisodeResult:
+    def reach_by_ik(self) -> tuple[bool, int]:
+        """Diagnostic stand-in for the policy: joint-space moves straight to the IK solution of
+        each pre-grasp point (separates the policy's failures from the script's)."""
+        w = self.world
+        q_goal = self.q_cmd.copy()
+        for a in w.task.arms:
+            q, ok = kinematics.tool_down_ik(w.task.pregrasp[a] - w.bases[a])
+            if not ok:
+                return False, 0
+            q_goal[a] = kinematics.unwrap_near(q, self.q_cmd[a])
+        for q in _lerp(self.q_cmd, q_goal, 40):
+            self.control(q, self.finger_cmd, "reach")
+        return True, 0
+
+    def run(self, reach: str = "policy", plan_hook=None) -> EpisodeResult:
+        """The whole episode. ``reach``: "policy" (the trained actors) or "ik" (diagnostic).
+        ``plan_hook(plan) -> plan`` may edit the scripted plan (tests force failures with it)."""
         w, seq = self.world, self.seq
         task = w.task
         kind = task.target.obj.kind
@@ -724,7 +770,7 @@ class Episode:
                                  max_slip=self.max_slip, sim_time=self.sim_time, log=self.log)
 
         try:
-            reached, reach_steps = self.reach()
+            reached, reach_steps = self.reach() if reach == "policy" else self.reach_by_ik()
         except FenceStop as e:
             return result("fence", len(self.log.phase), f"reach: {e}")
         if not reached:
@@ -734,6 +780,8 @@ class Episode:
         plan = make_plan(w, self.q_cmd.copy(), seq)
         if plan is None:
             return result("fence", reach_steps, "no joint-limit-safe plan from the reached pose")
+        if plan_hook is not None:
+            plan = plan_hook(plan)
         obj_in_grip = None
         lost = 0
         grip_ok_steps = 0
@@ -741,8 +789,10 @@ class Episode:
         try:
             while k < len(plan.q):
                 phase = PHASES[plan.phase[k]]
-                self.control(plan.q[k], plan.fingers[k], phase)
+                self.control(plan.q[k], plan.fingers[k], phase, plan.slowdown[k])
                 d = w.data
+                if self.collisions:  # the first thing that went wrong is the one reported
+                    return result("collision", reach_steps, self.collisions[0])
                 if phase == "grip":
                     grip_ok_steps = grip_ok_steps + 1 if w.holding(d, task.arms) else 0
                     if grip_ok_steps >= seq.grip_settle_steps:
@@ -762,8 +812,6 @@ class Episode:
                         return result("dropped", reach_steps, f"{phase}: the fingers lost the object")
                     if slip > seq.drop_distance:
                         return result("dropped", reach_steps, f"{phase}: object moved {slip * 1000:.0f} mm in the gripper")
-                if self.collisions:
-                    return result("collision", reach_steps, self.collisions[0])
                 k += 1
         except FenceStop as e:
             return result("fence", reach_steps, f"{PHASES[plan.phase[k]]}: {e}")
@@ -788,8 +836,10 @@ class Episode:
 
 def run_episode(policy, kind: str, rng: np.random.Generator, seq: SequenceConfig = SequenceConfig(),
                 scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig(), noise: float = 0.0,
-                frame_callback=None) -> EpisodeResult:
+                frame_callback=None, reach: str = "policy") -> EpisodeResult:
     """Draw a task of ``kind``, build its world and run the whole sequence."""
+    if reach not in ("policy", "ik"):
+        raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
     task, _ = sample_task(rng, kind, scene, env, seq)
     world = ReplayWorld(task, scene, env)
-    return Episode(world, policy, seq, noise, rng, frame_callback).run()
+    return Episode(world, policy, seq, noise, rng, frame_callback).run(reach)

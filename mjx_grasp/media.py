@@ -1,0 +1,137 @@
+"""Pictures of what happened: PNG plots with matplotlib, MP4 videos with MuJoCo's renderer.
+
+Rendering needs an OpenGL context without a screen: ``MUJOCO_GL=egl`` (Mesa's software EGL on
+a CPU machine: Debian packages ``libegl1 libgl1-mesa-dri``) or ``MUJOCO_GL=osmesa``.
+``eval.py`` sets ``egl`` unless the variable is already set.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from typing import Any
+
+import numpy as np
+
+PHASE_COLOURS = ("#dddddd", "#c6dbef", "#9ecae1", "#fdd0a2", "#c7e9c0", "#a1d99b", "#fcbba1", "#fee391",
+                 "#e5f5e0", "#f2f2f2")
+
+
+def _atomic_path(path: pathlib.Path) -> pathlib.Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(path.name + ".tmp" + path.suffix)
+
+
+def plot_episode(log: dict[str, np.ndarray], phases: tuple[str, ...], title: str, out_dir: pathlib.Path,
+                 stem: str, arms: tuple[int, ...] = (0, 1)) -> list[pathlib.Path]:
+    """Joint angles over the control steps (phases shaded) and the TCP paths, one panel per arm
+    (the paper's Fig. 9-10). Returns the PNGs written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = pathlib.Path(out_dir)
+    steps = np.arange(len(log["phase"]))
+    written = []
+
+    fig, axes = plt.subplots(len(arms), 1, figsize=(10, 3.2 * len(arms)), sharex=True, squeeze=False)
+    for ax, a in zip(axes[:, 0], arms):
+        _shade_phases(ax, log["phase"], phases)
+        for j in range(6):
+            ax.plot(steps, log["q"][:, a, j], label=f"r{j}")
+        ax.set_ylabel(f"arm {a + 1} joint angle (rad)")
+        ax.legend(loc="upper right", ncol=6, fontsize=8)
+    axes[-1, 0].set_xlabel("control step")
+    fig.suptitle(f"{title}: joint angles")
+    fig.tight_layout()
+    written.append(_save(fig, out_dir / f"{stem}_joints.png"))
+    plt.close(fig)
+
+    fig = plt.figure(figsize=(6 * len(arms), 5))
+    for i, a in enumerate(arms):
+        ax = fig.add_subplot(1, len(arms), i + 1, projection="3d")
+        tcp = log["tcp"][:, a]
+        for p, name in enumerate(phases):
+            sel = log["phase"] == p
+            if sel.any():
+                ax.plot(tcp[sel, 0], tcp[sel, 1], tcp[sel, 2], ".", ms=2, label=name, color=f"C{p % 10}")
+        if "object_pos" in log:
+            obj = log["object_pos"]
+            ax.plot(obj[:, 0], obj[:, 1], obj[:, 2], "k-", lw=0.6, label="object")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+        ax.set_title(f"arm {a + 1} TCP")
+        if i == 0:
+            ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle(f"{title}: TCP paths")
+    fig.tight_layout()
+    written.append(_save(fig, out_dir / f"{stem}_tcp.png"))
+    plt.close(fig)
+    return written
+
+
+def _shade_phases(ax: Any, phase: np.ndarray, names: tuple[str, ...]) -> None:
+    if len(phase) == 0:
+        return
+    edges = np.flatnonzero(np.diff(phase)) + 1
+    starts = np.r_[0, edges]
+    ends = np.r_[edges, len(phase)]
+    for s, e in zip(starts, ends):
+        p = int(phase[s])
+        ax.axvspan(s, e, color=PHASE_COLOURS[p % len(PHASE_COLOURS)], alpha=0.6, lw=0)
+        ax.text((s + e) / 2, 1.0, names[p], transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7)
+
+
+def _save(fig: Any, path: pathlib.Path) -> pathlib.Path:
+    tmp = _atomic_path(path)
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+    return path
+
+
+class VideoRecorder:
+    """Collects frames from a ``frame_callback(model, data)`` and writes an MP4 on ``close``
+    (atomically: a temporary file, then a rename). Renders every ``every``-th call."""
+
+    def __init__(self, path: str | pathlib.Path, width: int = 640, height: int = 480, fps: int = 25,
+                 camera: str = "overview", every: int = 1) -> None:
+        self.path = pathlib.Path(path)
+        self.width, self.height, self.fps, self.camera, self.every = width, height, fps, camera, every
+        self.frames: list[np.ndarray] = []
+        self._renderer = None
+        self._model = None
+        self._calls = 0
+
+    def __call__(self, model: Any, data: Any) -> None:
+        import mujoco
+
+        self._calls += 1
+        if (self._calls - 1) % self.every:
+            return
+        if self._renderer is None or self._model is not model:
+            if self._renderer is not None:
+                self._renderer.close()
+            self._renderer = mujoco.Renderer(model, self.height, self.width)
+            self._model = model
+        self._renderer.update_scene(data, camera=self.camera)
+        self.frames.append(self._renderer.render().copy())
+
+    def close(self) -> pathlib.Path | None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if not self.frames:
+            return None
+        import imageio.v2 as imageio
+
+        tmp = _atomic_path(self.path)
+        try:
+            with imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7, macro_block_size=8) as w:
+                for frame in self.frames:
+                    w.append_data(frame)
+            os.replace(tmp, self.path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return self.path

@@ -1,0 +1,240 @@
+"""The classic-MuJoCo pick and place: IK, planning, the physical sequence and its failure reports.
+
+Episodes here reach the pre-grasp points by IK (``reach="ik"``) so they test the scripted
+sequence without a trained policy; the policy-driven numbers are measured by
+``python eval.py replay`` (README).
+"""
+
+import json
+import math
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_grasp import kinematics, objects, sequence
+from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig, TrainConfig
+
+import eval as eval_cli
+
+SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
+
+
+def _episode(kind: str, seed: int, plan_hook=None) -> tuple[sequence.EpisodeResult, sequence.ReplayWorld]:
+    task, _ = sequence.sample_task(np.random.default_rng(seed), kind)
+    world = sequence.ReplayWorld(task)
+    return sequence.Episode(world, None, SEQ).run(reach="ik", plan_hook=plan_hook), world
+
+
+@pytest.fixture(scope="module")
+def wood_run():
+    return _episode("wood", 3)
+
+
+@pytest.fixture(scope="module")
+def rod_run():
+    return _episode("rod", 3)
+
+
+def _phase(log, name):
+    return log["phase"] == sequence.PHASES.index(name)
+
+
+# ------------------------------------------------------------------------------- IK -----
+def test_ik_round_trip_with_the_tool_down():
+    rng = np.random.default_rng(0)
+    base = np.eye(4)
+    checked = 0
+    for _ in range(3000):
+        p = rng.uniform([-0.9, -0.9, -0.25], [0.9, 0.9, 0.35])
+        wrist3 = rng.uniform(-3, 3)
+        q, ok = kinematics.tool_down_ik(p, wrist3)
+        if not ok:
+            continue
+        _, tcp = kinematics.forward_kinematics(q, base)
+        assert np.linalg.norm(tcp[:3, 3] - p) < 1e-6
+        assert np.allclose(tcp[:3, 2], [0, 0, -1], atol=1e-6)
+        yaw = math.atan2(tcp[1, 1], tcp[0, 1])
+        assert abs(kinematics.wrap_angle(yaw - kinematics.finger_yaw(q))) < 1e-9
+        checked += 1
+    assert checked > 1000  # the box covers most of the workspace
+
+
+def test_wrist3_for_yaw_turns_the_fingers_to_the_asked_direction():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        q, ok = kinematics.tool_down_ik(np.array([rng.uniform(0.4, 0.8), rng.uniform(-0.3, 0.3), -0.1]))
+        yaw = rng.uniform(-math.pi, math.pi)
+        q[5] = kinematics.wrist3_for_yaw(q[0], yaw, near=rng.uniform(-5, 5))
+        # the gripper is symmetric: yaw and yaw + pi close the same way
+        assert abs(math.sin(kinematics.finger_yaw(q) - yaw)) < 1e-9
+
+
+# ---------------------------------------------------------------------------- tasks -----
+@pytest.mark.parametrize("kind", sequence.OBJECT_KINDS)
+def test_sampled_tasks_fit_the_object_and_the_scene(kind):
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        task, plan = sequence.sample_task(rng, kind)
+        assert task.dual == (task.target.obj.grasp == objects.Grasp.DUAL)
+        assert task.dual == (kind in ("long_wood", "rod"))
+        for a in task.arms:
+            for lump in task.coal:  # pre-grasp points clear of every lump's grown box
+                lo, hi = lump.aabb()
+                p = task.pregrasp[a]
+                assert not (np.all(p[:2] >= lo[:2] - ENV.coal_margin) and np.all(p[:2] <= hi[:2] + ENV.coal_margin))
+        if task.dual:
+            assert task.grasp[0, 1] < task.grasp[1, 1]  # arm 1 takes the point at lower y
+            ends = task.target.obj.mbb.extents[0] / 2 - SEQ.rod_end_margin
+            for p in task.grasp:  # both points on the rod, inside its ends
+                assert np.linalg.norm(p[:2] - task.target.pos[:2]) <= ends + 1e-9
+        assert all(kinematics.within_limits(q) for q in plan.q.reshape(-1, 6))
+
+
+# ------------------------------------------------------------------------- sequence -----
+def test_a_block_is_picked_and_placed_by_one_arm(wood_run):
+    result, world = wood_run
+    assert result.outcome == "success", result.summary()
+    assert world.inside_placement(world.data)
+
+
+def test_the_lift_keeps_x_and_y_fixed(wood_run):
+    result, world = wood_run
+    log = result.log.arrays()
+    a = world.task.arms[0]
+    lift = log["tcp"][_phase(log, "lift"), a]
+    assert len(lift) == SEQ.interp_steps
+    assert lift[-1, 2] - lift[0, 2] > 0.9 * SEQ.lift_height
+    assert np.abs(lift[:, :2] - world.task.grasp[a, :2]).max() < 1e-3  # measured TCP, under load
+
+
+def test_a_rod_is_carried_by_both_arms_at_a_constant_grasp_distance(rod_run):
+    result, world = rod_run
+    assert result.outcome == "success", result.summary()
+    log = result.log.arrays()
+    carried = _phase(log, "lift") | _phase(log, "transfer") | _phase(log, "place")
+    gap = np.linalg.norm(log["tcp"][carried, 0] - log["tcp"][carried, 1], axis=-1)
+    transfer = log["tcp"][_phase(log, "transfer")]
+    assert transfer[0, :, 0].min() > 0 > transfer[-1, :, 0].max()  # belt (x > 0) to placement (x < 0)
+    assert np.abs(gap - gap[0]).max() < 2e-3
+
+
+def test_opening_the_gripper_mid_lift_is_reported_as_a_drop():
+    def let_go(plan):
+        lift = np.flatnonzero(plan.phase == sequence.PHASES.index("lift"))
+        plan.fingers[lift[20]:, :] = sequence.FINGERS_OPEN
+        return plan
+
+    result, _ = _episode("wood", 3, plan_hook=let_go)
+    assert result.outcome == "dropped", result.summary()
+
+
+def _replace_lift(arm: int, target: np.ndarray, world: sequence.ReplayWorld):
+    """A plan hook that sends ``arm`` to ``target`` instead of lifting."""
+    def hook(plan):
+        lift = np.flatnonzero(plan.phase == sequence.PHASES.index("lift"))
+        start = plan.q[lift[0] - 1, arm]
+        q, ok = kinematics.tool_down_ik(target - world.bases[arm])
+        assert ok
+        q = kinematics.unwrap_near(q, start)
+        q[5] = start[5]
+        plan.q[lift, arm] = sequence._lerp(start, q, len(lift))
+        return plan
+    return hook
+
+
+def test_driving_the_fingers_into_the_belt_is_a_collision():
+    task, _ = sequence.sample_task(np.random.default_rng(3), "wood")
+    a = task.arms[0]
+    # reach for a point 1 cm above the belt near its front edge, away from the object: the
+    # fingertips go 1 cm into the belt
+    assert task.target.pos[0] > 0.6
+    task.pregrasp[a] = [0.45, task.target.pos[1], SCENE.belt_top + 0.01]
+    for lump in task.coal:
+        lo, hi = lump.aabb()
+        assert not (np.all(task.pregrasp[a, :2] >= lo[:2] - 0.05) and np.all(task.pregrasp[a, :2] <= hi[:2] + 0.05))
+    world = sequence.ReplayWorld(task)
+    result = sequence.Episode(world, None, SEQ).run(reach="ik")
+    assert result.outcome == "collision", result.summary()
+    assert "finger" in result.detail and "cell_floor" in result.detail
+
+
+def test_the_fence_stops_an_arm_heading_into_the_other():
+    task, _ = sequence.sample_task(np.random.default_rng(9), "wood")  # an object near the middle
+    world = sequence.ReplayWorld(task)
+    ep = sequence.Episode(world, None, SEQ)
+    worker = task.arms[0]
+    idle = 1 - worker
+    # while the worker lifts, the idle arm heads for a point 6 cm beside the worker's gripper
+    side = 1.0 if idle == 1 else -1.0
+    target = task.grasp[worker] + np.array([0.0, 0.06 * side, 0.1])
+    assert kinematics.tool_down_ik(target - world.bases[idle])[1]
+    result = ep.run(reach="ik", plan_hook=_replace_lift(idle, target, world))
+    assert result.outcome == "fence", result.summary()
+    assert "within" in result.detail
+    assert not ep.collisions  # stopped before the links touched
+    q = ep.q_cmd.copy()
+    q[0, 2] = 3.0  # the elbow's limit is 2.79
+    with pytest.raises(sequence.FenceStop, match="joint limits"):
+        ep.fence(q)
+
+
+# ------------------------------------------------------------------------------ CLI -----
+@pytest.fixture(scope="module")
+def untrained_policy(tmp_path_factory):
+    from mjx_grasp import export
+    from mjx_grasp.agents import MultiAgentTD3
+    from mjx_grasp.training import config_to_json, save_policy
+
+    cfg = TrainConfig()
+    actor = MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor
+    run = tmp_path_factory.mktemp("run")
+    save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.0})
+    (run / "config.json").write_text(config_to_json(cfg))
+    return export.export_npz(run, run / "best_policy.npz")
+
+
+def _rendering_available() -> bool:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+
+        from mjx_grasp import scene
+
+        mujoco.Renderer(scene.load_model(), 32, 32).close()
+        return True
+    except Exception:
+        return False
+
+
+def test_replay_command_line_writes_results_plots_and_video(untrained_policy, tmp_path, capsys):
+    video = tmp_path / "replay.mp4"
+    plots = tmp_path / "plots"
+    has_gl = _rendering_available()
+    if not has_gl and os.environ.get("MJX_GRASP_REQUIRE_GL"):
+        pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
+    base = ["replay", str(untrained_policy), "--object", "wood", "--episodes", "2", "--seed", "4", "--json"]
+    media = ["--plots", str(plots)] + (["--video", str(video), "--video-size", "96", "64"] if has_gl else [])
+    assert eval_cli.main(base + media) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    summary = lines[-1]
+    assert [x["episode"] for x in lines[:-1]] == [0, 1]
+    assert summary["episodes"] == 2 and set(summary["by_class"]) == {"wood"}
+    assert summary["success_rate"] == 0.0  # random actors never hold the pre-grasp point
+    assert summary["failures"] == {"reach_timeout": 2}
+    assert sorted(p.name for p in plots.iterdir()) == ["wood_episode0_joints.png", "wood_episode0_tcp.png"]
+    if has_gl:
+        assert video.stat().st_size > 1000
+    # the same seed gives the same episodes
+    assert eval_cli.main(base) == 0
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again == summary
+
+
+def test_replay_refuses_a_bad_policy(tmp_path, capsys):
+    bad = tmp_path / "policy.npz"
+    bad.write_bytes(b"not a policy")
+    assert eval_cli.main(["replay", str(bad), "--episodes", "1"]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert eval_cli.main(["replay", "--episodes", "1"]) == 2
