@@ -1,6 +1,8 @@
 """Evaluate, replay and export trained reaching policies.
 
     python eval.py reach RUN_DIR --episodes 50 --mode single --noise 0.01 --seed 0 --json
+    python eval.py robustness RUN_DIR                 # the paper's Table 3
+    python eval.py experiments --suite compare --seeds 5 --out results/compare
     python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
     python eval.py export RUN_DIR --out policy.npz [--onnx policy.onnx]
 """
@@ -16,31 +18,47 @@ import sys
 from mjx_grasp.evaluation import wilson_interval  # noqa: E402  (the CLI's public helper)
 
 
-def reach(args: argparse.Namespace) -> dict:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from mjx_grasp import tasks
-    from mjx_grasp.agents import MultiAgentTD3
-    from mjx_grasp.env import ReachEnv
-    from mjx_grasp.training import config_from_json, evaluate_actor
-
+def _load(source: pathlib.Path):
     from mjx_grasp.export import load_trained
+    from mjx_grasp.training import config_from_json
 
-    blob = load_trained(args.policy)
-    cfg = config_from_json(json.dumps(blob["config"]))
-    step = cfg.step_size_schedule[1]  # the policy's final step size
-    env = ReachEnv(cfg.env)
-    agent = MultiAgentTD3(cfg.agent)
-    modes = jnp.full(args.episodes, tasks.SINGLE if args.mode == "single" else tasks.DUAL)
-    out = jax.device_get(jax.jit(lambda a: evaluate_actor(env, agent, a, modes, args.seed, step, args.noise))(blob["actor"]))
-    success = np.asarray(out["success"])
-    k = int(success.sum())
-    lo, hi = wilson_interval(k, args.episodes)
-    mean_steps = float(np.asarray(out["steps"])[success].mean()) if k else None
-    return {"success_rate": k / args.episodes, "ci95": [round(lo, 4), round(hi, 4)],
-            "mean_steps": mean_steps, "episodes": args.episodes, "mode": args.mode, "noise": args.noise}
+    blob = load_trained(source)
+    return config_from_json(json.dumps(blob["config"])), blob["actor"]
+
+
+def reach(args: argparse.Namespace) -> dict:
+    from mjx_grasp.evaluation import ReachEvaluator
+
+    cfg, actor = _load(args.policy)
+    res = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,))(actor, args.noise)[args.mode]
+    return {"success_rate": res["success_rate"], "ci95": res["ci95"], "mean_steps": res["mean_steps"],
+            "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "seed": args.seed}
+
+
+def robustness(args: argparse.Namespace) -> dict:
+    from mjx_grasp.evaluation import robustness as table
+
+    cfg, actor = _load(args.policy)
+    rows = table(cfg, actor, args.episodes, args.seed, tuple(args.noises))
+    if not args.json:
+        print(f"{'noise':>6} | {'single-arm success':>26} | {'steps':>6} | {'dual-arm success':>26} | {'steps':>6} | paper (s/d)")
+        for r in rows:
+            s, d, paper = r["single"], r["dual"], r["paper_success_pct"]
+            cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:.1%}, {e['ci95'][1]:.1%}]"  # noqa: E731
+            steps = lambda e: f"{e['mean_steps']:6.1f}" if e["mean_steps"] is not None else "     -"  # noqa: E731
+            ref = f"{paper['single']:.2f} / {paper['dual']:.2f}" if paper else "-"
+            print(f"{r['noise']:>6} | {cell(s):>26} | {steps(s)} | {cell(d):>26} | {steps(d)} | {ref}")
+    return {"episodes": args.episodes, "seed": args.seed, "table": rows}
+
+
+def experiments(args: argparse.Namespace) -> dict:
+    from mjx_grasp.experiments import run_suite
+
+    result = run_suite(args.suite, args.seeds, args.out, quick=args.quick, total_env_steps=args.total_env_steps,
+                       progress=not args.no_progress)
+    if not args.no_progress:
+        print((args.out / "report.md").read_text())
+    return {"suite": args.suite, "out": str(args.out), "summary": result["summary"]}
 
 
 def export(args: argparse.Namespace) -> int:
@@ -142,6 +160,19 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
     rp.add_argument("--video-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
+    rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
+    rb.add_argument("policy", type=pathlib.Path, help="a run directory or its best_policy.pkl")
+    rb.add_argument("--episodes", type=int, default=50)
+    rb.add_argument("--seed", type=int, default=0)
+    rb.add_argument("--noises", type=float, nargs="+", default=[0.01, 0.05, 0.1])
+    rb.add_argument("--json", action="store_true", help="print only the JSON line")
+    ex = sub.add_parser("experiments", help="train and test the comparison or the ablation over several seeds")
+    ex.add_argument("--suite", choices=["compare", "ablation"], required=True)
+    ex.add_argument("--seeds", type=int, default=5)
+    ex.add_argument("--out", type=pathlib.Path, required=True)
+    ex.add_argument("--quick", action="store_true", help="tiny runs that only exercise the machinery")
+    ex.add_argument("--total-env-steps", type=int, default=None, help="override the cpu preset's 1.2 M per run")
+    ex.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
     x.add_argument("run", type=pathlib.Path, help="a run directory or its best_policy.pkl")
     x.add_argument("--out", type=pathlib.Path, required=True)
@@ -151,16 +182,20 @@ def main(argv: list[str] | None = None) -> int:
         return export(args)
     if args.cmd == "replay":
         return replay(args)
+    from mjx_grasp.config import ConfigError
+    from mjx_grasp.training import TrainingError
+
     try:
-        if args.episodes < 1 or args.noise < 0:
-            raise ValueError("--episodes must be >= 1 and --noise >= 0")
-        result = reach(args)
-    except ValueError as e:  # ExportError (missing or unreadable policy) is a ValueError
+        if getattr(args, "episodes", 1) < 1 or getattr(args, "noise", 0.0) < 0 or min(getattr(args, "noises", [0.0])) < 0:
+            raise ValueError("--episodes must be >= 1 and noise levels >= 0")
+        result = {"reach": reach, "robustness": robustness, "experiments": experiments}[args.cmd](args)
+    except (ValueError, ConfigError, TrainingError) as e:  # ExportError (missing or unreadable policy) is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if not args.json:
+    if args.cmd == "reach" and not args.json:
+        steps = f"{result['mean_steps']:.1f}" if result["mean_steps"] is not None else "-"
         print(f"{args.mode}: success {result['success_rate']:.1%} (95% CI {result['ci95'][0]:.1%}-{result['ci95'][1]:.1%}), "
-              f"mean steps {result['mean_steps']:.1f} over {args.episodes} episodes")
+              f"mean steps {steps} over {args.episodes} episodes")
     print(json.dumps(result))
     return 0
 

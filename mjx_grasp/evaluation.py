@@ -114,3 +114,59 @@ def summarize_replay(results: list) -> dict[str, Any]:
             "failure_details": [f"{r.kind}: {r.outcome}: {r.detail}" for r in results if not r.success][:20],
             "max_slip_mm": round(1000 * max(carried), 1) if carried else 0.0,
             "planner_redraws": int(sum(r.redraws for r in results))}
+
+
+# ------------------------------------------------------------------------ reaching -----
+ROBUSTNESS_NOISES = (0.01, 0.05, 0.1)  # the paper's Table 3
+# The paper's Table 3 (P-MATD3, its PyBullet scene): success in % per noise level.
+PAPER_ROBUSTNESS = {0.01: {"single": 85.12, "dual": 95.17}, 0.05: {"single": 82.84, "dual": 93.42},
+                    0.1: {"single": 80.18, "dual": 90.14}}
+
+
+class ReachEvaluator:
+    """Success and completion steps of an actor on a fixed, reproducible set of test episodes.
+
+    Compiled once per configuration; the action noise is an argument of the compiled
+    function, so a robustness table costs one compile. Episode i of a mode always gets the
+    same task for the same seed (``training.eval_episode_keys``)."""
+
+    def __init__(self, cfg: Any, episodes: int, seed: int, modes: tuple[str, ...] = ("single", "dual"),
+                 env: Any = None) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        from mjx_grasp import tasks
+        from mjx_grasp.agents import MultiAgentTD3
+        from mjx_grasp.env import ReachEnv
+        from mjx_grasp.training import evaluate_actor
+
+        if episodes < 1:
+            raise ValueError("episodes must be >= 1")
+        self.modes, self.episodes = modes, episodes
+        env = env if env is not None else ReachEnv(cfg.env)
+        agent = MultiAgentTD3(cfg.agent)
+        codes = jnp.concatenate([jnp.full(episodes, tasks.SINGLE if m == "single" else tasks.DUAL) for m in modes])
+        step = cfg.step_size_schedule[-1]  # the policy's final step size
+        self._run = jax.jit(lambda actor, noise: evaluate_actor(env, agent, actor, codes, seed, step, noise))
+
+    def __call__(self, actor: Any, noise: float) -> dict[str, dict[str, Any]]:
+        import jax
+
+        out = jax.device_get(self._run(actor, np.float32(noise)))
+        success, steps = np.asarray(out["success"]), np.asarray(out["steps"])
+        res = {}
+        for i, mode in enumerate(self.modes):
+            sl = slice(i * self.episodes, (i + 1) * self.episodes)
+            s = success[sl]
+            entry = rate(int(s.sum()), self.episodes)
+            entry["mean_steps"] = round(float(steps[sl][s].mean()), 2) if s.any() else None
+            res[mode] = entry
+        return res
+
+
+def robustness(cfg: Any, actor: Any, episodes: int, seed: int, noises: tuple[float, ...] = ROBUSTNESS_NOISES
+               ) -> list[dict[str, Any]]:
+    """The paper's Table 3 for one policy: success and steps per noise level and mode."""
+    ev = ReachEvaluator(cfg, episodes, seed)
+    return [{"noise": noise, **ev(actor, noise),
+             "paper_success_pct": PAPER_ROBUSTNESS.get(noise)} for noise in noises]

@@ -1,0 +1,367 @@
+"""The paper's comparison and ablation, over several seeds (SPEC 4 and 6).
+
+    compare:  P-MATD3 (MATD3 + PER)  vs  MATD3  vs  MADDPG          (all with the guidance reward)
+    ablation: P-L-MATD3 (PER + guidance), L-MATD3 (guidance), P-MATD3 (PER), MATD3 (neither)
+
+Each (variant, seed) trains in ``OUT/runs/<variant>-s<seed>`` and is then tested on a fixed
+set of test episodes (50 per mode, action noise 0.01) with its best policy. The test seed
+differs from the training-time evaluation seed that picked the best policy, so the reported
+numbers are not the ones the selection saw. Every finished run leaves ``result.json``; a
+suite that is started again skips finished runs and resumes an interrupted one from its
+checkpoint, so an interrupted suite loses at most one checkpoint interval.
+
+Outputs: ``results.csv`` (one row per run), ``results.json`` (runs, per-variant means with 95 %
+intervals over seeds, improvements), ``reward_curves.png``, ``success_steps.png`` and
+``report.md`` (our table beside the paper's numbers).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import pathlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset
+
+TEST_SEED = 2025  # the test episodes; training evaluates (and picks its best policy) on cfg.eval_seed
+TEST_EPISODES = 50
+TEST_NOISE = 0.01
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    algo: str
+    per: bool
+    guidance: bool
+
+
+SUITES: dict[str, tuple[Variant, ...]] = {
+    "compare": (Variant("P-MATD3", "matd3", True, True), Variant("MATD3", "matd3", False, True),
+                Variant("MADDPG", "maddpg", False, True)),
+    "ablation": (Variant("P-L-MATD3", "matd3", True, True), Variant("L-MATD3", "matd3", False, True),
+                 Variant("P-MATD3", "matd3", True, False), Variant("MATD3", "matd3", False, False)),
+}
+# What the paper reports (its PyBullet scene): P-MATD3's success at noise 0.01 (Table 3) and its
+# gains over the baselines (Fig. 6-7): success in points, steps in % fewer. The baselines'
+# success is derived from the two (P-MATD3 minus the gain).
+PAPER_SUCCESS = {"P-MATD3": {"single": 85.12, "dual": 95.17}}
+PAPER_GAIN = {"MATD3": {"single_points": 7.1, "dual_points": 5.58, "single_steps_pct": 11.44, "dual_steps_pct": 11.6},
+              "MADDPG": {"single_points": 9.94, "dual_points": 9.84, "single_steps_pct": 12.77, "dual_steps_pct": 18.92}}
+for _name, _gain in PAPER_GAIN.items():
+    PAPER_SUCCESS[_name] = {m: round(PAPER_SUCCESS["P-MATD3"][m] - _gain[f"{m}_points"], 2) for m in ("single", "dual")}
+
+
+def quick_config() -> TrainConfig:
+    """A few thousand env steps with small networks: every file of a suite, in seconds."""
+    easy = RewardConfig(done_radius=0.05, done_hold_steps=5)
+    return TrainConfig(total_env_steps=2048, num_envs=16, steps_per_iter=8, updates_per_iter=4, replay_capacity=4096,
+                       warmup_env_steps=512, eval_every_env_steps=1024, eval_episodes=4, checkpoint_every_iters=8,
+                       env=EnvConfig(reward=easy), agent=AgentConfig(batch_size=32, actor_hidden=(32, 32), critic_hidden=(32, 32)))
+
+
+def variant_config(base: TrainConfig, v: Variant, seed: int, total_env_steps: int | None = None) -> TrainConfig:
+    env = dataclasses.replace(base.env, reward=dataclasses.replace(base.env.reward, use_guidance=v.guidance))
+    cfg = dataclasses.replace(base, seed=seed, env=env, agent=dataclasses.replace(base.agent, algo=v.algo, per=v.per))
+    if total_env_steps is not None:
+        cfg = dataclasses.replace(cfg, total_env_steps=total_env_steps)
+    cfg.validate()
+    return cfg
+
+
+def _write_json(path: pathlib.Path, obj: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progress: bool = False) -> dict[str, Any]:
+    """Train (or resume, or reuse) one run and test its best policy."""
+    from mjx_grasp.evaluation import ReachEvaluator
+    from mjx_grasp.export import load_trained
+    from mjx_grasp.training import Trainer, config_from_json, config_to_json, train
+
+    result_path = run_dir / "result.json"
+    if result_path.is_file():
+        return json.loads(result_path.read_text())
+    trainer = Trainer(cfg)
+    resume = (run_dir / "checkpoints" / "checkpoint.pkl").is_file()
+    if resume and config_from_json((run_dir / "config.json").read_text()) != cfg:
+        raise ValueError(f"{run_dir} holds a run of another configuration; remove it or use another --out")
+    summary = train(cfg, run_dir, resume=resume, progress=progress, trainer=trainer)
+    blob = load_trained(run_dir)
+    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.env)(blob["actor"], TEST_NOISE)
+    result = {"run_dir": str(run_dir), "config": json.loads(config_to_json(cfg)), "env_steps": summary["env_steps"],
+              "train_wall_s": round(summary["wall_s"], 1), "best_at_env_steps": summary["best"].get("env_steps"),
+              "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE}
+    _write_json(result_path, result)
+    return result
+
+
+def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | None = None, quick: bool = False,
+              total_env_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Every variant of ``suite`` over ``seeds`` seeds; returns (and writes) the results."""
+    if suite not in SUITES:
+        raise ValueError(f"unknown suite {suite!r}; choose from {sorted(SUITES)}")
+    if seeds < 1:
+        raise ValueError("--seeds must be >= 1")
+    base = quick_config() if quick else (base or preset("cpu"))
+    test_episodes = 4 if quick else TEST_EPISODES
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(v, s) for s in range(seeds) for v in SUITES[suite]]  # seed-major: a cut suite has every variant
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"{suite} suite", unit="run")
+    runs = []
+    for v, seed in jobs:
+        cfg = variant_config(base, v, seed, total_env_steps)
+        res = run_one(cfg, out / "runs" / f"{v.name}-s{seed}", test_episodes)
+        runs.append({"variant": v.name, "seed": seed, **res})
+        write_results(suite, runs, out)  # incremental: a cut suite still leaves its tables
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(last=f"{v.name} s{seed}: {res['test']['single']['success_rate']:.0%}/"
+                                 f"{res['test']['dual']['success_rate']:.0%}")
+    if bar is not None:
+        bar.close()
+    return write_results(suite, runs, out, final=True)
+
+
+# ------------------------------------------------------------------------- tables -----
+def mean_ci(values: list[float]) -> dict[str, Any]:
+    """Mean over seeds with a 95 % Student-t interval (None with one seed)."""
+    x = np.asarray([v for v in values if v is not None], float)
+    if len(x) == 0:
+        return {"mean": None, "ci95": None, "n": 0}
+    if len(x) == 1:
+        return {"mean": float(x[0]), "ci95": None, "n": 1}
+    from scipy import stats
+
+    half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)], "n": len(x)}
+
+
+def _bootstrap_diff(a: list[float], b: list[float], fn, n: int = 4000) -> list[float] | None:
+    """95 % percentile bootstrap interval of fn(mean a, mean b), resampling seeds."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or len(b) < 2:
+        return None
+    rng = np.random.default_rng(0)
+    ma = a[rng.integers(0, len(a), (n, len(a)))].mean(1)
+    mb = b[rng.integers(0, len(b), (n, len(b)))].mean(1)
+    d = fn(ma, mb)
+    return [float(np.percentile(d, 2.5)), float(np.percentile(d, 97.5))]
+
+
+def aggregate(suite: str, runs: list[dict]) -> dict[str, Any]:
+    names = [v.name for v in SUITES[suite] if any(r["variant"] == v.name for r in runs)]
+    per = {}
+    for name in names:
+        rs = [r for r in runs if r["variant"] == name]
+        per[name] = {"seeds": len(rs)}
+        for mode in ("single", "dual"):
+            per[name][f"{mode}_success_pct"] = mean_ci([100 * r["test"][mode]["success_rate"] for r in rs])
+            per[name][f"{mode}_steps"] = mean_ci([r["test"][mode]["mean_steps"] for r in rs])
+    ours = names[0] if names else None  # the proposed method comes first in each suite
+    gains = {}
+    for name in names[1:]:
+        g = {}
+        for mode in ("single", "dual"):
+            a = [100 * r["test"][mode]["success_rate"] for r in runs if r["variant"] == ours]
+            b = [100 * r["test"][mode]["success_rate"] for r in runs if r["variant"] == name]
+            g[f"{mode}_points"] = {"value": float(np.mean(a) - np.mean(b)),
+                                   "ci95": _bootstrap_diff(a, b, lambda x, y: x - y)}
+            sa = [r["test"][mode]["mean_steps"] for r in runs if r["variant"] == ours and r["test"][mode]["mean_steps"]]
+            sb = [r["test"][mode]["mean_steps"] for r in runs if r["variant"] == name and r["test"][mode]["mean_steps"]]
+            # the paper's way: fewer steps relative to the baseline, in %
+            g[f"{mode}_steps_pct"] = ({"value": float(100 * (np.mean(sb) - np.mean(sa)) / np.mean(sb)),
+                                       "ci95": _bootstrap_diff(sa, sb, lambda x, y: 100 * (y - x) / y)}
+                                      if sa and sb else {"value": None, "ci95": None})
+        gains[name] = g
+    return {"suite": suite, "variants": per, "reference": ours, "gains_over": gains}
+
+
+RUN_FIELDS = ("variant", "seed", "env_steps", "train_wall_s", "best_at_env_steps", "single_success", "single_ci_lo",
+              "single_ci_hi", "single_steps", "dual_success", "dual_ci_lo", "dual_ci_hi", "dual_steps", "run_dir")
+
+
+def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool = False) -> dict[str, Any]:
+    rows = []
+    for r in runs:
+        t = r["test"]
+        rows.append({"variant": r["variant"], "seed": r["seed"], "env_steps": r["env_steps"],
+                     "train_wall_s": r["train_wall_s"], "best_at_env_steps": r["best_at_env_steps"],
+                     **{f"{m}_{k}": v for m in ("single", "dual") for k, v in
+                        (("success", t[m]["success_rate"]), ("ci_lo", t[m]["ci95"][0]), ("ci_hi", t[m]["ci95"][1]),
+                         ("steps", t[m]["mean_steps"]))},
+                     "run_dir": r["run_dir"]})
+    tmp = out / "results.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=RUN_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, out / "results.csv")
+    agg = aggregate(suite, runs)
+    result = {"suite": suite, "runs": rows, "summary": agg, "paper": {"success_pct": PAPER_SUCCESS, "gains": PAPER_GAIN},
+              "test": {"episodes_per_mode": runs[0]["test"]["single"]["episodes"] if runs else None,
+                       "seed": TEST_SEED, "noise": TEST_NOISE}}
+    _write_json(out / "results.json", result)
+    if final:
+        plot_reward_curves(runs, out / "reward_curves.png")
+        plot_success_steps(agg, out / "success_steps.png")
+        (out / "report.md").write_text(report_markdown(result))
+    return result
+
+
+# -------------------------------------------------------------------------- plots -----
+def _read_metrics(run_dir: str) -> dict[str, np.ndarray]:
+    with open(pathlib.Path(run_dir) / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
+            for k in ("env_steps", "return_arm1", "return_arm2")}
+    return cols
+
+
+def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
+    """Mean episode return per arm against env steps, mean over seeds with a min-max band
+    (the paper's Fig. 5 / 11)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
+    names = list(dict.fromkeys(r["variant"] for r in runs))
+    for c, name in enumerate(names):
+        curves = [_read_metrics(r["run_dir"]) for r in runs if r["variant"] == name]
+        n = min(len(m["env_steps"]) for m in curves)
+        x = curves[0]["env_steps"][:n]
+        for ax, arm in zip(axes, ("return_arm1", "return_arm2")):
+            ys = np.stack([_smooth(m[arm][:n]) for m in curves])
+            ax.plot(x, np.nanmean(ys, 0), color=f"C{c}", label=f"{name} ({len(curves)} seeds)")
+            if len(curves) > 1:
+                ax.fill_between(x, np.nanmin(ys, 0), np.nanmax(ys, 0), color=f"C{c}", alpha=0.2, lw=0)
+    for ax, title in zip(axes, ("arm 1", "arm 2")):
+        ax.set_title(f"{title}: mean episode return")
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("return")
+    axes[0].legend()
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _smooth(y: np.ndarray, k: int = 9) -> np.ndarray:
+    y = np.where(np.isfinite(y), y, np.nan)
+    out = np.full_like(y, np.nan)
+    for i in range(len(y)):
+        win = y[max(0, i - k + 1): i + 1]
+        if np.isfinite(win).any():
+            out[i] = np.nanmean(win)
+    return out
+
+
+def plot_success_steps(agg: dict, path: pathlib.Path) -> pathlib.Path:
+    """Test success and completion steps per variant and mode, with 95 % intervals over seeds
+    (the paper's Fig. 6 / 7)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(agg["variants"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.38
+    for ax, metric, label in ((axes[0], "success_pct", "test success (%)"), (axes[1], "steps", "completion steps")):
+        for j, mode in enumerate(("single", "dual")):
+            means, errs = [], [[], []]
+            for name in names:
+                s = agg["variants"][name][f"{mode}_{metric}"]
+                m = s["mean"] if s["mean"] is not None else np.nan
+                means.append(m)
+                lo, hi = (s["ci95"] if s["ci95"] else (m, m))
+                errs[0].append(max(0.0, m - lo) if np.isfinite(m) else 0)
+                errs[1].append(max(0.0, hi - m) if np.isfinite(m) else 0)
+            pos = np.arange(len(names)) + (j - 0.5) * width
+            ax.bar(pos, means, width, yerr=errs, capsize=3, label=f"{mode}-arm", color=f"C{j}")
+        ax.set_xticks(np.arange(len(names)), names)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+# ------------------------------------------------------------------------- report -----
+REPORT_COLUMNS = ("Algorithm", "Seeds", "Single-arm success (%)", "Paper single (%)", "Dual-arm success (%)",
+                  "Paper dual (%)", "Single-arm steps", "Dual-arm steps")
+
+
+def _fmt(s: dict, digits: int = 1) -> str:
+    if s is None or s.get("mean") is None:
+        return "-"
+    text = f"{s['mean']:.{digits}f}"
+    if s.get("ci95"):
+        text += f" [{s['ci95'][0]:.{digits}f}, {s['ci95'][1]:.{digits}f}]"
+    return text
+
+
+def _fmt_gain(g: dict) -> str:
+    if g is None or g.get("value") is None:
+        return "-"
+    text = f"{g['value']:+.2f}"
+    if g.get("ci95"):
+        text += f" [{g['ci95'][0]:+.2f}, {g['ci95'][1]:+.2f}]"
+    return text
+
+
+def report_markdown(result: dict) -> str:
+    agg, suite = result["summary"], result["suite"]
+    test = result["test"]
+    lines = [f"# {suite} suite", "",
+             f"Test: {test['episodes_per_mode']} single-arm and {test['episodes_per_mode']} dual-arm episodes per run "
+             f"(test seed {test['seed']}, action noise {test['noise']}), each run's best policy. "
+             "Means over seeds with 95 % Student-t intervals in brackets. The paper's numbers come from its "
+             "PyBullet scene and one run; baselines' paper success is P-MATD3's minus the reported gain.", "",
+             "| " + " | ".join(REPORT_COLUMNS) + " |", "|" + "---|" * len(REPORT_COLUMNS)]
+    for name, v in agg["variants"].items():
+        paper = PAPER_SUCCESS.get(name) if suite == "compare" else None
+        lines.append("| " + " | ".join([
+            name, str(v["seeds"]), _fmt(v["single_success_pct"]), f"{paper['single']:.2f}" if paper else "-",
+            _fmt(v["dual_success_pct"]), f"{paper['dual']:.2f}" if paper else "-",
+            _fmt(v["single_steps"]), _fmt(v["dual_steps"])]) + " |")
+    ref = agg["reference"]
+    if agg["gains_over"]:
+        lines += ["", f"## {ref} against each baseline", "",
+                  "Success gain in percentage points; steps as % fewer than the baseline (the paper's way); "
+                  "95 % bootstrap intervals over seeds.", "",
+                  "| Baseline | Single success (pts) | Paper | Dual success (pts) | Paper | Single steps (% fewer) | Paper "
+                  "| Dual steps (% fewer) | Paper |", "|" + "---|" * 9]
+        for name, g in agg["gains_over"].items():
+            p = PAPER_GAIN.get(name) if suite == "compare" else None
+            cell = (lambda k: f"{p[k]:+.2f}" if p else "-")
+            lines.append("| " + " | ".join([
+                name, _fmt_gain(g["single_points"]), cell("single_points"), _fmt_gain(g["dual_points"]),
+                cell("dual_points"), _fmt_gain(g["single_steps_pct"]), cell("single_steps_pct"),
+                _fmt_gain(g["dual_steps_pct"]), cell("dual_steps_pct")]) + " |")
+    if suite == "ablation":
+        lines += ["", "The paper reports the ablation as reward curves only (its Fig. 11); see reward_curves.png."]
+    lines += ["", "![reward curves](reward_curves.png)", "", "![success and steps](success_steps.png)", ""]
+    return "\n".join(lines)

@@ -1,0 +1,131 @@
+"""Evaluation and experiments: intervals, reproducible test sets, the suite's files and tables."""
+
+import csv
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp import evaluation, experiments, tasks
+from mjx_grasp.config import EnvConfig, RewardConfig, TrainConfig
+from mjx_grasp.training import eval_episode_keys
+
+import eval as eval_cli
+
+
+def test_wilson_interval_against_published_values():
+    # Newcombe (1998), Table I: 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605; 0/20 -> 0-0.1611
+    for (k, n), (lo, hi) in {(81, 263): (0.2553, 0.3662), (15, 148): (0.0624, 0.1605), (0, 20): (0.0, 0.1611)}.items():
+        got = evaluation.wilson_interval(k, n)
+        assert got == pytest.approx((lo, hi), abs=5e-5)
+    lo, hi = evaluation.wilson_interval(50, 50)
+    assert hi == pytest.approx(1.0) and 0.92 < lo < 0.93
+
+
+def test_mean_ci_and_the_papers_way_of_counting_gains():
+    ci = experiments.mean_ci([80.0, 90.0, 85.0])
+    assert ci["mean"] == pytest.approx(85.0)
+    # t(0.975, 2) = 4.3027, sd = 5, n = 3
+    assert ci["ci95"] == pytest.approx([85 - 4.3027 * 5 / 3 ** 0.5, 85 + 4.3027 * 5 / 3 ** 0.5], abs=1e-3)
+    runs = []
+    for variant, succ, steps in (("P-MATD3", (0.9, 0.8), (50.0, 60.0)), ("MATD3", (0.7, 0.6), (80.0, 40.0))):
+        for seed, (s, st) in enumerate(zip(succ, steps)):
+            mode = {"success_rate": s, "mean_steps": st, "ci95": [0, 1], "episodes": 50}
+            runs.append({"variant": variant, "seed": seed, "test": {"single": mode, "dual": mode}})
+    gains = experiments.aggregate("compare", runs)["gains_over"]["MATD3"]
+    assert gains["single_points"]["value"] == pytest.approx(20.0)  # 85 % - 65 %
+    assert gains["single_steps_pct"]["value"] == pytest.approx(100 * (60 - 55) / 60)  # fewer steps, % of baseline
+
+
+def test_the_same_seed_gives_the_same_test_episodes():
+    modes = jnp.array([tasks.SINGLE] * 8 + [tasks.DUAL] * 8)
+    a, b, c = eval_episode_keys(modes, 7), eval_episode_keys(modes, 7), eval_episode_keys(modes, 8)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    # episode i of a mode does not depend on how many episodes of the other mode run
+    dual_only = eval_episode_keys(jnp.array([tasks.DUAL] * 8), 7)
+    assert np.array_equal(dual_only, a[8:])
+
+
+@pytest.fixture(scope="module")
+def easy_evaluator():
+    """Random actors on a task they sometimes finish (a 0.3 m hold radius, one step)."""
+    from mjx_grasp.agents import MultiAgentTD3
+
+    cfg = TrainConfig(env=EnvConfig(reward=RewardConfig(done_radius=0.3, done_hold_steps=1)))
+    actor = MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(3)).actor
+    return cfg, actor, evaluation.ReachEvaluator(cfg, 16, seed=5)
+
+
+def test_the_same_seed_gives_the_same_numbers(easy_evaluator):
+    cfg, actor, ev = easy_evaluator
+    first, again = ev(actor, 0.05), ev(actor, 0.05)
+    assert first == again
+    assert 0 < first["single"]["successes"] + first["dual"]["successes"]  # not a trivial all-fail
+    other = evaluation.ReachEvaluator(cfg, 16, seed=6)(actor, 0.05)
+    assert other != first
+
+
+# ------------------------------------------------------------------------- the suite -----
+@pytest.fixture(scope="module")
+def quick_suite(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    return out, experiments.run_suite("compare", 1, out, quick=True, progress=False)
+
+
+@pytest.mark.long
+def test_quick_suite_writes_every_file(quick_suite):
+    out, result = quick_suite
+    for name in ("results.csv", "results.json", "reward_curves.png", "success_steps.png", "report.md"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["variant"] for r in rows] == ["P-MATD3", "MATD3", "MADDPG"]
+    for v in ("P-MATD3", "MATD3", "MADDPG"):
+        run = out / "runs" / f"{v}-s0"
+        assert (run / "result.json").is_file() and (run / "best_policy.npz").is_file()
+    assert json.loads((out / "results.json").read_text())["summary"]["reference"] == "P-MATD3"
+
+
+@pytest.mark.long
+def test_report_table_has_the_papers_columns(quick_suite):
+    out, _ = quick_suite
+    text = (out / "report.md").read_text()
+    header = next(line for line in text.splitlines() if line.startswith("| Algorithm"))
+    assert [c.strip() for c in header.strip("|").split("|")] == list(experiments.REPORT_COLUMNS)
+    assert "85.12" in text and "95.17" in text  # the paper's P-MATD3 beside ours
+    assert "+7.10" in text and "+18.92" in text  # the paper's gains beside ours
+
+
+@pytest.mark.long
+def test_a_finished_suite_is_reused_not_retrained(quick_suite):
+    out, result = quick_suite
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/result.json")}
+    again = experiments.run_suite("compare", 1, out, quick=True, progress=False)
+    assert again["summary"] == result["summary"]
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+@pytest.mark.long
+def test_robustness_command_prints_the_table(quick_suite, capsys):
+    out, _ = quick_suite
+    run = out / "runs" / "P-MATD3-s0"
+    assert eval_cli.main(["robustness", str(run), "--episodes", "4", "--json"]) == 0
+    table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["table"]
+    assert [r["noise"] for r in table] == [0.01, 0.05, 0.1]
+    assert table[-1]["paper_success_pct"] == {"single": 80.18, "dual": 90.14}
+    assert all(r["single"]["episodes"] == 4 and r["dual"]["episodes"] == 4 for r in table)
+
+
+def test_experiments_refuses_bad_arguments(tmp_path, capsys):
+    assert eval_cli.main(["experiments", "--suite", "compare", "--seeds", "0", "--out", str(tmp_path), "--quick"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+
+
+def test_quick_config_is_a_valid_small_run():
+    cfg = experiments.quick_config()
+    cfg.validate()
+    assert cfg.total_env_steps <= 4096
+    assert dataclasses.replace(cfg, seed=3).seed == 3
