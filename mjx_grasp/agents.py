@@ -44,11 +44,17 @@ class AgentState:
 
 
 class MultiAgentTD3:
-    """Holds static config and network definitions; every method is pure."""
+    """Holds static config and network definitions; every method is pure.
 
-    def __init__(self, cfg: AgentConfig) -> None:
+    ``axis_name``: inside ``shard_map`` over a data-parallel mesh axis, each device holds a slice
+    of the minibatch; the losses' normalisers and the gradients are summed across the axis, so
+    every device applies the gradient of the whole minibatch and the parameters stay identical.
+    With one device (None) nothing changes."""
+
+    def __init__(self, cfg: AgentConfig, axis_name: str | None = None) -> None:
         cfg.validate()
         self.cfg = cfg
+        self.axis_name = axis_name
         self.twins = 2 if cfg.algo == "matd3" else 1
         self.delay = cfg.policy_delay if cfg.algo == "matd3" else 1
         self.smoothing = cfg.algo == "matd3"
@@ -94,6 +100,11 @@ class MultiAgentTD3:
         not_terminal = 1.0 - batch.terminal.T.astype(jnp.float32)
         return batch.reward.T + self.cfg.gamma * not_terminal * q_next
 
+    # ------------------------------------------------------------ data parallelism ----
+    def _across(self, x: Any) -> Any:
+        """Sum over the data-parallel devices (identity on one device)."""
+        return x if self.axis_name is None else jax.lax.psum(x, self.axis_name)
+
     # --------------------------------------------------------------------- update ----
     def update(self, state: AgentState, batch: Transition, weights: jax.Array, key: jax.Array
                ) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
@@ -103,7 +114,7 @@ class MultiAgentTD3:
         cfg = self.cfg
         y = jax.lax.stop_gradient(self.td_target(state, batch, key))  # (2, B)
         active = batch.active.T.astype(jnp.float32)  # (2, B)
-        denom = jnp.maximum(active.sum(-1), 1.0)  # per agent
+        denom = jnp.maximum(self._across(active.sum(-1)), 1.0)  # per agent, over the whole minibatch
 
         def critic_loss(params):
             q = self.q_values(params, batch.obs, batch.action)  # (2, twins, B)
@@ -112,6 +123,7 @@ class MultiAgentTD3:
             return jnp.sum(per_agent), delta
 
         (c_loss, delta), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
+        c_loss, c_grads = self._across(c_loss), self._across(c_grads)
         c_upd, critic_opt = self.critic_tx.update(c_grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, c_upd)
         # SPEC 4: sigma_i = mean over the twin critics of |delta|, then combined over active agents
@@ -128,7 +140,7 @@ class MultiAgentTD3:
 
     def _actor_step(self, state: AgentState, batch: Transition) -> tuple[AgentState, jax.Array]:
         active = batch.active.T.astype(jnp.float32)
-        denom = jnp.maximum(active.sum(-1), 1.0)
+        denom = jnp.maximum(self._across(active.sum(-1)), 1.0)
 
         def actor_loss(params):
             a_new = self.act(params, batch.obs)  # (B, 2, 6)
@@ -140,6 +152,7 @@ class MultiAgentTD3:
             return jnp.sum(jnp.stack(losses))
 
         a_loss, a_grads = jax.value_and_grad(actor_loss)(state.actor)
+        a_loss, a_grads = self._across(a_loss), self._across(a_grads)
         a_upd, actor_opt = self.actor_tx.update(a_grads, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, a_upd)
         tau = self.cfg.tau

@@ -229,6 +229,9 @@ class TrainConfig:
     eval_seed: int = 12345
     checkpoint_every_iters: int = 200
     seed: int = 0
+    # Data-parallel devices (Trainer): num_envs, replay_capacity and batch_size are totals,
+    # split evenly across them. 1 = the plain single-device path.
+    num_devices: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
 
@@ -242,6 +245,12 @@ class TrainConfig:
         _check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
         _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
         _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
+        _check(self.num_devices >= 1, f"train.num_devices must be >= 1, got {self.num_devices}")
+        for name in ("num_envs", "replay_capacity"):
+            _check(getattr(self, name) % self.num_devices == 0,
+                   f"train.{name} ({getattr(self, name)}) must split evenly over {self.num_devices} devices")
+        _check(self.agent.batch_size % self.num_devices == 0,
+               f"agent.batch_size ({self.agent.batch_size}) must split evenly over {self.num_devices} devices")
         self.env.validate()
         self.agent.validate()
 

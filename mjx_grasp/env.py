@@ -67,7 +67,9 @@ class ReachEnv:
         self.cfg, self.scene = env, scene
         self.mj_model = model if model is not None else scene_lib.load_model()
         self.index = scene_lib.SceneIndex.of(self.mj_model)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        # this process's own device: under jax.distributed the default could be another host's
+        self.device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=self.device)
         self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
         d = mujoco.MjData(self.mj_model)
         mujoco.mj_resetDataKeyframe(self.mj_model, d, 0)
@@ -76,7 +78,7 @@ class ReachEnv:
         mujoco.mj_forward(self.mj_model, d)
         self.home_anchors = d.xanchor[self.index.arm_joint_ids].copy()  # (2, 6, 3)
         self.home_tcp = d.site_xpos[self.index.tcp_site].copy()  # (2, 3)
-        self._home_data = mjx.put_data(self.mj_model, d)
+        self._home_data = mjx.put_data(self.mj_model, d, device=self.device)
         self._home_data = jax.jit(lambda d: mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, d)))(self._home_data)
         # which contact slots belong to which arm (slots are fixed by the static pair list)
         slot_geoms = np.asarray(self._home_data._impl.contact.geom)

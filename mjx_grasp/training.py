@@ -44,6 +44,41 @@ class TrainState:
     frames_sampled: jax.Array  # () float32, for the PER beta schedule
 
 
+DATA_AXIS = "data"  # the data-parallel mesh axis: envs, replay slices and minibatch slices
+
+
+def to_host(tree: Any) -> Any:
+    """numpy copies of every leaf, on every process: a leaf that lives on other hosts is
+    gathered (a collective: every process must call this at the same point)."""
+    def get(x: Any) -> np.ndarray:
+        if not isinstance(x, jax.Array) or x.is_fully_addressable:
+            return np.asarray(x)
+        if x.is_fully_replicated:
+            return np.asarray(x.addressable_data(0))
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return jax.tree_util.tree_map(get, tree)
+
+
+def params_checksum(tree: Any) -> str:
+    """SHA-256 of every leaf's bytes: equal on every process iff the parameters are equal."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(to_host(tree)):
+        h.update(np.ascontiguousarray(leaf).tobytes())
+    return h.hexdigest()
+
+
+def place(tree: Any, shardings: Any) -> Any:
+    """Global arrays with the given shardings from the same full host values on every process."""
+    def put(x: Any, sharding: Any) -> jax.Array:
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: np.array(x[idx], copy=True))
+    return jax.tree_util.tree_map(put, tree, shardings)
+
+
 def commit(tree: Any) -> Any:
     """Give every leaf its own buffer, committed to the default device.
 
@@ -55,15 +90,60 @@ def commit(tree: Any) -> Any:
 
 
 class Trainer:
+    """The compiled parts of a training run.
+
+    With ``cfg.num_devices`` = D > 1 the iteration is data parallel over a 1-D mesh of the
+    first D devices (all processes' devices under ``jax.distributed``): each device steps
+    num_envs / D environments, keeps its own replay of capacity / D, samples batch_size / D
+    per update, and the update sums gradients across the devices (``MultiAgentTD3``), so the
+    parameters stay identical everywhere. One device is the plain jitted path."""
+
     def __init__(self, cfg: TrainConfig) -> None:
         cfg.validate()
         self.cfg = cfg
+        self.n_dev = cfg.num_devices
         self.env = ReachEnv(cfg.env)
-        self.agent = MultiAgentTD3(cfg.agent)
         buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
-        self.replay = buf_cls(cfg.replay_capacity, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
-        self.iterate = jax.jit(self._iterate, donate_argnums=0)
+        self.replay = buf_cls(cfg.replay_capacity // self.n_dev, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
+        self.local_batch = cfg.agent.batch_size // self.n_dev
+        if self.n_dev == 1:
+            self.mesh = None
+            self.agent = MultiAgentTD3(cfg.agent)
+            self.iterate = jax.jit(self._iterate, donate_argnums=0)
+        else:
+            from jax.sharding import Mesh
+
+            devices = jax.devices()
+            if len(devices) < self.n_dev:
+                raise TrainingError(f"--devices {self.n_dev} asked, but JAX sees {len(devices)} device(s)")
+            self.mesh = Mesh(np.array(devices[: self.n_dev]), (DATA_AXIS,))
+            self.agent = MultiAgentTD3(cfg.agent, axis_name=DATA_AXIS)
+            specs = self.partition_specs()
+            # check_vma off: the replay size and the learn/skip branch are the same on every
+            # device (equal adds), which the type system cannot know
+            sharded = jax.shard_map(self._iterate, mesh=self.mesh, in_specs=(specs,),
+                                    out_specs=(specs, jax.sharding.PartitionSpec()), check_vma=False)
+            self.iterate = jax.jit(sharded, donate_argnums=0)
         self.evaluate = jax.jit(self._evaluate)
+
+    def partition_specs(self) -> "TrainState":
+        """How each part of the state lies on the mesh: parameters and counters replicated,
+        environments, replay slices and random streams split over the data axis."""
+        from jax.sharding import PartitionSpec as P
+
+        return TrainState(agent=P(), replay=P(DATA_AXIS), env=P(DATA_AXIS), rng=P(DATA_AXIS), env_steps=P(),
+                          iteration=P(), frames_sampled=P())
+
+    def shardings(self, ts: "TrainState") -> Any:
+        from jax.sharding import NamedSharding
+
+        specs = self.partition_specs()
+        return jax.tree_util.tree_map(lambda spec, sub: jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, spec), sub),
+                                      specs, ts, is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec))
+
+    def put(self, ts: "TrainState") -> "TrainState":
+        """The state on this trainer's device(s), own buffers (the iteration donates them)."""
+        return commit(ts) if self.mesh is None else place(ts, self.shardings(ts))
 
     # ------------------------------------------------------------------------ state ----
     def init(self) -> TrainState:
@@ -72,10 +152,14 @@ class Trainer:
         z2, zo, za = jnp.zeros(2), jnp.zeros((2, 22)), jnp.zeros((2, 6))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(2, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(2, bool))
-        ts = TrainState(agent=self.agent.init(k_agent), replay=self.replay.init(example), env=env_state,
+        replay = self.replay.init(example)
+        if self.n_dev > 1:  # one replay slice and one random stream per device
+            replay = jax.tree_util.tree_map(lambda x: jnp.stack([x] * self.n_dev), replay)
+            k_rng = jax.random.split(k_rng, self.n_dev)
+        ts = TrainState(agent=self.agent.init(k_agent), replay=replay, env=env_state,
                         rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
                         frames_sampled=jnp.zeros((), jnp.float32))
-        return commit(ts)
+        return self.put(jax.device_get(ts))
 
     def schedules(self, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Exploration sigma and joint step size at this point of training."""
@@ -86,7 +170,11 @@ class Trainer:
 
     # -------------------------------------------------------------------- iteration ----
     def _iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One iteration; under shard_map, one device's share of it (its envs, its replay)."""
         cfg = self.cfg
+        if self.n_dev > 1:  # this device's replay slice and random stream
+            ts = ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
+        total = self.agent._across  # sums over the devices (identity on one)
         sigma, step_size = self.schedules(ts.env_steps)
         k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
         env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size))
@@ -111,12 +199,12 @@ class Trainer:
             agent, replay, frames = carry
             k_s, k_u = jax.random.split(key)
             beta = beta_schedule(frames, *cfg.agent.per_beta, cfg.agent.per_beta_frames)
-            batch, idx, w = self.replay.sample(replay, k_s, cfg.agent.batch_size, beta)
+            batch, idx, w = self.replay.sample(replay, k_s, self.local_batch, beta)
             agent, td, losses = self.agent.update(agent, batch, w, k_u)
             replay = self.replay.update_priorities(replay, idx, td)
             return (agent, replay, frames + cfg.agent.batch_size), losses
 
-        can_learn = (~warm) & (replay.size >= cfg.agent.batch_size)
+        can_learn = (~warm) & (replay.size >= self.local_batch)
 
         def learn(args):
             agent, replay, frames = args
@@ -131,13 +219,16 @@ class Trainer:
 
         agent, replay, frames, losses = jax.lax.cond(can_learn, learn, skip, (ts.agent, replay, ts.frames_sampled))
         ended = mets["episode_done"]
-        n_ended = jnp.maximum(ended.sum(), 1)
-        stats = {**losses, "sigma": sigma, "step_size": step_size, "episodes": ended.sum(),
-                 "train_success": jnp.sum(ended & mets["episode_success"]) / n_ended,
-                 "return_arm1": jnp.sum(jnp.where(ended, mets["episode_return"][..., 0], 0.0)) / n_ended,
-                 "return_arm2": jnp.sum(jnp.where(ended, mets["episode_return"][..., 1], 0.0)) / n_ended,
-                 "train_steps": jnp.sum(jnp.where(ended, mets["episode_steps"], 0)) / n_ended,
+        count = total(ended.sum())
+        n_ended = jnp.maximum(count, 1)
+        stats = {**losses, "sigma": sigma, "step_size": step_size, "episodes": count,
+                 "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
+                 "return_arm1": total(jnp.sum(jnp.where(ended, mets["episode_return"][..., 0], 0.0))) / n_ended,
+                 "return_arm2": total(jnp.sum(jnp.where(ended, mets["episode_return"][..., 1], 0.0))) / n_ended,
+                 "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended,
                  "learned": can_learn}
+        if self.n_dev > 1:
+            replay, k_next = jax.tree_util.tree_map(lambda x: x[None], replay), k_next[None]
         ts = ts.replace(agent=agent, replay=replay, env=env_state, rng=k_next,
                         env_steps=ts.env_steps + cfg.env_steps_per_iter, iteration=ts.iteration + 1,
                         frames_sampled=frames)
@@ -202,13 +293,23 @@ def _atomic_write(path: pathlib.Path, payload: bytes) -> None:
     os.replace(tmp, path)
 
 
+def is_writer() -> bool:
+    """Only process 0 writes files (logs, checkpoints, policies) in a multi-process run."""
+    return jax.process_index() == 0
+
+
 def save_checkpoint(run_dir: pathlib.Path, ts: TrainState, extra: dict) -> None:
-    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(ts)]
+    """The whole state as host arrays (gathered from every device and process), written by
+    process 0. Every process must call it (the gather is a collective)."""
+    leaves = jax.tree_util.tree_leaves(to_host(ts))
+    if not is_writer():
+        return
     (run_dir / CHECKPOINT_NAME).parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(run_dir / CHECKPOINT_NAME, pickle.dumps({"leaves": leaves, "extra": extra}))
 
 
-def load_checkpoint(run_dir: pathlib.Path, template: TrainState) -> tuple[TrainState, dict]:
+def load_checkpoint(run_dir: pathlib.Path, template: TrainState, trainer: "Trainer | None" = None
+                    ) -> tuple[TrainState, dict]:
     path = run_dir / CHECKPOINT_NAME
     if not path.is_file():
         raise TrainingError(f"no checkpoint to resume in {run_dir}")
@@ -220,7 +321,8 @@ def load_checkpoint(run_dir: pathlib.Path, template: TrainState) -> tuple[TrainS
     tmpl = jax.tree_util.tree_leaves(template)
     if len(blob["leaves"]) != len(tmpl) or any(a.shape != np.shape(b) for a, b in zip(blob["leaves"], tmpl)):
         raise TrainingError(f"checkpoint {path} does not match this configuration")
-    return commit(jax.tree_util.tree_unflatten(treedef, [np.asarray(x) for x in blob["leaves"]])), blob["extra"]
+    ts = jax.tree_util.tree_unflatten(treedef, [np.asarray(x) for x in blob["leaves"]])
+    return (trainer.put(ts) if trainer is not None else commit(ts)), blob["extra"]
 
 
 def config_to_json(cfg: TrainConfig) -> str:
@@ -302,22 +404,26 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
         raise TrainingError("the trainer given was built for another configuration")
     ts = trainer.init()
     best = {"score": -1.0, "eval": None}
+    writes = is_writer()  # every process computes; process 0 alone writes
     if resume:
-        ts, extra = load_checkpoint(run_dir, ts)
+        ts, extra = load_checkpoint(run_dir, ts, trainer)
         best = extra.get("best", best)
-        _truncate_metrics(run_dir / "metrics.csv", int(ts.iteration))
-    else:
+        if writes:
+            _truncate_metrics(run_dir / "metrics.csv", int(to_host(ts.iteration)))
+    elif writes:
         (run_dir / "config.json").write_text(config_to_json(cfg))
         with open(run_dir / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(METRIC_FIELDS)
-    from tensorboardX import SummaryWriter
+    writer = None
+    if writes:
+        from tensorboardX import SummaryWriter
 
-    writer = SummaryWriter(str(run_dir / "tb"))
-    start_iter = int(ts.iteration)
+        writer = SummaryWriter(str(run_dir / "tb"))
+    start_iter = int(to_host(ts.iteration))
     n_iters = cfg.iterations
     evals_every = max(1, cfg.eval_every_env_steps // cfg.env_steps_per_iter)
     bar = None
-    if progress:
+    if progress and writes:
         from tqdm import tqdm
 
         bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
@@ -327,31 +433,35 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     for it in range(start_iter, n_iters):
         t_it = time.perf_counter()
         ts, stats = trainer.iterate(ts)
-        stats = jax.device_get(stats)
+        stats = to_host(stats)
         dt = time.perf_counter() - t_it
         for name in ("critic_loss", "actor_loss"):
             if not np.isfinite(stats[name]):
-                raise TrainingError(f"{name} is {stats[name]} at iteration {it + 1} (env step {int(ts.env_steps)}); "
+                raise TrainingError(f"{name} is {stats[name]} at iteration {it + 1} (env step {int(to_host(ts.env_steps))}); "
                                     f"the last good checkpoint in {run_dir} is left as it was")
-        row = {"iteration": it + 1, "env_steps": int(ts.env_steps), "wall_s": round(time.perf_counter() - t0, 3),
+        env_steps = int(to_host(ts.env_steps))
+        row = {"iteration": it + 1, "env_steps": env_steps, "wall_s": round(time.perf_counter() - t0, 3),
                "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
                **{k: float(stats[k]) for k in ("critic_loss", "actor_loss", "sigma", "step_size", "episodes",
                                                "train_success", "return_arm1", "return_arm2", "train_steps")}}
         if (it + 1) % evals_every == 0 or it + 1 == n_iters:
             _, step_size = trainer.schedules(ts.env_steps)
-            ev = jax.device_get(trainer.evaluate(ts.agent.actor, step_size))
+            ev = to_host(trainer.evaluate(ts.agent.actor, step_size))
             last_eval = {k: float(v) for k, v in ev.items()}
             row.update(last_eval)
             score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
             if score > best["score"]:
-                best = {"score": score, "eval": dict(last_eval), "env_steps": int(ts.env_steps)}
-                save_policy(run_dir / BEST_POLICY, ts.agent.actor, cfg, best)
-                export_npz(run_dir / BEST_POLICY, run_dir / BEST_POLICY_EXPORT)
-        with open(run_dir / "metrics.csv", "a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in METRIC_FIELDS])
-        for k, v in row.items():
-            if k not in ("iteration", "env_steps") and v != "":
-                writer.add_scalar(k, v, row["env_steps"])
+                best = {"score": score, "eval": dict(last_eval), "env_steps": env_steps}
+                actor = to_host(ts.agent.actor)
+                if writes:
+                    save_policy(run_dir / BEST_POLICY, actor, cfg, best)
+                    export_npz(run_dir / BEST_POLICY, run_dir / BEST_POLICY_EXPORT)
+        if writes:
+            with open(run_dir / "metrics.csv", "a", newline="") as f:
+                csv.writer(f).writerow([row.get(k, "") for k in METRIC_FIELDS])
+            for k, v in row.items():
+                if k not in ("iteration", "env_steps") and v != "":
+                    writer.add_scalar(k, v, row["env_steps"])
         done_iters += 1
         if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters:
             save_checkpoint(run_dir, ts, {"best": best})
@@ -363,7 +473,8 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
             break
     if bar is not None:
         bar.close()
-    writer.close()
-    plot_learning_curve(run_dir)
-    return {"env_steps": int(ts.env_steps), "updates": int(ts.agent.updates), "best": best, "last_eval": last_eval,
+    if writes:
+        writer.close()
+        plot_learning_curve(run_dir)
+    return {"env_steps": int(to_host(ts.env_steps)), "updates": int(to_host(ts.agent.updates)), "best": best, "last_eval": last_eval,
             "wall_s": time.perf_counter() - t0, "state": ts}

@@ -1,0 +1,107 @@
+"""Data-parallel checks that need two devices. tests/test_multidevice.py runs this file in a
+fresh process with XLA_FLAGS=--xla_force_host_platform_device_count=2 (the device count is
+fixed when JAX starts, so it cannot run inside the main test process)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.sharding import Mesh, PartitionSpec as P
+
+from mjx_grasp.agents import MultiAgentTD3, Transition
+from mjx_grasp.config import AgentConfig
+from mjx_grasp.experiments import quick_config
+from mjx_grasp.training import Trainer, load_checkpoint, to_host, train
+
+pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 devices (run via test_multidevice.py)")
+
+
+def _random_batch(n: int, seed: int = 0) -> Transition:
+    r = np.random.default_rng(seed)
+    return Transition(obs=jnp.asarray(r.normal(size=(n, 2, 22)), jnp.float32),
+                      action=jnp.asarray(r.uniform(-1, 1, (n, 2, 6)), jnp.float32),
+                      reward=jnp.asarray(r.normal(size=(n, 2)), jnp.float32),
+                      next_obs=jnp.asarray(r.normal(size=(n, 2, 22)), jnp.float32),
+                      terminal=jnp.asarray(r.uniform(size=(n, 2)) < 0.1), truncated=jnp.zeros(n, bool),
+                      active=jnp.asarray(r.uniform(size=(n, 2)) < 0.8))
+
+
+def test_a_sharded_update_equals_the_full_batch_update():
+    # no target smoothing noise: its draw depends on the batch shape, everything else must agree
+    cfg = AgentConfig(batch_size=64, actor_hidden=(32, 32), critic_hidden=(32, 32), policy_noise=0.0)
+    one, two = MultiAgentTD3(cfg), MultiAgentTD3(cfg, axis_name="data")
+    state = one.init(jax.random.PRNGKey(0))
+    batch, weights, key = _random_batch(64), jnp.asarray(np.random.default_rng(1).uniform(0.2, 1, 64), jnp.float32), jax.random.PRNGKey(2)
+    mesh = Mesh(np.array(jax.devices()[:2]), ("data",))
+    sharded = jax.jit(jax.shard_map(lambda s, b, w: two.update(s, b, w, key), mesh=mesh,
+                                    in_specs=(P(), P("data"), P("data")), out_specs=(P(), P("data"), P()),
+                                    check_vma=False))
+    full = jax.jit(lambda s, b, w: one.update(s, b, w, key))
+    s1, s2 = state, state
+    for _ in range(2):  # the second update also steps the actors and the targets (delay 2)
+        s1, td1, l1 = full(s1, batch, weights)
+        s2, td2, l2 = sharded(s2, batch, weights)
+    for a, b in zip(jax.tree_util.tree_leaves(to_host(s1)), jax.tree_util.tree_leaves(to_host(s2))):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(td1, td2, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(l1["critic_loss"], l2["critic_loss"], rtol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def two_device_trainer():
+    cfg = dataclasses.replace(quick_config(), num_devices=2, checkpoint_every_iters=4)
+    return Trainer(cfg)
+
+
+def _device_copies_equal(tree) -> bool:
+    for leaf in jax.tree_util.tree_leaves(tree):
+        shards = [np.asarray(s.data) for s in leaf.addressable_shards]
+        if len(shards) != 2 or not all(np.array_equal(shards[0], s) for s in shards[1:]):
+            return False
+    return True
+
+
+def test_two_devices_keep_identical_parameters_and_resume_exactly(two_device_trainer, tmp_path):
+    tr = two_device_trainer
+    cfg = tr.cfg
+    straight = train(cfg, tmp_path / "straight", progress=False, trainer=tr)["state"]
+    assert int(to_host(straight.agent.updates)) > 0
+    assert _device_copies_equal(straight.agent)  # parameters, optimiser moments, targets
+    # the replay and the envs are really split: each device holds its own half
+    assert straight.replay.data.obs.sharding.shard_shape(straight.replay.data.obs.shape)[0] == 1
+    # cut after 6 iterations (last checkpoint at 4), resume, finish: the same state, bit for bit
+    train(cfg, tmp_path / "cut", progress=False, trainer=tr, stop_after_iters=6)
+    resumed = train(cfg, tmp_path / "cut", resume=True, progress=False, trainer=tr)["state"]
+    for a, b in zip(jax.tree_util.tree_leaves(to_host(straight)), jax.tree_util.tree_leaves(to_host(resumed))):
+        assert np.array_equal(a, b)
+    ts, _ = load_checkpoint(tmp_path / "cut", tr.init(), tr)
+    assert _device_copies_equal(ts.agent)
+
+
+def test_two_devices_learn_like_one(two_device_trainer):
+    """Same total envs, replay and minibatch on 1 and 2 devices. The runs cannot be equal step
+    for step (each device draws its own exploration noise and replay samples), so the test asks
+    that the 2-device run's critic loss lie within the spread of three 1-device runs with other
+    random streams (widened by that spread): statistically the same learning."""
+    two = two_device_trainer
+    one = Trainer(dataclasses.replace(two.cfg, num_devices=1))
+
+    def losses(trainer, seed):
+        ts = trainer.init()
+        k_agent, k_rng = jax.random.split(jax.random.PRNGKey(100 + seed))
+        rng = jax.random.split(k_rng, trainer.n_dev) if trainer.n_dev > 1 else k_rng
+        ts = trainer.put(to_host(ts.replace(agent=trainer.agent.init(k_agent), rng=rng)))
+        out = []
+        for _ in range(trainer.cfg.iterations):
+            ts, stats = trainer.iterate(ts)
+            stats = to_host(stats)
+            if stats["learned"]:
+                out.append(float(stats["critic_loss"]))
+        return float(np.mean(out[-6:]))
+
+    singles = [losses(one, s) for s in range(3)]
+    spread = max(singles) - min(singles)
+    got = losses(two, 0)
+    assert min(singles) - spread <= got <= max(singles) + spread, (got, singles)
