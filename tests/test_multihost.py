@@ -1,0 +1,43 @@
+"""Scale-out across processes: 2 processes on localhost under jax.distributed (CPU collectives
+through gloo), each with one device, train one model."""
+
+import json
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _env() -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    return {**env, "JAX_PLATFORMS": "cpu"}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.long
+def test_two_processes_on_localhost_train_to_equal_parameters(tmp_path):
+    port = _free_port()
+    run = tmp_path / "run"
+    cmd = [sys.executable, "train.py", "--preset", "smoke", "--total-env-steps", "2560", "--run-dir", str(run),
+           "--no-progress", "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=1200) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    summaries = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    assert [s["process"] for s in summaries] == [0, 1]
+    assert all(s["devices"] == 2 and s["updates"] > 0 for s in summaries)
+    assert summaries[0]["params_sha256"] == summaries[1]["params_sha256"]
+    # process 0 alone wrote the run directory, including a checkpoint both can resume
+    assert (run / "checkpoints" / "checkpoint.pkl").is_file() and (run / "best_policy.npz").is_file()
