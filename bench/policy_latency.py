@@ -68,7 +68,7 @@ def main() -> None:
                 feed = {"obs_arm1": o1[None], "obs_arm2": o2[None]}
                 onnx_us = _per_call_us(lambda: sess.run(None, feed))
         except ImportError:
-            pass
+            print("onnxruntime not installed (pip install -e '.[test]'): no ONNX timing", file=sys.stderr)
     print(f"numpy single: {single:.1f} us, numpy batch 256: {batch:.1f} us, onnx single: {onnx_us}")
     print(json.dumps({"numpy_single_us": round(single, 2), "numpy_batch256_us": round(batch, 2),
                       "onnx_single_us": None if onnx_us is None else round(onnx_us, 2)}))

@@ -314,22 +314,22 @@ REPORT_COLUMNS = ("Algorithm", "Seeds", "Single-arm success (%)", "Paper single 
                   "Paper dual (%)", "Single-arm steps", "Dual-arm steps")
 
 
-def _fmt(s: dict, digits: int = 1) -> str:
-    if s is None or s.get("mean") is None:
+def _fmt(value: float | None, ci: list[float] | None, spec: str) -> str:
+    """``value [lo, hi]`` in the format ``spec``; "-" when there is no value."""
+    if value is None:
         return "-"
-    text = f"{s['mean']:.{digits}f}"
-    if s.get("ci95"):
-        text += f" [{s['ci95'][0]:.{digits}f}, {s['ci95'][1]:.{digits}f}]"
+    text = format(value, spec)
+    if ci:
+        text += f" [{format(ci[0], spec)}, {format(ci[1], spec)}]"
     return text
 
 
-def _fmt_gain(g: dict) -> str:
-    if g is None or g.get("value") is None:
-        return "-"
-    text = f"{g['value']:+.2f}"
-    if g.get("ci95"):
-        text += f" [{g['ci95'][0]:+.2f}, {g['ci95'][1]:+.2f}]"
-    return text
+def _fmt_mean(s: dict | None) -> str:
+    return _fmt(None if s is None else s.get("mean"), None if s is None else s.get("ci95"), ".1f")
+
+
+def _fmt_gain(g: dict | None) -> str:
+    return _fmt(None if g is None else g.get("value"), None if g is None else g.get("ci95"), "+.2f")
 
 
 def report_markdown(result: dict) -> str:
@@ -344,9 +344,9 @@ def report_markdown(result: dict) -> str:
     for name, v in agg["variants"].items():
         paper = PAPER_SUCCESS.get(name) if suite == "compare" else None
         lines.append("| " + " | ".join([
-            name, str(v["seeds"]), _fmt(v["single_success_pct"]), f"{paper['single']:.2f}" if paper else "-",
-            _fmt(v["dual_success_pct"]), f"{paper['dual']:.2f}" if paper else "-",
-            _fmt(v["single_steps"]), _fmt(v["dual_steps"])]) + " |")
+            name, str(v["seeds"]), _fmt_mean(v["single_success_pct"]), f"{paper['single']:.2f}" if paper else "-",
+            _fmt_mean(v["dual_success_pct"]), f"{paper['dual']:.2f}" if paper else "-",
+            _fmt_mean(v["single_steps"]), _fmt_mean(v["dual_steps"])]) + " |")
     ref = agg["reference"]
     if agg["gains_over"]:
         lines += ["", f"## {ref} against each baseline", "",

@@ -300,10 +300,11 @@ class ReplayWorld:
                        f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)}")
         return out
 
-    def object_contacts(self, d: mujoco.MjData) -> set[str]:
+    def object_contacts(self, d: mujoco.MjData, below: float = 1e-3) -> set[str]:
+        """Names of the geoms the object touches (contact distance below ``below``)."""
         names = set()
         for c in d.contact[: d.ncon]:
-            if self.object_geom in (c.geom1, c.geom2) and c.dist < 1e-3:
+            if self.object_geom in (c.geom1, c.geom2) and c.dist < below:
                 other = c.geom2 if c.geom1 == self.object_geom else c.geom1
                 names.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(other)))
         return names
@@ -358,7 +359,7 @@ class ReplayWorld:
             if k == plan.attached_until - 1 and not self.inside_placement(d, margin=PLACEMENT_PLAN_MARGIN):
                 return False  # it would land on the rim or outside
             if plan.attached_from + 1 <= k < plan.attached_until - 1:
-                hits = {n for n in self.object_contacts_penetrating(d) if not n.startswith(("arm1_finger", "arm2_finger"))}
+                hits = {n for n in self.object_contacts(d, below=-1e-3) if not n.startswith(("arm1_finger", "arm2_finger"))}
                 if hits:
                     return False
         return True
@@ -371,14 +372,6 @@ class ReplayWorld:
         rim = PLACEMENT_RIM_WALL + margin
         return bool(v[:, 0].min() >= s.placement_x[0] + rim and v[:, 0].max() <= s.placement_x[1] - rim
                     and v[:, 1].min() >= s.belt_y[0] + rim and v[:, 1].max() <= s.belt_y[1] - rim)
-
-    def object_contacts_penetrating(self, d: mujoco.MjData) -> set[str]:
-        names = set()
-        for c in d.contact[: d.ncon]:
-            if self.object_geom in (c.geom1, c.geom2) and c.dist < -1e-3:
-                other = c.geom2 if c.geom1 == self.object_geom else c.geom1
-                names.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(other)))
-        return names
 
 
 def _site_pose(d: mujoco.MjData, site: int) -> np.ndarray:
