@@ -61,6 +61,19 @@ def to_host(tree: Any) -> Any:
     return jax.tree_util.tree_map(get, tree)
 
 
+def host_barrier(name: str, timeout_s: float = 1800.0) -> None:
+    """Wait until every process reaches ``name``; nothing to wait for in a one-process run.
+
+    Goes through the jax.distributed coordination service (as JAX's own checkpointing does),
+    not a device collective: gloo gives a process only 30 s to join its first collective, and
+    on a loaded machine one host can still be compiling the iteration long after that."""
+    from jax._src import distributed
+
+    client = distributed.global_state.client
+    if client is not None and jax.process_count() > 1:
+        client.wait_at_barrier(f"mjx-grasp/{name}", timeout_in_ms=int(timeout_s * 1000))
+
+
 def params_checksum(tree: Any) -> str:
     """SHA-256 of every leaf's bytes: equal on every process iff the parameters are equal."""
     import hashlib
@@ -111,7 +124,7 @@ class Trainer:
             self.agent = MultiAgentTD3(cfg.agent)
             self.iterate = jax.jit(self._iterate, donate_argnums=0)
         else:
-            from jax.sharding import Mesh
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
             devices = jax.devices()
             if len(devices) < self.n_dev:
@@ -123,7 +136,11 @@ class Trainer:
             # device (equal adds), which the type system cannot know
             sharded = jax.shard_map(self._iterate, mesh=self.mesh, in_specs=(specs,),
                                     out_specs=(specs, jax.sharding.PartitionSpec()), check_vma=False)
-            self.iterate = jax.jit(sharded, donate_argnums=0)
+            # shardings pinned on both sides: left to XLA, the empty MJX fields (shape [n, 0])
+            # come out replicated, the second call misses the cache and compiles it all again
+            state_sharding = self.sharding_prefix()
+            self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
+                                   out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
         self.evaluate = jax.jit(self._evaluate)
 
     def partition_specs(self) -> "TrainState":
@@ -134,12 +151,18 @@ class Trainer:
         return TrainState(agent=P(), replay=P(DATA_AXIS), env=P(DATA_AXIS), rng=P(DATA_AXIS), env_steps=P(),
                           iteration=P(), frames_sampled=P())
 
-    def shardings(self, ts: "TrainState") -> Any:
+    def sharding_prefix(self) -> "TrainState":
+        """One NamedSharding per part of the state (a pytree prefix of it, as jit accepts)."""
         from jax.sharding import NamedSharding
 
-        specs = self.partition_specs()
-        return jax.tree_util.tree_map(lambda spec, sub: jax.tree_util.tree_map(lambda _: NamedSharding(self.mesh, spec), sub),
-                                      specs, ts, is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec))
+        return jax.tree_util.tree_map(lambda spec: NamedSharding(self.mesh, spec), self.partition_specs(),
+                                      is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec))
+
+    def shardings(self, ts: "TrainState") -> Any:
+        """The sharding of every leaf of ``ts``."""
+        return jax.tree_util.tree_map(lambda sharding, sub: jax.tree_util.tree_map(lambda _: sharding, sub),
+                                      self.sharding_prefix(), ts,
+                                      is_leaf=lambda x: isinstance(x, jax.sharding.NamedSharding))
 
     def put(self, ts: "TrainState") -> "TrainState":
         """The state on this trainer's device(s), own buffers (the iteration donates them)."""
@@ -430,9 +453,13 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
     last_eval: dict[str, float] = {}
     done_iters = 0
+    iterate = trainer.iterate
+    if jax.process_count() > 1:  # every host compiles first, then all start the collectives together
+        iterate = trainer.iterate.lower(ts).compile()
+        host_barrier("iteration-compiled")
     for it in range(start_iter, n_iters):
         t_it = time.perf_counter()
-        ts, stats = trainer.iterate(ts)
+        ts, stats = iterate(ts)
         stats = to_host(stats)
         dt = time.perf_counter() - t_it
         for name in ("critic_loss", "actor_loss"):
