@@ -70,7 +70,8 @@ def test_two_devices_keep_identical_parameters_and_resume_exactly(two_device_tra
     assert int(to_host(straight.agent.updates)) > 0
     assert _device_copies_equal(straight.agent)  # parameters, optimiser moments, targets
     # the replay and the envs are really split: each device holds its own half
-    assert straight.replay.data.obs.sharding.shard_shape(straight.replay.data.obs.shape)[0] == 1
+    storage = straight.replay.storage[0]
+    assert storage.sharding.shard_shape(storage.shape)[0] == 1
     # cut after 6 iterations (last checkpoint at 4), resume, finish: the same state, bit for bit
     train(cfg, tmp_path / "cut", progress=False, trainer=tr, stop_after_iters=6)
     resumed = train(cfg, tmp_path / "cut", resume=True, progress=False, trainer=tr)["state"]

@@ -18,10 +18,13 @@ def _items(start, n):
     return {"obs": jnp.broadcast_to(v[:, None, None], (n, 2, 3)), "r": v}
 
 
-@pytest.fixture(scope="module", params=[8, 3])
+@pytest.fixture(scope="module", params=[(8, "scan"), (3, "scan"), (8, "vector"), (3, "vector")],
+                ids=lambda p: f"k{p[0]}-{p[1]}")
 def per(request):
-    # capacity not a power of the branching; branching 3 makes a 5-level tree of 100 items
-    return PrioritizedReplay(capacity=100, alpha=0.5, eps=1e-6, branching=request.param)
+    # capacity not a power of the branching; branching 3 makes a 5-level tree of 100 items;
+    # both ways of writing the tree (sequential on CPU, level-vectorised on accelerators)
+    branching, method = request.param
+    return PrioritizedReplay(capacity=100, alpha=0.5, eps=1e-6, branching=branching, method=method)
 
 
 def _check_tree(buf, state):
@@ -49,7 +52,7 @@ def test_wrap_around_overwrites_oldest(per):
     for start in range(0, 130, 10):
         s = add(s, _items(start, 10))
     assert int(s.size) == 100 and int(s.insert) == 30
-    r = np.asarray(s.data["r"])
+    r = np.asarray(per.items(s)["r"])
     np.testing.assert_array_equal(r[:30], np.arange(100, 130))
     np.testing.assert_array_equal(r[30:], np.arange(30, 100))
     _check_tree(per, s)
@@ -157,3 +160,38 @@ def test_state_round_trips_through_numpy(per, tmp_path):
         back = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(f[f"arr_{i}"]) for i in range(len(leaves))])
     for a, b in zip(jax.tree_util.tree_leaves(s), jax.tree_util.tree_leaves(back)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("branching", [8, 3])
+def test_scan_and_vector_writes_build_the_same_tree_bit_for_bit(branching):
+    bufs = [PrioritizedReplay(capacity=100, alpha=0.6, branching=branching, method=m) for m in ("scan", "vector")]
+    rng = np.random.default_rng(7)
+    history = [(rng.integers(0, 100, 48), rng.pareto(1.0, 48)) for _ in range(6)]  # many repeats
+    trees = []
+    for buf in bufs:
+        s, add, upd = buf.init(_example()), jax.jit(buf.add), jax.jit(buf.update_priorities)
+        for step, (idx, td) in enumerate(history):
+            s = add(s, _items(30 * step, 30))  # wraps around after the fourth add
+            s = upd(s, jnp.asarray(idx), jnp.asarray(td, jnp.float32))
+        _check_tree(buf, s)
+        trees.append(np.asarray(s.tree))
+    np.testing.assert_array_equal(trees[0], trees[1])
+
+
+def test_mixed_dtype_transitions_come_back_exactly():
+    example = {"obs": jnp.zeros((2, 3)), "flag": jnp.zeros(2, bool), "count": jnp.zeros((), jnp.int32),
+               "nested": (jnp.zeros(4), jnp.zeros((), bool))}
+    buf = PrioritizedReplay(capacity=20, alpha=0.5)
+    r = np.random.default_rng(3)
+    batch = {"obs": jnp.asarray(r.normal(size=(12, 2, 3)), jnp.float32), "flag": jnp.asarray(r.uniform(size=(12, 2)) < 0.5),
+             "count": jnp.arange(12, dtype=jnp.int32) * 7,
+             "nested": (jnp.asarray(r.normal(size=(12, 4)), jnp.float32), jnp.asarray(r.uniform(size=12) < 0.5))}
+    s = buf.add(buf.init(example), batch)
+    assert len(s.storage) == 3  # one matrix per dtype: float32, bool, int32
+    got, idx, _ = jax.jit(buf.sample, static_argnums=2)(s, jax.random.PRNGKey(0), 64, 0.4)
+    want = jax.tree_util.tree_map(lambda x: np.asarray(x)[np.asarray(idx)], batch)
+    for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+        assert g.dtype == w.dtype and g.shape == w.shape
+        np.testing.assert_array_equal(np.asarray(g), w)
+    with pytest.raises(ValueError, match="item shape"):
+        buf.add(s, {**batch, "obs": jnp.zeros((12, 3, 2))})
