@@ -1,5 +1,6 @@
 """Env-steps/s of the MJX reaching env (full step: physics, collision, reward, obs, auto-reset)
-per batch size, compile time apart, and of the classic twin in a Python loop, in one run.
+per batch size, compile time apart (trace, lower and compile of the 64-step scan, nothing run),
+and of the classic twin in a Python loop, in one run.
 Last line: JSON. Usage: python bench/env_throughput.py [--batches 1 16 64 256 1024]"""
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ def mjx_rate(env: ReachEnv, batch: int, steps: int, repeats: int) -> tuple[float
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
-    f = jax.jit(run)
-    t0 = time.perf_counter()
-    state = jax.block_until_ready(f(state, jax.random.PRNGKey(1)))
+    t0 = time.perf_counter()  # compile = trace + lower + XLA compile, without running anything
+    f = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile()
     compile_s = time.perf_counter() - t0
+    state = jax.block_until_ready(f(state, jax.random.PRNGKey(1)))  # warm-up run, not timed
     rates = []
     for r in range(repeats):
         t0 = time.perf_counter()

@@ -65,7 +65,7 @@ class ReachEnv:
                  model: mujoco.MjModel | None = None) -> None:
         env.validate()
         self.cfg, self.scene = env, scene
-        self.mj_model = model if model is not None else scene_lib.load_model()
+        self.mj_model = model if model is not None else scene_lib.load_reach_model()
         self.index = scene_lib.SceneIndex.of(self.mj_model)
         # this process's own device: under jax.distributed the default could be another host's
         self.device = jax.local_devices()[0]
@@ -96,9 +96,9 @@ class ReachEnv:
         collided = jnp.any(jnp.asarray(self.slot_agent) & (dist < 0)[None, :], axis=-1)
         return anchors, tcp, collided
 
-    def _fresh(self, key: jax.Array, step_size: jax.Array, mode: Any = -1) -> State:
-        """A new episode at the home pose; the home pose's kinematics is precomputed."""
-        k_task, k_next = jax.random.split(key)
+    def _fresh(self, k_task: jax.Array, k_next: jax.Array, step_size: jax.Array, mode: Any = -1) -> State:
+        """A new episode at the home pose; the home pose's kinematics is precomputed.
+        ``k_task`` draws the task, ``k_next`` becomes the episode's own random stream."""
         task = tasks.sample_task(k_task, self.scene, self.cfg, mode)
         data = self._home_data.replace(mocap_pos=self._home_data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos),
                                        mocap_quat=self._home_data.mocap_quat.at[self.index.coal_mocap].set(task.coal_quat))
@@ -125,7 +125,8 @@ class ReachEnv:
     # ------------------------------------------------------------------------ public ----
     def reset(self, key: jax.Array, mode: Any = -1) -> State:
         """A new episode; ``mode`` tasks.SINGLE or tasks.DUAL, or -1 for the training mix."""
-        return self._fresh(key, jnp.asarray(self.cfg.step_size, jnp.float32), mode)
+        k_task, k_next = jax.random.split(key)
+        return self._fresh(k_task, k_next, jnp.asarray(self.cfg.step_size, jnp.float32), mode)
 
     def physics(self, data: mjx.Data, q: jax.Array) -> mjx.Data:
         """Move the arms to joint angles ``q`` (2, 6) and run kinematics + collision."""
@@ -139,7 +140,8 @@ class ReachEnv:
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, rcfg = self.cfg, self.cfg.reward
-        k_noise, k_reset, k_next = jax.random.split(state.rng, 3)
+        # one split for the whole step, auto-reset included (each PRNG call is compile time)
+        k_noise, k_task, k_episode, k_next = jax.random.split(state.rng, 4)
         a = jnp.clip(action, cfg.action_low, cfg.action_high)
         a = a + state.action_noise * jax.random.normal(k_noise, a.shape)
         active = ~state.done
@@ -171,7 +173,7 @@ class ReachEnv:
                         terminated=terminated, truncated=truncated, task=state.task, hold=hold, dist=dist,
                         step_count=steps, step_size=state.step_size, action_noise=state.action_noise,
                         collided=collided, rng=k_next, metrics=metrics)
-        fresh = self._fresh(k_reset, state.step_size).replace(action_noise=state.action_noise)
+        fresh = self._fresh(k_task, k_episode, state.step_size).replace(action_noise=state.action_noise)
         # auto-reset: the new episode's fields, but this step's outcome (reward, flags, final_obs)
         fresh = fresh.replace(final_obs=obs, reward=r, was_active=active, terminated=terminated, truncated=truncated,
                               collided=collided, metrics=metrics)

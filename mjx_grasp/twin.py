@@ -34,7 +34,7 @@ class ClassicReachEnv:
                  model: mujoco.MjModel | None = None) -> None:
         env.validate()
         self.cfg, self.scene = env, scene
-        self.model = model if model is not None else scene_lib.load_model()
+        self.model = model if model is not None else scene_lib.load_reach_model()
         self.data = mujoco.MjData(self.model)
         self.index = scene_lib.SceneIndex.of(self.model)
         self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))

@@ -56,6 +56,19 @@ def test_targets_avoid_grown_coal_boxes_and_are_reachable():
     assert (sep >= cfg.rod_grasp_separation[0] - 1e-5).all() and (sep <= cfg.rod_grasp_separation[1] + 1e-5).all()
 
 
+def test_trig_free_reachability_equals_the_inverse_kinematics():
+    scene = SceneConfig()
+    r = np.random.default_rng(11)
+    base = np.array(scene.arm_bases[0])
+    # points all around the arm, many of them near the edges of its tool-down reach
+    p = base + r.uniform([-1.3, -1.3, -0.9], [1.3, 1.3, 0.9], (20000, 3))
+    got = np.asarray(tasks.reachable(jnp.asarray(p, jnp.float32), jnp.asarray(base, jnp.float32), scene))
+    _, ok = kinematics.tool_down_ik(p - base)
+    want = ok & (np.linalg.norm(p - base, axis=1) <= scene.max_reach)
+    assert 0.2 < want.mean() < 0.8  # both answers are common
+    assert (got != want).sum() <= 2  # float32 against float64, right on a boundary at most
+
+
 @pytest.mark.parametrize("xp", [np, jnp])
 def test_tool_points_down_for_any_shoulder_and_elbow(xp):
     rng = np.random.default_rng(0)

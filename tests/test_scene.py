@@ -64,6 +64,38 @@ def test_tool_down_ik_round_trip():
         np.testing.assert_allclose(tcp[:3, 2], [0, 0, -1], atol=1e-9)
 
 
+def test_reach_model_has_the_same_geometry_as_the_full_scene(model, index):
+    reach = scene.load_reach_model()
+    assert reach.nbody < model.nbody and reach.njnt == model.njnt - 4  # fingers frozen, statics fused
+    r_index = scene.SceneIndex.of(reach)
+    d_full, d_reach = mujoco.MjData(model), mujoco.MjData(reach)
+    mujoco.mj_resetDataKeyframe(model, d_full, 0)
+    mujoco.mj_resetDataKeyframe(reach, d_reach, 0)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = rng.uniform(kinematics.JOINT_LIMITS[:, 0] / 2, kinematics.JOINT_LIMITS[:, 1] / 2, (2, 6))
+        d_full.qpos[index.arm_qpos.ravel()] = q.ravel()
+        d_reach.qpos[r_index.arm_qpos.ravel()] = q.ravel()
+        mujoco.mj_kinematics(model, d_full)
+        mujoco.mj_kinematics(reach, d_reach)
+        for g in range(model.ngeom):
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+            h = mujoco.mj_name2id(reach, mujoco.mjtObj.mjOBJ_GEOM, name)
+            assert h >= 0, name
+            np.testing.assert_allclose(d_reach.geom_xpos[h], d_full.geom_xpos[g], atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(d_reach.geom_xmat[h], d_full.geom_xmat[g], atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(d_reach.site_xpos[r_index.tcp_site], d_full.site_xpos[index.tcp_site], atol=1e-12)
+        np.testing.assert_allclose(d_reach.xanchor[r_index.arm_joint_ids], d_full.xanchor[index.arm_joint_ids], atol=1e-12)
+    # MJX checks the same geom pairs (its pair list, private but the one it uses; fusing
+    # bodies into the world could otherwise lift MuJoCo's parent-child filter)
+    from mujoco.mjx._src.collision_driver import geom_pairs
+
+    def candidate_pairs(m):
+        gname = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))  # noqa: E731
+        return sorted(tuple(sorted((gname(a), gname(b)))) for a, b, _ in geom_pairs(m))
+    assert len(candidate_pairs(model)) > 50 and candidate_pairs(reach) == candidate_pairs(model)
+
+
 def test_scene_loads_in_mjx(model):
     from mujoco import mjx
 
