@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset
+from mjx_grasp.media import save_figure
 
 TEST_SEED = 2025  # the test episodes; training evaluates (and picks its best policy) on cfg.eval_seed
 TEST_EPISODES = 50
@@ -257,10 +258,8 @@ def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
     axes[0].set_ylabel("return")
     axes[0].legend()
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 
@@ -302,10 +301,8 @@ def plot_success_steps(agg: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend()
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
-    os.replace(tmp, path)
     return path
 
 

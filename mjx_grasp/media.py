@@ -45,7 +45,7 @@ def plot_episode(log: dict[str, np.ndarray], phases: tuple[str, ...], title: str
     axes[-1, 0].set_xlabel("control step")
     fig.suptitle(f"{title}: joint angles")
     fig.tight_layout()
-    written.append(_save(fig, out_dir / f"{stem}_joints.png"))
+    written.append(save_figure(fig, out_dir / f"{stem}_joints.png"))
     plt.close(fig)
 
     fig = plt.figure(figsize=(6 * len(arms), 5))
@@ -67,7 +67,7 @@ def plot_episode(log: dict[str, np.ndarray], phases: tuple[str, ...], title: str
             ax.legend(fontsize=7, loc="upper left")
     fig.suptitle(f"{title}: TCP paths")
     fig.tight_layout()
-    written.append(_save(fig, out_dir / f"{stem}_tcp.png"))
+    written.append(save_figure(fig, out_dir / f"{stem}_tcp.png"))
     plt.close(fig)
     return written
 
@@ -84,7 +84,8 @@ def _shade_phases(ax: Any, phase: np.ndarray, names: tuple[str, ...]) -> None:
         ax.text((s + e) / 2, 1.0, names[p], transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7)
 
 
-def _save(fig: Any, path: pathlib.Path) -> pathlib.Path:
+def save_figure(fig: Any, path: pathlib.Path) -> pathlib.Path:
+    """Write a matplotlib figure as PNG atomically (a temporary file, then a rename)."""
     tmp = _atomic_path(path)
     fig.savefig(tmp, dpi=110)
     os.replace(tmp, path)

@@ -174,11 +174,15 @@ def write_scene(path: pathlib.Path = SCENE_XML) -> pathlib.Path:
     return path
 
 
-def load_model(path: pathlib.Path | str = SCENE_XML) -> mujoco.MjModel:
+def _scene_file(path: pathlib.Path | str) -> str:
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"scene file not found: {path}")
-    return mujoco.MjModel.from_xml_path(str(path))
+    return str(path)
+
+
+def load_model(path: pathlib.Path | str = SCENE_XML) -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_path(_scene_file(path))
 
 
 def load_reach_model(path: pathlib.Path | str = SCENE_XML) -> mujoco.MjModel:
@@ -187,13 +191,11 @@ def load_reach_model(path: pathlib.Path | str = SCENE_XML) -> mujoco.MjModel:
 
     Reaching never moves the fingers. Without their slide joints, coupling and actuators,
     MJX's kinematics has one joint type and one tree level less to compile (the
-    fused scene has 17 bodies instead of 26): measured, the env step compiles about 3 s faster.
+    fused scene has 17 bodies instead of 26): measured in paired runs, the env step compiles
+    1.5-2 s faster.
     Geometry is unchanged: tests/test_scene.py compares every geom's pose with the full scene."""
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"scene file not found: {path}")
-    full = mujoco.MjModel.from_xml_path(str(path))
-    spec = mujoco.MjSpec.from_file(str(path))
+    spec = mujoco.MjSpec.from_file(_scene_file(path))
+    full = spec.compile()  # the scene as written, for the home pose
     home = {mujoco.mj_id2name(full, mujoco.mjtObj.mjOBJ_JOINT, j): full.key_qpos[0, full.jnt_qposadr[j]]
             for j in range(full.njnt)}
     fingers = [j for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_SLIDE and "finger" in j.name]

@@ -391,6 +391,8 @@ def plot_learning_curve(run_dir: pathlib.Path) -> pathlib.Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mjx_grasp.media import save_figure
+
     with open(run_dir / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     ev = [r for r in rows if r["eval_single_success"] != ""]
@@ -408,8 +410,7 @@ def plot_learning_curve(run_dir: pathlib.Path) -> pathlib.Path | None:
     a2.set(xlabel="env steps", ylabel="episode return (training)", title="Reward per arm")
     a2.legend()
     fig.tight_layout()
-    out = run_dir / "learning_curve.png"
-    fig.savefig(out, dpi=110)
+    out = save_figure(fig, run_dir / "learning_curve.png")
     plt.close(fig)
     return out
 
