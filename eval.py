@@ -15,9 +15,6 @@ import pathlib
 import sys
 
 
-from mjx_grasp.evaluation import wilson_interval  # noqa: E402  (the CLI's public helper)
-
-
 def _load(source: pathlib.Path):
     from mjx_grasp.export import load_trained
     from mjx_grasp.training import config_from_json

@@ -1,7 +1,7 @@
 """Wall-clock minutes (setup and compile included) until the default ``cpu`` preset's
-evaluation (50 single-arm + 50 dual-arm episodes, action noise 0.01) first reaches >= 85 %
-single-arm and >= 95 % dual-arm success. Runs the preset, or reads a finished run's metrics
-with --from-run. Copies the learning curve PNG beside the JSON. Last line: JSON.
+evaluation (50 single-arm + 50 dual-arm episodes, action noise 0.01) first reaches the paper's
+own success at that noise, 85.12 % single-arm and 95.17 % dual-arm (``evaluation.SUCCESS_BAR``).
+Runs the preset, or reads a finished run's metrics with --from-run. Last line: JSON.
 
     python bench/time_to_success.py [--run-dir runs/tts] [--from-run RUN_DIR]
 """
@@ -9,23 +9,19 @@ with --from-run. Copies the learning curve PNG beside the JSON. Last line: JSON.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import pathlib
 
-SINGLE_BAR, DUAL_BAR = 0.85, 0.95
+from mjx_grasp.evaluation import evaluation_rows, first_at_bar
 
 
 def analyse(run_dir: pathlib.Path) -> dict:
-    with open(run_dir / "metrics.csv", newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["eval_single_success"] != ""]
+    rows = evaluation_rows(run_dir)
     if not rows:
         raise SystemExit(f"error: no evaluation rows in {run_dir / 'metrics.csv'}")
-    hit = next((r for r in rows if float(r["eval_single_success"]) >= SINGLE_BAR
-                and float(r["eval_dual_success"]) >= DUAL_BAR), None)
+    hit = first_at_bar(run_dir)
     best = max(rows, key=lambda r: float(r["eval_single_success"]) + float(r["eval_dual_success"]))
     last = rows[-1]
-    updates_per_env_step = None
     cfg = json.loads((run_dir / "config.json").read_text())
     updates_per_env_step = cfg["updates_per_iter"] / (cfg["num_envs"] * cfg["steps_per_iter"])
     src = hit or best

@@ -23,7 +23,7 @@ from mujoco import mjx
 from mjx_grasp import kinematics, reward as reward_lib, scene as scene_lib, tasks
 from mjx_grasp.config import EnvConfig, SceneConfig
 
-from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE, observe  # noqa: F401
+from mjx_grasp.observation import N_AGENTS, OBS_SIZE, observe
 
 
 # fields of mjx.Data that the physics reads from the previous step (everything else it rewrites)

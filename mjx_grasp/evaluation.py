@@ -121,6 +121,26 @@ ROBUSTNESS_NOISES = (0.01, 0.05, 0.1)  # the paper's Table 3
 # The paper's Table 3 (P-MATD3, its PyBullet scene): success in % per noise level.
 PAPER_ROBUSTNESS = {0.01: {"single": 85.12, "dual": 95.17}, 0.05: {"single": 82.84, "dual": 93.42},
                     0.1: {"single": 80.18, "dual": 90.14}}
+# A run has learned the task once its training-time evaluation reaches the paper's own success
+# at noise 0.01 in both modes; with 50 episodes per mode that is 43/50 single and 48/50 dual.
+SUCCESS_BAR = {mode: PAPER_ROBUSTNESS[0.01][mode] / 100 for mode in ("single", "dual")}
+
+
+def evaluation_rows(run_dir: pathlib.Path) -> list[dict[str, str]]:
+    """The rows of a run's metrics.csv that hold a training-time evaluation."""
+    import csv
+
+    with open(pathlib.Path(run_dir) / "metrics.csv", newline="") as f:
+        return [r for r in csv.DictReader(f) if r["eval_single_success"] != ""]
+
+
+def passes_bar(row: dict[str, str]) -> bool:
+    return all(float(row[f"eval_{mode}_success"]) >= bar for mode, bar in SUCCESS_BAR.items())
+
+
+def first_at_bar(run_dir: pathlib.Path) -> dict[str, str] | None:
+    """The first training-time evaluation of a run at or above ``SUCCESS_BAR``, or None."""
+    return next((r for r in evaluation_rows(run_dir) if passes_bar(r)), None)
 
 
 class ReachEvaluator:

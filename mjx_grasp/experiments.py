@@ -3,12 +3,19 @@
     compare:  P-MATD3 (MATD3 + PER)  vs  MATD3  vs  MADDPG          (all with the guidance reward)
     ablation: P-L-MATD3 (PER + guidance), L-MATD3 (guidance), P-MATD3 (PER), MATD3 (neither)
 
-Each (variant, seed) trains in ``OUT/runs/<variant>-s<seed>`` and is then tested on a fixed
-set of test episodes (50 per mode, action noise 0.01) with its best policy. The test seed
-differs from the training-time evaluation seed that picked the best policy, so the reported
-numbers are not the ones the selection saw. Every finished run leaves ``result.json``; a
-suite that is started again skips finished runs and resumes an interrupted one from its
-checkpoint, so an interrupted suite loses at most one checkpoint interval.
+Each (variant, seed) trains in a run directory of the run pool (``OUT/runs`` unless given),
+named by what it trains, ``<algo>[-per][-guidance]-s<seed>-<hash of the whole config>``, and
+is then tested on a fixed set of test episodes (50 per mode, action noise 0.01) with its best
+policy. The test seed differs from the training-time evaluation seed that picked the best
+policy, so the reported numbers are not the ones the selection saw. Every finished run leaves
+``result.json``; a suite that is started again skips finished runs and resumes an interrupted
+one from its checkpoint, so an interrupted suite loses at most one checkpoint interval. Two
+suites given the same pool share the runs they have in common: the ablation's P-L-MATD3 and
+L-MATD3 are the comparison's P-MATD3 and MATD3.
+
+Besides the test, each run reports how fast it learned: the env steps at which its
+training-time evaluation first reached the paper's own success at noise 0.01 in both modes
+(``evaluation.SUCCESS_BAR``), the sample-efficiency that PER and the guidance reward are for.
 
 Outputs: ``results.csv`` (one row per run), ``results.json`` (runs, per-variant means with 95 %
 intervals over seeds, improvements), ``reward_curves.png``, ``success_steps.png`` and
@@ -19,6 +26,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -77,6 +85,15 @@ def variant_config(base: TrainConfig, v: Variant, seed: int, total_env_steps: in
     return cfg
 
 
+def run_name(cfg: TrainConfig) -> str:
+    """Readable and unique: what a run trains, and a hash of its whole configuration."""
+    from mjx_grasp.training import config_to_json
+
+    digest = hashlib.sha256(config_to_json(cfg).encode()).hexdigest()[:8]
+    a = cfg.agent
+    return f"{a.algo}{'-per' if a.per else ''}{'-guidance' if cfg.env.reward.use_guidance else ''}-s{cfg.seed}-{digest}"
+
+
 def _write_json(path: pathlib.Path, obj: Any) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
@@ -107,8 +124,11 @@ def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progres
 
 
 def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | None = None, quick: bool = False,
-              total_env_steps: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Every variant of ``suite`` over ``seeds`` seeds; returns (and writes) the results."""
+              total_env_steps: int | None = None, progress: bool = True, runs_dir: pathlib.Path | None = None
+              ) -> dict[str, Any]:
+    """Every variant of ``suite`` over ``seeds`` seeds; returns (and writes) the results.
+
+    ``runs_dir`` is the run pool (default ``out/runs``); finished runs found there are reused."""
     if suite not in SUITES:
         raise ValueError(f"unknown suite {suite!r}; choose from {sorted(SUITES)}")
     if seeds < 1:
@@ -116,6 +136,7 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
     base = quick_config() if quick else (base or preset("cpu"))
     test_episodes = 4 if quick else TEST_EPISODES
     out.mkdir(parents=True, exist_ok=True)
+    runs_dir = runs_dir if runs_dir is not None else out / "runs"
     jobs = [(v, s) for s in range(seeds) for v in SUITES[suite]]  # seed-major: a cut suite has every variant
     bar = None
     if progress:
@@ -125,7 +146,7 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
     runs = []
     for v, seed in jobs:
         cfg = variant_config(base, v, seed, total_env_steps)
-        res = run_one(cfg, out / "runs" / f"{v.name}-s{seed}", test_episodes)
+        res = run_one(cfg, runs_dir / run_name(cfg), test_episodes)
         runs.append({"variant": v.name, "seed": seed, **res})
         write_results(suite, runs, out)  # incremental: a cut suite still leaves its tables
         if bar is not None:
@@ -138,8 +159,9 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
 
 
 # ------------------------------------------------------------------------- tables -----
-def mean_ci(values: list[float]) -> dict[str, Any]:
-    """Mean over seeds with a 95 % Student-t interval (None with one seed)."""
+def mean_ci(values: list[float | None], bounds: tuple[float, float] | None = None) -> dict[str, Any]:
+    """Mean over seeds with a 95 % Student-t interval (None with one seed), cut to ``bounds``
+    (a success rate cannot pass 100 %, however few the seeds)."""
     x = np.asarray([v for v in values if v is not None], float)
     if len(x) == 0:
         return {"mean": None, "ci95": None, "n": 0}
@@ -148,7 +170,10 @@ def mean_ci(values: list[float]) -> dict[str, Any]:
     from scipy import stats
 
     half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
-    return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)], "n": len(x)}
+    lo, hi = float(x.mean() - half), float(x.mean() + half)
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return {"mean": float(x.mean()), "ci95": [lo, hi], "n": len(x)}
 
 
 def _bootstrap_diff(a: list[float], b: list[float], fn, n: int = 4000) -> list[float] | None:
@@ -170,8 +195,11 @@ def aggregate(suite: str, runs: list[dict]) -> dict[str, Any]:
         rs = [r for r in runs if r["variant"] == name]
         per[name] = {"seeds": len(rs)}
         for mode in ("single", "dual"):
-            per[name][f"{mode}_success_pct"] = mean_ci([100 * r["test"][mode]["success_rate"] for r in rs])
-            per[name][f"{mode}_steps"] = mean_ci([r["test"][mode]["mean_steps"] for r in rs])
+            per[name][f"{mode}_success_pct"] = mean_ci([100 * r["test"][mode]["success_rate"] for r in rs], (0.0, 100.0))
+            per[name][f"{mode}_steps"] = mean_ci([r["test"][mode]["mean_steps"] for r in rs], (0.0, math.inf))
+        reached = [r.get("env_steps_to_bar") for r in rs if r.get("env_steps_to_bar") is not None]
+        per[name]["reached_bar"] = len(reached)
+        per[name]["env_steps_to_bar"] = mean_ci(reached, (0.0, math.inf))
     ours = names[0] if names else None  # the proposed method comes first in each suite
     gains = {}
     for name in names[1:]:
@@ -191,16 +219,27 @@ def aggregate(suite: str, runs: list[dict]) -> dict[str, Any]:
     return {"suite": suite, "variants": per, "reference": ours, "gains_over": gains}
 
 
-RUN_FIELDS = ("variant", "seed", "env_steps", "train_wall_s", "best_at_env_steps", "single_success", "single_ci_lo",
-              "single_ci_hi", "single_steps", "dual_success", "dual_ci_lo", "dual_ci_hi", "dual_steps", "run_dir")
+RUN_FIELDS = ("variant", "seed", "env_steps", "train_wall_s", "best_at_env_steps", "env_steps_to_bar", "single_success",
+              "single_ci_lo", "single_ci_hi", "single_steps", "dual_success", "dual_ci_lo", "dual_ci_hi", "dual_steps",
+              "run_dir")
+
+
+def env_steps_to_bar(run_dir: str) -> int | None:
+    """Env steps at the run's first training-time evaluation at ``evaluation.SUCCESS_BAR``."""
+    from mjx_grasp.evaluation import first_at_bar
+
+    row = first_at_bar(pathlib.Path(run_dir))
+    return int(row["env_steps"]) if row is not None else None
 
 
 def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool = False) -> dict[str, Any]:
     rows = []
     for r in runs:
         t = r["test"]
+        r["env_steps_to_bar"] = env_steps_to_bar(r["run_dir"])
         rows.append({"variant": r["variant"], "seed": r["seed"], "env_steps": r["env_steps"],
                      "train_wall_s": r["train_wall_s"], "best_at_env_steps": r["best_at_env_steps"],
+                     "env_steps_to_bar": r["env_steps_to_bar"],
                      **{f"{m}_{k}": v for m in ("single", "dual") for k, v in
                         (("success", t[m]["success_rate"]), ("ci_lo", t[m]["ci95"][0]), ("ci_hi", t[m]["ci95"][1]),
                          ("steps", t[m]["mean_steps"]))},
@@ -212,7 +251,11 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
         w.writerows(rows)
     os.replace(tmp, out / "results.csv")
     agg = aggregate(suite, runs)
+    from mjx_grasp.evaluation import SUCCESS_BAR
+
     result = {"suite": suite, "runs": rows, "summary": agg, "paper": {"success_pct": PAPER_SUCCESS, "gains": PAPER_GAIN},
+              "success_bar": SUCCESS_BAR,
+              "train_eval_episodes": runs[0]["config"]["eval_episodes"] if runs and "config" in runs[0] else None,
               "test": {"episodes_per_mode": runs[0]["test"]["single"]["episodes"] if runs else None,
                        "seed": TEST_SEED, "noise": TEST_NOISE}}
     _write_json(out / "results.json", result)
@@ -311,6 +354,9 @@ REPORT_COLUMNS = ("Algorithm", "Seeds", "Single-arm success (%)", "Paper single 
                   "Paper dual (%)", "Single-arm steps", "Dual-arm steps")
 
 
+SPEED_COLUMNS = ("Algorithm", "Seeds at the bar", "Env steps to the bar (thousands)")
+
+
 def _fmt(value: float | None, ci: list[float] | None, spec: str) -> str:
     """``value [lo, hi]`` in the format ``spec``; "-" when there is no value."""
     if value is None:
@@ -335,7 +381,8 @@ def report_markdown(result: dict) -> str:
     lines = [f"# {suite} suite", "",
              f"Test: {test['episodes_per_mode']} single-arm and {test['episodes_per_mode']} dual-arm episodes per run "
              f"(test seed {test['seed']}, action noise {test['noise']}), each run's best policy. "
-             "Means over seeds with 95 % Student-t intervals in brackets. The paper's numbers come from its "
+             "Means over seeds with 95 % Student-t intervals in brackets (cut at 0 and 100 %). The paper's "
+             "numbers come from its "
              "PyBullet scene and one run; baselines' paper success is P-MATD3's minus the reported gain.", "",
              "| " + " | ".join(REPORT_COLUMNS) + " |", "|" + "---|" * len(REPORT_COLUMNS)]
     for name, v in agg["variants"].items():
@@ -358,6 +405,18 @@ def report_markdown(result: dict) -> str:
                 name, _fmt_gain(g["single_points"]), cell("single_points"), _fmt_gain(g["dual_points"]),
                 cell("dual_points"), _fmt_gain(g["single_steps_pct"]), cell("single_steps_pct"),
                 _fmt_gain(g["dual_steps_pct"]), cell("dual_steps_pct")]) + " |")
+    bar = result.get("success_bar")
+    if bar:
+        lines += ["", "## Learning speed", "",
+                  f"Env steps until a run's training-time evaluation ({result.get('train_eval_episodes', '?')} episodes "
+                  f"per mode, its own evaluation seed) first reached the paper's success at noise 0.01, "
+                  f"{100 * bar['single']:.2f} % single-arm and {100 * bar['dual']:.2f} % dual-arm; mean over the seeds "
+                  "that reached it.", "",
+                  "| " + " | ".join(SPEED_COLUMNS) + " |", "|" + "---|" * len(SPEED_COLUMNS)]
+        for name, v in agg["variants"].items():
+            s = v.get("env_steps_to_bar") or {}
+            cell = "-" if s.get("mean") is None else _fmt(s["mean"] / 1e3, [c / 1e3 for c in s["ci95"]] if s.get("ci95") else None, ".0f")
+            lines.append(f"| {name} | {v.get('reached_bar', 0)} / {v['seeds']} | {cell} |")
     if suite == "ablation":
         lines += ["", "The paper reports the ablation as reward curves only (its Fig. 11); see reward_curves.png."]
     lines += ["", "![reward curves](reward_curves.png)", "", "![success and steps](success_steps.png)", ""]

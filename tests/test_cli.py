@@ -1,16 +1,7 @@
-"""Command-line contracts: clear one-line errors, and the Wilson interval."""
-
-import pytest
+"""Command-line contracts: clear one-line errors."""
 
 import eval as eval_cli
 import train as train_cli
-
-
-def test_wilson_interval_known_values():
-    lo, hi = eval_cli.wilson_interval(8, 10)
-    assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
-    lo, hi = eval_cli.wilson_interval(0, 50)
-    assert lo == 0.0 and hi == pytest.approx(0.0714, abs=1e-4)
 
 
 def test_eval_refuses_a_missing_policy(tmp_path, capsys):

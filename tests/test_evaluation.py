@@ -3,6 +3,7 @@
 import csv
 import dataclasses
 import json
+import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,8 @@ def test_wilson_interval_against_published_values():
         assert got == pytest.approx((lo, hi), abs=5e-5)
     lo, hi = evaluation.wilson_interval(50, 50)
     assert hi == pytest.approx(1.0) and 0.92 < lo < 0.93
+    assert evaluation.wilson_interval(8, 10) == pytest.approx((0.4902, 0.9433), abs=1e-4)
+    assert evaluation.wilson_interval(0, 50) == pytest.approx((0.0, 0.0714), abs=1e-4)
 
 
 def test_mean_ci_and_the_papers_way_of_counting_gains():
@@ -30,6 +33,9 @@ def test_mean_ci_and_the_papers_way_of_counting_gains():
     assert ci["mean"] == pytest.approx(85.0)
     # t(0.975, 2) = 4.3027, sd = 5, n = 3
     assert ci["ci95"] == pytest.approx([85 - 4.3027 * 5 / 3 ** 0.5, 85 + 4.3027 * 5 / 3 ** 0.5], abs=1e-3)
+    # two seeds at 100 % and 96 %: sd / sqrt(n) = 2, t(0.975, 1) = 12.71 would reach 123 %; a rate stops at 100
+    assert experiments.mean_ci([100.0, 96.0])["ci95"][1] > 100
+    assert experiments.mean_ci([100.0, 96.0], (0.0, 100.0))["ci95"] == pytest.approx([98 - 12.706 * 2, 100.0], abs=1e-2)
     runs = []
     for variant, succ, steps in (("P-MATD3", (0.9, 0.8), (50.0, 60.0)), ("MATD3", (0.7, 0.6), (80.0, 40.0))):
         for seed, (s, st) in enumerate(zip(succ, steps)):
@@ -38,6 +44,30 @@ def test_mean_ci_and_the_papers_way_of_counting_gains():
     gains = experiments.aggregate("compare", runs)["gains_over"]["MATD3"]
     assert gains["single_points"]["value"] == pytest.approx(20.0)  # 85 % - 65 %
     assert gains["single_steps_pct"]["value"] == pytest.approx(100 * (60 - 55) / 60)  # fewer steps, % of baseline
+
+
+def test_learning_speed_is_the_first_evaluation_at_the_papers_bar(tmp_path):
+    assert evaluation.SUCCESS_BAR == pytest.approx({"single": 0.8512, "dual": 0.9517})
+    rows = [("", ""), ("0.9", "0.94"), ("0.84", "0.98"), ("", ""), ("0.86", "0.96"), ("1.0", "1.0")]
+    with open(tmp_path / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "eval_single_success", "eval_dual_success"])
+        w.writerows([(1000 * (i + 1), s, d) for i, (s, d) in enumerate(rows)])
+    assert experiments.env_steps_to_bar(str(tmp_path)) == 5000  # 43/50 and 48/50 pass; 0.84 or 0.94 do not
+    assert len(evaluation.evaluation_rows(tmp_path)) == 4
+
+
+def test_the_ablation_shares_the_comparisons_runs():
+    base = experiments.quick_config()
+    name = {s: {v.name: experiments.run_name(experiments.variant_config(base, v, 0)) for v in experiments.SUITES[s]}
+            for s in experiments.SUITES}
+    assert name["ablation"]["P-L-MATD3"] == name["compare"]["P-MATD3"]
+    assert name["ablation"]["L-MATD3"] == name["compare"]["MATD3"]
+    every = list(name["compare"].values()) + list(name["ablation"].values())
+    assert len(set(every)) == 5  # 3 + 4 variants, 2 in common
+    assert name["compare"]["P-MATD3"].startswith("matd3-per-guidance-s0-")
+    longer = experiments.variant_config(base, experiments.SUITES["compare"][0], 0, total_env_steps=4096)
+    assert experiments.run_name(longer) != name["compare"]["P-MATD3"]  # another budget, another run
 
 
 def test_the_same_seed_gives_the_same_test_episodes():
@@ -83,8 +113,9 @@ def test_quick_suite_writes_every_file(quick_suite):
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["variant"] for r in rows] == ["P-MATD3", "MATD3", "MADDPG"]
-    for v in ("P-MATD3", "MATD3", "MADDPG"):
-        run = out / "runs" / f"{v}-s0"
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(pathlib.Path(r["run_dir"]).name for r in rows)
+    for r in rows:
+        run = pathlib.Path(r["run_dir"])
         assert (run / "result.json").is_file() and (run / "best_policy.npz").is_file()
     assert json.loads((out / "results.json").read_text())["summary"]["reference"] == "P-MATD3"
 
@@ -97,6 +128,9 @@ def test_report_table_has_the_papers_columns(quick_suite):
     assert [c.strip() for c in header.strip("|").split("|")] == list(experiments.REPORT_COLUMNS)
     assert "85.12" in text and "95.17" in text  # the paper's P-MATD3 beside ours
     assert "+7.10" in text and "+18.92" in text  # the paper's gains beside ours
+    speed = text[text.index("## Learning speed"):].splitlines()
+    header = next(line for line in speed if line.startswith("| Algorithm"))
+    assert [c.strip() for c in header.strip("|").split("|")] == list(experiments.SPEED_COLUMNS)
 
 
 @pytest.mark.long
@@ -111,7 +145,7 @@ def test_a_finished_suite_is_reused_not_retrained(quick_suite):
 @pytest.mark.long
 def test_robustness_command_prints_the_table(quick_suite, capsys):
     out, _ = quick_suite
-    run = out / "runs" / "P-MATD3-s0"
+    run = json.loads((out / "results.json").read_text())["runs"][0]["run_dir"]
     assert eval_cli.main(["robustness", str(run), "--episodes", "4", "--json"]) == 0
     table = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["table"]
     assert [r["noise"] for r in table] == [0.01, 0.05, 0.1]
