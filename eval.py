@@ -52,7 +52,7 @@ def experiments(args: argparse.Namespace) -> dict:
     from mjx_grasp.experiments import run_suite
 
     result = run_suite(args.suite, args.seeds, args.out, quick=args.quick, total_env_steps=args.total_env_steps,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, runs_dir=args.runs)
     if not args.no_progress:
         print((args.out / "report.md").read_text())
     return {"suite": args.suite, "out": str(args.out), "summary": result["summary"]}
@@ -167,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--suite", choices=["compare", "ablation"], required=True)
     ex.add_argument("--seeds", type=int, default=5)
     ex.add_argument("--out", type=pathlib.Path, required=True)
+    ex.add_argument("--runs", type=pathlib.Path, default=None,
+                    help="the run pool (default OUT/runs); give both suites one pool to share their common runs")
     ex.add_argument("--quick", action="store_true", help="tiny runs that only exercise the machinery")
     ex.add_argument("--total-env-steps", type=int, default=None, help="override the cpu preset's 1.2 M per run")
     ex.add_argument("--no-progress", action="store_true")

@@ -116,7 +116,11 @@ class VideoRecorder:
                 self._renderer.close()
             self._renderer = mujoco.Renderer(model, self.height, self.width)
             self._model = model
-        self._renderer.update_scene(data, camera=self.camera)
+            # the arms' links and fingers are their collision capsules and boxes, kept in geom
+            # group 3 (hidden by default) so the visual-only cylinders stay apart
+            self._option = mujoco.MjvOption()
+            self._option.geomgroup[:4] = 1
+        self._renderer.update_scene(data, camera=self.camera, scene_option=self._option)
         self.frames.append(self._renderer.render().copy())
 
     def close(self) -> pathlib.Path | None:

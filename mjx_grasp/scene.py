@@ -83,6 +83,9 @@ def build_spec(scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig())
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
+    # the one overhead light leaves the sides of the arms dark in the overview camera
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.55, 0.55, 0.55]
     world = spec.worldbody
     spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.25, 0.27, 0.3], rgb2=[0.3, 0.32, 0.35], width=300, height=300)

@@ -11,6 +11,7 @@
 
   <visual>
     <global offwidth="1280" offheight="720"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.55 0.55 0.55"/>
   </visual>
 
   <default>

@@ -232,6 +232,30 @@ def test_replay_command_line_writes_results_plots_and_video(untrained_policy, tm
     assert again == summary
 
 
+def test_video_frames_show_the_arms_links_and_fingers(tmp_path):
+    if not _rendering_available():
+        if os.environ.get("MJX_GRASP_REQUIRE_GL"):
+            pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
+        pytest.skip("no offscreen rendering here")
+    import mujoco
+
+    from mjx_grasp import scene
+    from mjx_grasp.media import VideoRecorder
+
+    m = scene.load_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    rec = VideoRecorder(tmp_path / "v.mp4", width=160, height=120)
+    rec(m, d)
+    with mujoco.Renderer(m, 120, 160) as plain:  # the default groups: visual cylinders only
+        plain.update_scene(d, camera="overview")
+        without_links = plain.render()
+    changed = np.any(rec.frames[0] != without_links, axis=-1).mean()
+    assert changed > 0.01, changed  # the capsule links and finger boxes cover part of the view
+    assert rec.close() == tmp_path / "v.mp4"
+
+
 def test_replay_refuses_a_bad_policy(tmp_path, capsys):
     bad = tmp_path / "policy.npz"
     bad.write_bytes(b"not a policy")
