@@ -45,6 +45,12 @@ OUTCOMES = ("success", "reach_timeout", "grip_failed", "dropped", "collision", "
 OBJECT_KINDS = ("gangue", "wood", "long_wood", "rod")
 FINGERS_OPEN, FINGERS_CLOSED = 0.07, 0.0
 REPLAY_NOSLIP_ITERATIONS = 5
+# Soft-finger contacts on the object: condim 4 adds torsional friction, so two finger pads
+# resist the object pivoting about the line between them. Measured on 100 gangue episodes
+# (IK reach, seed 7): point contacts (condim 3) 89 % success, 7 drops of tall lumps gripped
+# above their widest section and 4 palm contacts after slip; condim 4, 98 %; condim 6, 99 %
+# with more slip (44 mm against 29 mm at most).
+OBJECT_CONDIM = 4
 INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
 PLACEMENT_RIM_WALL = 2 * scene_lib.PLACEMENT_RIM_HALF_THICKNESS
@@ -247,8 +253,9 @@ class ReplayWorld:
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
         t = task.target
-        objects.add_to_spec(spec, t.obj, "object", t.pos, t.quat, free=True, contype=scene_lib.OBJECT_BIT,
-                            conaffinity=OBJECT_CONAFFINITY)
+        body = objects.add_to_spec(spec, t.obj, "object", t.pos, t.quat, free=True, contype=scene_lib.OBJECT_BIT,
+                                   conaffinity=OBJECT_CONAFFINITY)
+        body.geoms[0].condim = OBJECT_CONDIM
         for i, c in enumerate(task.coal):
             objects.add_to_spec(spec, c.obj, f"lump{i}", c.pos, c.quat, free=False, rgba=(0.06, 0.06, 0.07, 1.0),
                                 contype=scene_lib.COAL_BIT, conaffinity=scene_lib.OBJECT_BIT)
