@@ -24,20 +24,28 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.long
-def test_two_processes_on_localhost_train_to_equal_parameters(tmp_path):
+def _two_processes(args: list[str]) -> list[dict]:
+    """Run train.py as processes 0 and 1 of one jax.distributed job; their summary lines."""
     port = _free_port()
-    run = tmp_path / "run"
-    cmd = [sys.executable, "train.py", "--preset", "smoke", "--total-env-steps", "2560", "--run-dir", str(run),
-           "--no-progress", "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    cmd = [sys.executable, "train.py", *args, "--no-progress", "--coordinator", f"localhost:{port}", "--num-processes", "2"]
     procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in range(2)]
     outs = [p.communicate(timeout=1200) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
-    summaries = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    return [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+
+
+@pytest.mark.long
+def test_two_processes_on_localhost_train_to_equal_parameters(tmp_path):
+    run = tmp_path / "run"
+    summaries = _two_processes(["--preset", "smoke", "--total-env-steps", "2560", "--run-dir", str(run)])
     assert [s["process"] for s in summaries] == [0, 1]
     assert all(s["devices"] == 2 and s["updates"] > 0 for s in summaries)
     assert summaries[0]["params_sha256"] == summaries[1]["params_sha256"]
-    # process 0 alone wrote the run directory, including a checkpoint both can resume
+    # process 0 alone wrote the run directory
     assert (run / "checkpoints" / "checkpoint.pkl").is_file() and (run / "best_policy.npz").is_file()
+    # the 2-process checkpoint loads back into 2 processes: every host gets the same parameters
+    resumed = _two_processes(["--resume", str(run)])
+    assert [s["params_sha256"] for s in resumed] == [summaries[0]["params_sha256"]] * 2
+    assert [s["env_steps"] for s in resumed] == [summaries[0]["env_steps"]] * 2
