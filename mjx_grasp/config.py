@@ -131,9 +131,12 @@ class SequenceConfig:
     # policy's 0.1 rad steps below the CR5's pi rad/s) and at most ``max_substeps``. Without
     # the settling, the servo lag of the heavy arm turned the policy's approach into a limit
     # cycle 3 cm from the target (the policy was trained on joints that reach their set-point).
+    # Near full stretch the policy holds about 8 mm from a target, so the servo error must stay
+    # well below the 1 cm hold radius: at 2e-3 rad (1.7 mm at the TCP) 3 of 100 block episodes
+    # never held 50 steps in a row there; at 5e-4 rad each reached in its kinematic step count.
     control_substeps: int = 20
     max_substeps: int = 200
-    settle_tolerance: float = 2e-3  # rad
+    settle_tolerance: float = 5e-4  # rad
     # The scripted phases follow their waypoints without stopping, no joint faster than this.
     script_joint_speed: float = 0.5  # rad/s
     integral_gain: float = 0.5  # per control step: the joint controller's integral action
