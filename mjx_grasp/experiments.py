@@ -267,17 +267,25 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
 
 
 # -------------------------------------------------------------------------- plots -----
-def _read_metrics(run_dir: str) -> dict[str, np.ndarray]:
+def _read_returns(run_dir: str) -> dict[str, np.ndarray]:
+    """Env steps and per-arm mean episode return of the iterations in which episodes ended
+    (the others log no return)."""
     with open(pathlib.Path(run_dir) / "metrics.csv") as f:
-        rows = list(csv.DictReader(f))
-    cols = {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows])
-            for k in ("env_steps", "return_arm1", "return_arm2")}
-    return cols
+        rows = [r for r in csv.DictReader(f) if r["episodes"] not in ("", None) and float(r["episodes"]) > 0]
+    return {k: np.array([float(r[k]) for r in rows]) for k in ("env_steps", "return_arm1", "return_arm2")}
+
+
+def _smooth(y: np.ndarray, k: int = 5) -> np.ndarray:
+    """Trailing mean over the last ``k`` points."""
+    c = np.cumsum(np.r_[0.0, y])
+    n = np.minimum(np.arange(1, len(y) + 1), k)
+    return (c[1:] - c[np.arange(1, len(y) + 1) - n]) / n
 
 
 def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
     """Mean episode return per arm against env steps, mean over seeds with a min-max band
-    (the paper's Fig. 5 / 11)."""
+    (the paper's Fig. 5 / 11). Each seed's curve is smoothed and put on a common grid of env
+    steps, since episodes end at different iterations in different runs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -286,14 +294,15 @@ def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
     names = list(dict.fromkeys(r["variant"] for r in runs))
     for c, name in enumerate(names):
-        curves = [_read_metrics(r["run_dir"]) for r in runs if r["variant"] == name]
-        n = min(len(m["env_steps"]) for m in curves)
-        x = curves[0]["env_steps"][:n]
+        curves = [m for m in (_read_returns(r["run_dir"]) for r in runs if r["variant"] == name) if len(m["env_steps"])]
+        if not curves:
+            continue
+        grid = np.linspace(max(m["env_steps"][0] for m in curves), min(m["env_steps"][-1] for m in curves), 200)
         for ax, arm in zip(axes, ("return_arm1", "return_arm2")):
-            ys = np.stack([_smooth(m[arm][:n]) for m in curves])
-            ax.plot(x, np.nanmean(ys, 0), color=f"C{c}", label=f"{name} ({len(curves)} seeds)")
+            ys = np.stack([np.interp(grid, m["env_steps"], _smooth(m[arm])) for m in curves])
+            ax.plot(grid, ys.mean(0), color=f"C{c}", label=f"{name} ({len(curves)} seeds)")
             if len(curves) > 1:
-                ax.fill_between(x, np.nanmin(ys, 0), np.nanmax(ys, 0), color=f"C{c}", alpha=0.2, lw=0)
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=f"C{c}", alpha=0.2, lw=0)
     for ax, title in zip(axes, ("arm 1", "arm 2")):
         ax.set_title(f"{title}: mean episode return")
         ax.set_xlabel("env steps")
@@ -304,16 +313,6 @@ def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
     save_figure(fig, path)
     plt.close(fig)
     return path
-
-
-def _smooth(y: np.ndarray, k: int = 9) -> np.ndarray:
-    y = np.where(np.isfinite(y), y, np.nan)
-    out = np.full_like(y, np.nan)
-    for i in range(len(y)):
-        win = y[max(0, i - k + 1): i + 1]
-        if np.isfinite(win).any():
-            out[i] = np.nanmean(win)
-    return out
 
 
 def plot_success_steps(agg: dict, path: pathlib.Path) -> pathlib.Path:

@@ -57,6 +57,16 @@ def test_learning_speed_is_the_first_evaluation_at_the_papers_bar(tmp_path):
     assert len(evaluation.evaluation_rows(tmp_path)) == 4
 
 
+def test_reward_curves_skip_iterations_in_which_no_episode_ended(tmp_path):
+    with open(tmp_path / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "episodes", "return_arm1", "return_arm2"])
+        w.writerows([(256, 0, 0.0, 0.0), (512, 32, -200.0, -180.0), (768, 0, 0.0, 0.0), (1024, 32, -100.0, -90.0)])
+    got = experiments._read_returns(str(tmp_path))
+    assert got["env_steps"].tolist() == [512, 1024] and got["return_arm1"].tolist() == [-200.0, -100.0]
+    assert experiments._smooth(np.array([1.0, 2.0, 3.0, 4.0]), 2).tolist() == [1.0, 1.5, 2.5, 3.5]
+
+
 def test_the_ablation_shares_the_comparisons_runs():
     base = experiments.quick_config()
     name = {s: {v.name: experiments.run_name(experiments.variant_config(base, v, 0)) for v in experiments.SUITES[s]}
