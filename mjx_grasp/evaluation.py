@@ -7,6 +7,7 @@ itself and a longer run starts with the same episodes as a shorter one.
 
 from __future__ import annotations
 
+import csv
 import math
 import pathlib
 from collections import Counter
@@ -128,8 +129,6 @@ SUCCESS_BAR = {mode: PAPER_ROBUSTNESS[0.01][mode] / 100 for mode in ("single", "
 
 def evaluation_rows(run_dir: pathlib.Path) -> list[dict[str, str]]:
     """The rows of a run's metrics.csv that hold a training-time evaluation."""
-    import csv
-
     with open(pathlib.Path(run_dir) / "metrics.csv", newline="") as f:
         return [r for r in csv.DictReader(f) if r["eval_single_success"] != ""]
 

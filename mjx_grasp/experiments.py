@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset
+from mjx_grasp.evaluation import SUCCESS_BAR, first_at_bar
 from mjx_grasp.media import save_figure
 
 TEST_SEED = 2025  # the test episodes; training evaluates (and picks its best policy) on cfg.eval_seed
@@ -147,7 +148,7 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
     for v, seed in jobs:
         cfg = variant_config(base, v, seed, total_env_steps)
         res = run_one(cfg, runs_dir / run_name(cfg), test_episodes)
-        runs.append({"variant": v.name, "seed": seed, **res})
+        runs.append({"variant": v.name, "seed": seed, **res, "env_steps_to_bar": env_steps_to_bar(res["run_dir"])})
         write_results(suite, runs, out)  # incremental: a cut suite still leaves its tables
         if bar is not None:
             bar.update(1)
@@ -226,8 +227,6 @@ RUN_FIELDS = ("variant", "seed", "env_steps", "train_wall_s", "best_at_env_steps
 
 def env_steps_to_bar(run_dir: str) -> int | None:
     """Env steps at the run's first training-time evaluation at ``evaluation.SUCCESS_BAR``."""
-    from mjx_grasp.evaluation import first_at_bar
-
     row = first_at_bar(pathlib.Path(run_dir))
     return int(row["env_steps"]) if row is not None else None
 
@@ -236,10 +235,9 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
     rows = []
     for r in runs:
         t = r["test"]
-        r["env_steps_to_bar"] = env_steps_to_bar(r["run_dir"])
         rows.append({"variant": r["variant"], "seed": r["seed"], "env_steps": r["env_steps"],
                      "train_wall_s": r["train_wall_s"], "best_at_env_steps": r["best_at_env_steps"],
-                     "env_steps_to_bar": r["env_steps_to_bar"],
+                     "env_steps_to_bar": r.get("env_steps_to_bar"),
                      **{f"{m}_{k}": v for m in ("single", "dual") for k, v in
                         (("success", t[m]["success_rate"]), ("ci_lo", t[m]["ci95"][0]), ("ci_hi", t[m]["ci95"][1]),
                          ("steps", t[m]["mean_steps"]))},
@@ -251,11 +249,9 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
         w.writerows(rows)
     os.replace(tmp, out / "results.csv")
     agg = aggregate(suite, runs)
-    from mjx_grasp.evaluation import SUCCESS_BAR
-
     result = {"suite": suite, "runs": rows, "summary": agg, "paper": {"success_pct": PAPER_SUCCESS, "gains": PAPER_GAIN},
               "success_bar": SUCCESS_BAR,
-              "train_eval_episodes": runs[0]["config"]["eval_episodes"] if runs and "config" in runs[0] else None,
+              "train_eval_episodes": runs[0]["config"]["eval_episodes"] if runs else None,
               "test": {"episodes_per_mode": runs[0]["test"]["single"]["episodes"] if runs else None,
                        "seed": TEST_SEED, "noise": TEST_NOISE}}
     _write_json(out / "results.json", result)
@@ -353,7 +349,14 @@ REPORT_COLUMNS = ("Algorithm", "Seeds", "Single-arm success (%)", "Paper single 
                   "Paper dual (%)", "Single-arm steps", "Dual-arm steps")
 
 
+GAIN_COLUMNS = ("Baseline", "Single success (pts)", "Paper", "Dual success (pts)", "Paper", "Single steps (% fewer)",
+                "Paper", "Dual steps (% fewer)", "Paper")
 SPEED_COLUMNS = ("Algorithm", "Seeds at the bar", "Env steps to the bar (thousands)")
+
+
+def _table_head(columns: tuple[str, ...]) -> list[str]:
+    """A markdown table's header and rule."""
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
 
 
 def _fmt(value: float | None, ci: list[float] | None, spec: str) -> str:
@@ -383,7 +386,7 @@ def report_markdown(result: dict) -> str:
              "Means over seeds with 95 % Student-t intervals in brackets (cut at 0 and 100 %). The paper's "
              "numbers come from its "
              "PyBullet scene and one run; baselines' paper success is P-MATD3's minus the reported gain.", "",
-             "| " + " | ".join(REPORT_COLUMNS) + " |", "|" + "---|" * len(REPORT_COLUMNS)]
+             *_table_head(REPORT_COLUMNS)]
     for name, v in agg["variants"].items():
         paper = PAPER_SUCCESS.get(name) if suite == "compare" else None
         lines.append("| " + " | ".join([
@@ -395,8 +398,7 @@ def report_markdown(result: dict) -> str:
         lines += ["", f"## {ref} against each baseline", "",
                   "Success gain in percentage points; steps as % fewer than the baseline (the paper's way); "
                   "95 % bootstrap intervals over seeds.", "",
-                  "| Baseline | Single success (pts) | Paper | Dual success (pts) | Paper | Single steps (% fewer) | Paper "
-                  "| Dual steps (% fewer) | Paper |", "|" + "---|" * 9]
+                  *_table_head(GAIN_COLUMNS)]
         for name, g in agg["gains_over"].items():
             p = PAPER_GAIN.get(name) if suite == "compare" else None
             cell = (lambda k: f"{p[k]:+.2f}" if p else "-")
@@ -404,18 +406,16 @@ def report_markdown(result: dict) -> str:
                 name, _fmt_gain(g["single_points"]), cell("single_points"), _fmt_gain(g["dual_points"]),
                 cell("dual_points"), _fmt_gain(g["single_steps_pct"]), cell("single_steps_pct"),
                 _fmt_gain(g["dual_steps_pct"]), cell("dual_steps_pct")]) + " |")
-    bar = result.get("success_bar")
-    if bar:
-        lines += ["", "## Learning speed", "",
-                  f"Env steps until a run's training-time evaluation ({result.get('train_eval_episodes', '?')} episodes "
-                  f"per mode, its own evaluation seed) first reached the paper's success at noise 0.01, "
-                  f"{100 * bar['single']:.2f} % single-arm and {100 * bar['dual']:.2f} % dual-arm; mean over the seeds "
-                  "that reached it.", "",
-                  "| " + " | ".join(SPEED_COLUMNS) + " |", "|" + "---|" * len(SPEED_COLUMNS)]
-        for name, v in agg["variants"].items():
-            s = v.get("env_steps_to_bar") or {}
-            cell = "-" if s.get("mean") is None else _fmt(s["mean"] / 1e3, [c / 1e3 for c in s["ci95"]] if s.get("ci95") else None, ".0f")
-            lines.append(f"| {name} | {v.get('reached_bar', 0)} / {v['seeds']} | {cell} |")
+    bar = result["success_bar"]
+    lines += ["", "## Learning speed", "",
+              f"Env steps until a run's training-time evaluation ({result['train_eval_episodes']} episodes "
+              f"per mode, its own evaluation seed) first reached the paper's success at noise 0.01, "
+              f"{100 * bar['single']:.2f} % single-arm and {100 * bar['dual']:.2f} % dual-arm; mean over the seeds "
+              "that reached it.", "", *_table_head(SPEED_COLUMNS)]
+    for name, v in agg["variants"].items():
+        s = v["env_steps_to_bar"]
+        cell = "-" if s["mean"] is None else _fmt(s["mean"] / 1e3, [c / 1e3 for c in s["ci95"]] if s["ci95"] else None, ".0f")
+        lines.append(f"| {name} | {v['reached_bar']} / {v['seeds']} | {cell} |")
     if suite == "ablation":
         lines += ["", "The paper reports the ablation as reward curves only (its Fig. 11); see reward_curves.png."]
     lines += ["", "![reward curves](reward_curves.png)", "", "![success and steps](success_steps.png)", ""]
