@@ -16,11 +16,10 @@ import sys
 
 
 def _load(source: pathlib.Path):
-    from mjx_grasp.export import load_trained
-    from mjx_grasp.training import config_from_json
+    from mjx_grasp.rundir import load_trained, trained_config
 
     blob = load_trained(source)
-    return config_from_json(json.dumps(blob["config"])), blob["actor"]
+    return trained_config(blob), blob["actor"]
 
 
 def reach(args: argparse.Namespace) -> dict:
@@ -41,8 +40,8 @@ def robustness(args: argparse.Namespace) -> dict:
         print(f"{'noise':>6} | {'single-arm success':>26} | {'steps':>6} | {'dual-arm success':>26} | {'steps':>6} | paper (s/d)")
         for r in rows:
             s, d, paper = r["single"], r["dual"], r["paper_success_pct"]
-            cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:.1%}, {e['ci95'][1]:.1%}]"  # noqa: E731
-            steps = lambda e: f"{e['mean_steps']:6.1f}" if e["mean_steps"] is not None else "     -"  # noqa: E731
+            cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:.1%}, {e['ci95'][1]:.1%}]"
+            steps = lambda e: f"{e['mean_steps']:6.1f}" if e["mean_steps"] is not None else "     -"
             ref = f"{paper['single']:.2f} / {paper['dual']:.2f}" if paper else "-"
             print(f"{r['noise']:>6} | {cell(s):>26} | {steps(s)} | {cell(d):>26} | {steps(d)} | {ref}")
     return {"episodes": args.episodes, "seed": args.seed, "table": rows}
@@ -61,6 +60,7 @@ def experiments(args: argparse.Namespace) -> dict:
 def export(args: argparse.Namespace) -> int:
     from mjx_grasp.export import ExportError, export_npz, export_onnx
     from mjx_grasp.policy import PolicyFileError, load_policy
+    from mjx_grasp.rundir import RunDirError
 
     try:
         out = export_npz(args.run, args.out)
@@ -71,7 +71,7 @@ def export(args: argparse.Namespace) -> int:
                 written.append(str(export_onnx(args.run, args.onnx)))
             except ImportError:
                 raise ExportError("ONNX export needs the onnx package: pip install -e '.[export]'") from None
-    except (ExportError, PolicyFileError, OSError) as e:
+    except (ExportError, RunDirError, PolicyFileError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps({"written": written}))
@@ -93,8 +93,8 @@ def replay(args: argparse.Namespace) -> int:
 
     if args.video is not None:
         os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
-    from mjx_grasp import evaluation
     from mjx_grasp.media import VideoRecorder
+    from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.policy import PolicyFileError, load_policy
 
     try:
@@ -116,7 +116,7 @@ def replay(args: argparse.Namespace) -> int:
                   f"reach {summary['reach_steps']:3d} steps  {summary['detail']}", flush=True)
 
     try:
-        result = evaluation.replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
+        result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                                          plots_dir=args.plots, on_episode=show, progress=not args.json,
                                          reach=args.reach)
     finally:
@@ -136,12 +136,16 @@ def replay(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mjx_grasp.evaluation import ROBUSTNESS_NOISES
+    from mjx_grasp.modes import MODE_LABELS, Mode
+    from mjx_grasp.objects import FOREIGN_KINDS
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("reach", help="success rate and completion steps of the reaching policy")
     r.add_argument("policy", type=pathlib.Path, help="a run directory or its best_policy.pkl")
     r.add_argument("--episodes", type=int, default=50)
-    r.add_argument("--mode", choices=["single", "dual"], default="single")
+    r.add_argument("--mode", choices=MODE_LABELS, default=Mode.SINGLE.label)
     r.add_argument("--noise", type=float, default=0.0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--json", action="store_true", help="print only the JSON line")
@@ -149,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("policy", type=pathlib.Path, nargs="?", help="an exported policy .npz, or a run directory")
     rp.add_argument("--reach", choices=["policy", "ik"], default="policy",
                     help="ik: a diagnostic that reaches the pre-grasp points by IK instead of the policy")
-    rp.add_argument("--object", choices=["gangue", "wood", "long_wood", "rod", "mixed"], default="mixed")
+    rp.add_argument("--object", choices=[*FOREIGN_KINDS, "mixed"], default="mixed")
     rp.add_argument("--episodes", type=int, default=50)
     rp.add_argument("--seed", type=int, default=0)
     rp.add_argument("--noise", type=float, default=0.0, help="sigma of Gaussian noise on the policy's actions")
@@ -161,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     rb.add_argument("policy", type=pathlib.Path, help="a run directory or its best_policy.pkl")
     rb.add_argument("--episodes", type=int, default=50)
     rb.add_argument("--seed", type=int, default=0)
-    rb.add_argument("--noises", type=float, nargs="+", default=[0.01, 0.05, 0.1])
+    rb.add_argument("--noises", type=float, nargs="+", default=list(ROBUSTNESS_NOISES))
     rb.add_argument("--json", action="store_true", help="print only the JSON line")
     ex = sub.add_parser("experiments", help="train and test the comparison or the ablation over several seeds")
     ex.add_argument("--suite", choices=["compare", "ablation"], required=True)
@@ -182,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "replay":
         return replay(args)
     from mjx_grasp.config import ConfigError
-    from mjx_grasp.training import TrainingError
+    from mjx_grasp.trainer import TrainingError
 
     try:
         if getattr(args, "episodes", 1) < 1 or getattr(args, "noise", 0.0) < 0 or min(getattr(args, "noises", [0.0])) < 0:

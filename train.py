@@ -35,74 +35,50 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def start_distributed(args: argparse.Namespace) -> None:
-    """jax.distributed for a multi-host run: the same program on every host, one process each."""
-    given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
-    if not any(given):
-        return
-    if not all(given):
-        raise ValueError("multi-host needs --coordinator, --num-processes and --process-id together")
-    if not 0 <= args.process_id < args.num_processes:
-        raise ValueError(f"--process-id must be in [0, {args.num_processes}), got {args.process_id}")
-    import jax
-
-    # CPU collectives across processes go through gloo (GPUs use NCCL regardless of this);
-    # set before initialize, which must run before anything touches a JAX backend
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
-                               process_id=args.process_id)
-    # single-device work (building the env, evaluation) stays on this host's own device; only
-    # the data-parallel iteration spans every host's devices
-    jax.config.update("jax_default_device", jax.local_devices()[0])
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
+    multihost = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     try:
-        start_distributed(args)
+        if any(multihost):
+            if not all(multihost):
+                raise ValueError("multi-host needs --coordinator, --num-processes and --process-id together")
+            from mjx_grasp.distributed import initialize
+
+            initialize(args.coordinator, args.num_processes, args.process_id)
     except (ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     import jax
 
-    from mjx_grasp.config import ConfigError, preset
-    from mjx_grasp.training import TrainingError, config_from_json, params_checksum, train
+    from mjx_grasp.config import ConfigError, preset, with_variant
+    from mjx_grasp.distributed import state_checksum
+    from mjx_grasp.rundir import RunDir, RunDirError, read_config
+    from mjx_grasp.trainer import TrainingError
+    from mjx_grasp.training import train
 
     try:
         if args.resume is not None:
-            cfg_path = args.resume / "config.json"
-            if not cfg_path.is_file():
-                raise TrainingError(f"cannot resume: {cfg_path} not found")
-            cfg = config_from_json(cfg_path.read_text())
+            run = RunDir(args.resume)
+            if not run.config.is_file():
+                raise TrainingError(f"cannot resume: {run.config} not found")
+            cfg = read_config(run)
             if args.devices is not None and args.devices != cfg.num_devices:
                 raise TrainingError(f"{args.resume} was trained on {cfg.num_devices} device(s); resume it on as many")
             run_dir, resume = args.resume, True
         else:
-            cfg = preset(args.preset)
-            agent = cfg.agent
-            if args.algo is not None:
-                agent = dataclasses.replace(agent, algo=args.algo)
-            if args.per is not None:
-                agent = dataclasses.replace(agent, per=args.per)
-            env = cfg.env
-            if args.guidance is not None:
-                env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, use_guidance=args.guidance))
-            cfg = dataclasses.replace(cfg, agent=agent, env=env)
-            if args.seed is not None:
-                cfg = dataclasses.replace(cfg, seed=args.seed)
-            if args.total_env_steps is not None:
-                cfg = dataclasses.replace(cfg, total_env_steps=args.total_env_steps)
+            cfg = with_variant(preset(args.preset), algo=args.algo, per=args.per, guidance=args.guidance,
+                               seed=args.seed, total_env_steps=args.total_env_steps)
             cfg = dataclasses.replace(cfg, num_devices=args.devices if args.devices is not None else jax.device_count())
             cfg.validate()
             run_dir = args.run_dir or pathlib.Path("runs") / f"{args.preset}-{cfg.agent.algo}-s{cfg.seed}"
             resume = False
         summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
-    except (ConfigError, TrainingError) as e:
+    except (ConfigError, TrainingError, RunDirError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps({"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
                       "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "devices": cfg.num_devices,
-                      "process": jax.process_index(), "params_sha256": params_checksum(summary["state"].agent)}))
+                      "process": jax.process_index(), "params_sha256": state_checksum(summary["state"].agent)}))
     return 0
 
 

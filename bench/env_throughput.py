@@ -13,12 +13,12 @@ import time
 import jax
 import numpy as np
 
-from mjx_grasp import tasks
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.twin import ClassicReachEnv
+from mjx_grasp.wrappers import AutoReset
 
 
-def mjx_rate(env: ReachEnv, batch: int, steps: int, repeats: int) -> tuple[float, float]:
+def mjx_rate(env: AutoReset, batch: int, steps: int, repeats: int) -> tuple[float, float]:
     def run(state, key):
         def body(s, k):
             a = jax.random.uniform(k, (batch, 2, 6), minval=-1, maxval=1)
@@ -40,14 +40,15 @@ def mjx_rate(env: ReachEnv, batch: int, steps: int, repeats: int) -> tuple[float
 
 def classic_rate(steps: int) -> float:
     twin = ClassicReachEnv()
-    task = tasks.to_numpy(jax.jit(ReachEnv().reset)(jax.random.PRNGKey(0)).task)
+    key = jax.random.PRNGKey(0)
+    task = twin.sample_task(key)
     rng = np.random.default_rng(0)
-    twin.reset(task)
+    state = twin.reset_to_task(task, key)
     t0 = time.perf_counter()
     for _ in range(steps):
-        out = twin.step(rng.uniform(-1, 1, (2, 6)))
-        if out.terminated or out.truncated:
-            twin.reset(task)
+        state = twin.step(state, rng.uniform(-1, 1, (2, 6)))
+        if state.terminated or state.truncated:
+            state = twin.reset_to_task(task, key)
     return steps / (time.perf_counter() - t0)
 
 
@@ -57,7 +58,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=64)
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
-    env = ReachEnv()
+    env = AutoReset(ReachEnv())
     by_batch = {}
     for b in args.batches:
         rate, comp = mjx_rate(env, b, args.steps, args.repeats)

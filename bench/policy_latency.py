@@ -31,7 +31,7 @@ def _random_policy(tmp: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
     from mjx_grasp import export
     from mjx_grasp.agents import MultiAgentTD3
     from mjx_grasp.config import TrainConfig
-    from mjx_grasp.training import save_policy
+    from mjx_grasp.rundir import save_policy
 
     cfg = TrainConfig()
     save_policy(tmp / "best_policy.pkl", MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor, cfg, {})
@@ -60,7 +60,8 @@ def main() -> None:
             import onnxruntime as ort
 
             if onnx_path is None:
-                onnx_path = export.export_onnx(npz.parent, tmp / "policy.onnx") if (npz.parent / "best_policy.pkl").exists() else None
+                has_run = (npz.parent / "best_policy.pkl").exists()
+                onnx_path = export.export_onnx(npz.parent, tmp / "policy.onnx") if has_run else None
             if onnx_path is not None:
                 opts = ort.SessionOptions()
                 opts.intra_op_num_threads = 1

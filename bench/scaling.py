@@ -35,7 +35,8 @@ def main() -> None:
     import numpy as np
 
     from mjx_grasp.config import preset
-    from mjx_grasp.training import Trainer, to_host
+    from mjx_grasp.distributed import to_host
+    from mjx_grasp.trainer import Trainer
 
     base = dataclasses.replace(preset("cpu"), warmup_env_steps=0)
     out = {}

@@ -14,16 +14,17 @@ import jax.numpy as jnp
 
 from mjx_grasp.agents import MultiAgentTD3, Transition
 from mjx_grasp.config import AgentConfig
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_SIZE
 
 B, CALLS, REPEATS = 256, 50, 5
-OBS, ACT, N = 22, 6, 2
 
 
 def _batch(key):
     k = jax.random.split(key, 4)
-    return Transition(obs=jax.random.normal(k[0], (B, N, OBS)), action=jax.random.uniform(k[1], (B, N, ACT), minval=-1, maxval=1),
-                      reward=jax.random.normal(k[2], (B, N)), next_obs=jax.random.normal(k[3], (B, N, OBS)),
-                      terminal=jnp.zeros((B, N), bool), truncated=jnp.zeros(B, bool), active=jnp.ones((B, N), bool))
+    n, o, a = N_AGENTS, OBS_SIZE, ACT_SIZE
+    return Transition(obs=jax.random.normal(k[0], (B, n, o)), action=jax.random.uniform(k[1], (B, n, a), minval=-1, maxval=1),
+                      reward=jax.random.normal(k[2], (B, n)), next_obs=jax.random.normal(k[3], (B, n, o)),
+                      terminal=jnp.zeros((B, n), bool), truncated=jnp.zeros(B, bool), active=jnp.ones((B, n), bool))
 
 
 def jax_rate(cfg: AgentConfig) -> tuple[float, float]:
@@ -48,10 +49,10 @@ def jax_rate(cfg: AgentConfig) -> tuple[float, float]:
 
 def matmul_shapes(cfg: AgentConfig) -> list[tuple[int, int, int]]:
     """(m, k, n) of every product in one MATD3 update (forward x1, backward x2 per trained layer)."""
-    actor = list(zip((OBS, *cfg.actor_hidden), (*cfg.actor_hidden, ACT)))
-    critic = list(zip((N * (OBS + ACT), *cfg.critic_hidden), (*cfg.critic_hidden, 1)))
-    fwd = lambda layers: [(B, k, n) for k, n in layers]  # noqa: E731
-    train = lambda layers: fwd(layers) + [(B, n, k) for k, n in layers] + [(k, B, n) for k, n in layers]  # noqa: E731
+    actor = list(zip((OBS_SIZE, *cfg.actor_hidden), (*cfg.actor_hidden, ACT_SIZE)))
+    critic = list(zip((N_AGENTS * (OBS_SIZE + ACT_SIZE), *cfg.critic_hidden), (*cfg.critic_hidden, 1)))
+    fwd = lambda layers: [(B, k, n) for k, n in layers]
+    train = lambda layers: fwd(layers) + [(B, n, k) for k, n in layers] + [(k, B, n) for k, n in layers]
     shapes = 2 * fwd(actor) + 4 * fwd(critic)  # targets: both target actors, 2 x 2 target critics
     shapes += 4 * train(critic)  # critic step
     shapes += (2 * train(actor) + 2 * train(critic))[:: 2]  # actor step every other update (half, amortised)
@@ -94,23 +95,23 @@ def torch_rate(cfg: AgentConfig) -> float | None:
             layers.append(torch.nn.Tanh())
         return torch.nn.Sequential(*layers)
 
-    actors = [mlp([OBS, *cfg.actor_hidden, ACT], True) for _ in range(N)]
-    critics = [[mlp([N * (OBS + ACT), *cfg.critic_hidden, 1], False) for _ in range(2)] for _ in range(N)]
+    actors = [mlp([OBS_SIZE, *cfg.actor_hidden, ACT_SIZE], True) for _ in range(N_AGENTS)]
+    critics = [[mlp([N_AGENTS * (OBS_SIZE + ACT_SIZE), *cfg.critic_hidden, 1], False) for _ in range(2)] for _ in range(N_AGENTS)]
     import copy
 
     t_actors, t_critics = copy.deepcopy(actors), copy.deepcopy(critics)
     a_opt = [torch.optim.Adam(a.parameters(), lr=cfg.actor_lr) for a in actors]
     c_opt = [torch.optim.Adam([p for c in cs for p in c.parameters()], lr=cfg.critic_lr) for cs in critics]
-    obs, nobs = torch.randn(B, N, OBS), torch.randn(B, N, OBS)
-    act, rew = torch.rand(B, N, ACT) * 2 - 1, torch.randn(B, N)
+    obs, nobs = torch.randn(B, N_AGENTS, OBS_SIZE), torch.randn(B, N_AGENTS, OBS_SIZE)
+    act, rew = torch.rand(B, N_AGENTS, ACT_SIZE) * 2 - 1, torch.randn(B, N_AGENTS)
 
     def update(step):
         with torch.no_grad():
-            na = torch.stack([t_actors[j](nobs[:, j]) for j in range(N)], 1)
+            na = torch.stack([t_actors[j](nobs[:, j]) for j in range(N_AGENTS)], 1)
             na = (na + (0.2 * torch.randn_like(na)).clamp(-0.5, 0.5)).clamp(-1, 1)
             x_next = torch.cat([nobs.reshape(B, -1), na.reshape(B, -1)], -1)
         x = torch.cat([obs.reshape(B, -1), act.reshape(B, -1)], -1)
-        for j in range(N):
+        for j in range(N_AGENTS):
             with torch.no_grad():
                 y = rew[:, j] + cfg.gamma * torch.min(t_critics[j][0](x_next), t_critics[j][1](x_next))[:, 0]
             loss = sum(((c(x)[:, 0] - y) ** 2).mean() for c in critics[j])
@@ -118,7 +119,7 @@ def torch_rate(cfg: AgentConfig) -> float | None:
             loss.backward()
             c_opt[j].step()
         if step % 2 == 0:
-            for j in range(N):
+            for j in range(N_AGENTS):
                 a = act.clone()
                 a[:, j] = actors[j](obs[:, j])
                 q = critics[j][0](torch.cat([obs.reshape(B, -1), a.reshape(B, -1)], -1))
@@ -127,8 +128,8 @@ def torch_rate(cfg: AgentConfig) -> float | None:
                 loss.backward()
                 a_opt[j].step()
             with torch.no_grad():
-                for net, tgt in [(actors[j], t_actors[j]) for j in range(N)] + [
-                        (critics[j][k], t_critics[j][k]) for j in range(N) for k in range(2)]:
+                for net, tgt in [(actors[j], t_actors[j]) for j in range(N_AGENTS)] + [
+                        (critics[j][k], t_critics[j][k]) for j in range(N_AGENTS) for k in range(2)]:
                     for p, tp in zip(net.parameters(), tgt.parameters()):
                         tp.mul_(1 - cfg.tau).add_(cfg.tau * p)
 

@@ -17,8 +17,7 @@ from flax import struct
 
 from mjx_grasp.config import AgentConfig
 from mjx_grasp.networks import Actor, Critic
-
-N_AGENTS, OBS, ACT = 2, 22, 6
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_SIZE
 
 
 @struct.dataclass
@@ -58,7 +57,7 @@ class MultiAgentTD3:
         self.twins = 2 if cfg.algo == "matd3" else 1
         self.delay = cfg.policy_delay if cfg.algo == "matd3" else 1
         self.smoothing = cfg.algo == "matd3"
-        self.actor_net = Actor(cfg.actor_hidden, ACT)
+        self.actor_net = Actor(cfg.actor_hidden, ACT_SIZE)
         self.critic_net = Critic(cfg.critic_hidden)
         self.actor_tx = optax.adam(cfg.actor_lr)
         self.critic_tx = optax.adam(cfg.critic_lr)
@@ -66,10 +65,11 @@ class MultiAgentTD3:
     # ------------------------------------------------------------------ parameters ----
     def init(self, key: jax.Array) -> AgentState:
         ka, kc = jax.random.split(key)
-        actor = jax.vmap(lambda k: self.actor_net.init(k, jnp.zeros(OBS)))(jax.random.split(ka, N_AGENTS))
+        actor = jax.vmap(lambda k: self.actor_net.init(k, jnp.zeros(OBS_SIZE)))(jax.random.split(ka, N_AGENTS))
         ck = jax.random.split(kc, N_AGENTS * self.twins).reshape(N_AGENTS, self.twins, -1)
-        critic = jax.vmap(jax.vmap(lambda k: self.critic_net.init(k, jnp.zeros(N_AGENTS * OBS), jnp.zeros(N_AGENTS * ACT))))(ck)
-        copy = lambda tree: jax.tree_util.tree_map(jnp.copy, tree)  # noqa: E731 - own buffers (donation)
+        state0, actions0 = jnp.zeros(N_AGENTS * OBS_SIZE), jnp.zeros(N_AGENTS * ACT_SIZE)
+        critic = jax.vmap(jax.vmap(lambda k: self.critic_net.init(k, state0, actions0)))(ck)
+        copy = lambda tree: jax.tree_util.tree_map(jnp.copy, tree)
         return AgentState(actor=actor, critic=critic, target_actor=copy(actor), target_critic=copy(critic),
                           actor_opt=self.actor_tx.init(actor), critic_opt=self.critic_tx.init(critic),
                           updates=jnp.zeros((), jnp.int32))
@@ -78,9 +78,9 @@ class MultiAgentTD3:
     def act(self, actor_params: Any, obs: jax.Array) -> jax.Array:
         """Deterministic actions (..., 2, 6) from per-agent observations (..., 2, 22)."""
         lead = obs.shape[:-2]
-        o = jnp.moveaxis(obs.reshape(-1, N_AGENTS, OBS), 1, 0)  # (2, B, 22)
+        o = jnp.moveaxis(obs.reshape(-1, N_AGENTS, OBS_SIZE), 1, 0)  # (2, B, 22)
         a = jax.vmap(self.actor_net.apply)(actor_params, o)
-        return jnp.moveaxis(a, 0, 1).reshape(*lead, N_AGENTS, ACT)
+        return jnp.moveaxis(a, 0, 1).reshape(*lead, N_AGENTS, ACT_SIZE)
 
     def q_values(self, critic_params: Any, obs: jax.Array, actions: jax.Array) -> jax.Array:
         """Q of every (agent, twin) critic: (2, twins, B) for obs (B, 2, 22), actions (B, 2, 6)."""
@@ -147,7 +147,7 @@ class MultiAgentTD3:
             losses = []
             for j in range(N_AGENTS):  # agent j's action from its actor, the other's from the buffer
                 a = batch.action.at[:, j].set(a_new[:, j])
-                qj = self.q_values(jax.tree_util.tree_map(lambda p: p[j:j + 1, :1], state.critic), batch.obs, a)[0, 0]
+                qj = self.q_values(jax.tree_util.tree_map(lambda p, j=j: p[j:j + 1, :1], state.critic), batch.obs, a)[0, 0]
                 losses.append(-jnp.sum(active[j] * qj) / denom[j])
             return jnp.sum(jnp.stack(losses))
 
@@ -156,7 +156,7 @@ class MultiAgentTD3:
         a_upd, actor_opt = self.actor_tx.update(a_grads, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, a_upd)
         tau = self.cfg.tau
-        soft = lambda t, s: (1.0 - tau) * t + tau * s  # noqa: E731
+        soft = lambda t, s: (1.0 - tau) * t + tau * s
         return state.replace(actor=actor, actor_opt=actor_opt,
                              target_actor=jax.tree_util.tree_map(soft, state.target_actor, actor),
                              target_critic=jax.tree_util.tree_map(soft, state.target_critic, state.critic)), a_loss

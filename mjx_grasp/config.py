@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,17 +30,17 @@ def _check(cond: bool, msg: str) -> None:
 class SceneConfig:
     """Geometry of the conveyor cell (SPEC 1), world frame, metres."""
 
-    arm_bases: tuple[tuple[float, float, float], ...] = ((0.0, -0.5, 0.0), (0.0, 0.5, 0.0))
+    arm_bases: tuple[tuple[float, float, float], ...] = ((0.0, -0.5, 0.0), (0.0, 0.5, 0.0))  # arm 1, arm 2
     platform_half: tuple[float, float, float] = (0.25, 0.75, 0.25)  # x, y, z half sizes; top at z=0
-    belt_x: tuple[float, float] = (0.4, 0.9)
-    belt_y: tuple[float, float] = (-0.75, 0.75)
-    # Belt top height. Chosen by ``mjx_grasp.scene.reachable_fraction`` so that the most of each
-    # arm's belt area is reachable with the tool down over the target-height band below.
+    belt_x: tuple[float, float] = (0.4, 0.9)  # belt extent across (x), from the arms' base axes
+    belt_y: tuple[float, float] = (-0.75, 0.75)  # belt extent along its length (y)
+    # Belt top height: the one that makes most of each arm's belt area reachable with the tool
+    # down over the target-height band (``scene.reachable_fraction``).
     belt_top: float = -0.22
-    belt_thickness: float = 0.05
-    placement_x: tuple[float, float] = (-0.9, -0.4)
-    placement_rim_height: float = 0.03
-    max_reach: float = kinematics.MAX_REACH
+    belt_thickness: float = 0.05  # slab under the belt top
+    placement_x: tuple[float, float] = (-0.9, -0.4)  # placement area behind the arms, the belt's mirror
+    placement_rim_height: float = 0.03  # low rim around the placement table
+    max_reach: float = kinematics.MAX_REACH  # workspace bound of target sampling, from the base origin
     # Coal-lump slots of the reaching scene: (radius, half length) of capsules lying on the belt,
     # moved and turned per episode; an episode uses a random subset of them.
     coal_sizes: tuple[tuple[float, float], ...] = ((0.03, 0.03), (0.04, 0.05), (0.05, 0.04), (0.06, 0.06))
@@ -50,19 +52,19 @@ class SceneConfig:
 class RewardConfig:
     """Multi-factor reward (SPEC 3, Eq. 14-19); each term can be switched off."""
 
-    use_distance: bool = True
-    use_collision: bool = True
-    use_guidance: bool = True
-    use_done: bool = True
-    alpha: float = 1.0
-    add_thresholds: tuple[float, ...] = (0.2, 0.1, 0.01)
-    add_values: tuple[float, ...] = (0.1, 0.2, 0.3)
-    collision_penalty: float = 1.0
-    guidance_closer: float = 0.05
-    guidance_farther: float = -0.1
-    done_bonus: float = 10.0
-    done_radius: float = 0.01
-    done_hold_steps: int = 50
+    use_distance: bool = True  # -alpha * d and the R_add staircase
+    use_collision: bool = True  # -collision_penalty on any contact of the arm
+    use_guidance: bool = True  # the "L" of the ablation's names
+    use_done: bool = True  # +done_bonus once the target is held
+    alpha: float = 1.0  # weight of the distance d = |target - TCP| (m)
+    add_thresholds: tuple[float, ...] = (0.2, 0.1, 0.01)  # m: R_add pays each threshold the TCP is inside
+    add_values: tuple[float, ...] = (0.1, 0.2, 0.3)  # R_add per threshold (they accumulate)
+    collision_penalty: float = 1.0  # per step with a contact
+    guidance_closer: float = 0.05  # the distance shrank this step
+    guidance_farther: float = -0.1  # the distance grew this step
+    done_bonus: float = 10.0  # the step the hold completes
+    done_radius: float = 0.01  # m: the TCP holds while strictly inside it
+    done_hold_steps: int = 50  # consecutive steps inside the radius that complete the task
 
     def validate(self) -> None:
         _check(self.alpha >= 0, f"reward.alpha must be >= 0, got {self.alpha}")
@@ -76,29 +78,24 @@ class RewardConfig:
 class EnvConfig:
     """The reaching MDP (SPEC 3)."""
 
-    episode_length: int = 256
-    # Target sampling (Eq. 1): coal boxes grown by this margin are forbidden.
-    coal_margin: float = 0.03
-    p_primary: float = 0.7
-    # Primary region = the part of the arm's area within this horizontal distance of its base.
-    primary_radius: float = 0.65
-    target_height: tuple[float, float] = (0.08, 0.20)  # pre-grasp height above the belt top
+    episode_length: int = 256  # steps; reaching it truncates (not a terminal state)
+    coal_margin: float = 0.03  # m: targets avoid every coal box grown by this (Eq. 1)
+    p_primary: float = 0.7  # probability of a target in the arm's primary region
+    primary_radius: float = 0.65  # m: the primary region lies this close to the arm's base (horizontally)
+    target_height: tuple[float, float] = (0.08, 0.20)  # m: pre-grasp height above the belt top
     n_coal: tuple[int, int] = (2, 4)  # lumps per episode, inclusive range
     sample_candidates: int = 64  # rejection-sampling draws per target (vectorised)
-    # Task mix: probability of a dual-arm (rod) task; single tasks pick either arm.
-    p_dual: float = 0.5
-    # Dual tasks: a rod lying across both areas; its two grasp points, one per arm.
-    rod_grasp_separation: tuple[float, float] = (0.35, 0.7)
-    rod_max_angle: float = 0.35  # rad, from the belt direction (y)
-    # Actions (Eq. 5-6).
-    action_low: float = -1.0
+    p_dual: float = 0.5  # probability of a dual-arm (rod) task; single tasks pick either arm
+    rod_grasp_separation: tuple[float, float] = (0.35, 0.7)  # m between a rod's two grasp points
+    rod_max_angle: float = 0.35  # rad: a rod lies at most this far from the belt direction (y)
+    action_low: float = -1.0  # actions are clipped to [action_low, action_high] (Eq. 5-6)
     action_high: float = 1.0
     step_size: float = 0.2  # rad per unit action per step; the trainer schedules it
     action_noise: float = 0.0  # sigma of Gaussian noise on the executed action (robustness)
     home_pose: tuple[float, ...] = (0.0, -0.6, -1.6, 0.0, 0.0, 0.0)  # r3, r4 from the constraint
-    physics: str = "kinematic"  # "kinematic" (default, measured fastest) or "dynamic"
+    physics: str = "kinematic"  # "kinematic" (set the joints; the default) or "dynamic" (servos)
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
 
     def validate(self) -> None:
         _check(self.episode_length >= 1, f"env.episode_length must be >= 1, got {self.episode_length}")
@@ -115,55 +112,41 @@ class EnvConfig:
         self.reward.validate()
 
 
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """Plain-JSON view of a config dataclass (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
-
-
 # ----------------------------------------------------------------------------- sequence -----
 @dataclass(frozen=True)
 class SequenceConfig:
     """The scripted grasp, lift, transfer and place of the classic-MuJoCo replay (SPEC 5)."""
 
-    # A control step is a blocking joint move, like the CR5 controller's own MovJ: the position
-    # actuators get the new set-point and physics runs (2 ms steps) until every arm joint is
-    # within ``settle_tolerance`` of it, at least ``control_substeps`` steps (40 ms keeps the
-    # policy's 0.1 rad steps below the CR5's pi rad/s) and at most ``max_substeps``. Without
-    # the settling, the servo lag of the heavy arm turned the policy's approach into a limit
-    # cycle 3 cm from the target (the policy was trained on joints that reach their set-point).
-    # Near full stretch the policy holds about 8 mm from a target, so the servo error must stay
-    # well below the 1 cm hold radius: at 2e-3 rad (1.7 mm at the TCP) 3 of 100 block episodes
-    # never held 50 steps in a row there; at 5e-4 rad each reached in its kinematic step count.
-    control_substeps: int = 20
-    max_substeps: int = 200
-    settle_tolerance: float = 5e-4  # rad
-    # The scripted phases follow their waypoints without stopping, no joint faster than this.
-    script_joint_speed: float = 0.5  # rad/s
+    # A control step is a blocking joint move, like the CR5 controller's own MovJ: the servos get
+    # the new set-point and physics runs (2 ms steps) until every arm joint is within
+    # ``settle_tolerance`` of it, for at least ``control_substeps`` and at most ``max_substeps``
+    # physics steps. Why these values: docs/replay_physics.md, "Settling".
+    control_substeps: int = 20  # 40 ms: keeps the policy's 0.1 rad steps below the CR5's pi rad/s
+    max_substeps: int = 200  # a policy step gives up settling after this many physics steps
+    settle_tolerance: float = 5e-4  # rad: well inside the 1 cm hold radius at full stretch
+    script_joint_speed: float = 0.5  # rad/s: the scripted phases move no joint faster, without stopping
     integral_gain: float = 0.5  # per control step: the joint controller's integral action
     interp_steps: int = 100  # N of the paper's Eq. 27-41 (lift, transfer, place)
     align_steps: int = 25  # joint-space move from the reached pose to the grasp yaw
-    descend_steps: int = 50
+    descend_steps: int = 50  # straight down from the pre-grasp point to the grasp height
     grip_max_steps: int = 50  # close until both fingers hold, at most this long
     grip_settle_steps: int = 5  # steps both fingers must keep contact before lifting
-    open_steps: int = 25
-    retreat_steps: int = 50
+    open_steps: int = 25  # opening the fingers at the placement
+    retreat_steps: int = 50  # straight up after the release
     settle_steps: int = 50  # after retreating: the object must come to rest
-    # Lift above the grasp height: the object's bottom then clears the platform top (z = 0,
-    # 0.22 m above the belt) by ~8 cm on the way to the placement area.
-    lift_height: float = 0.30
-    retreat_height: float = 0.12
-    fingertip_clearance: float = 0.005  # fingertips above the belt at the grasp
-    palm_clearance: float = 0.012  # object top below the palm at the grasp
-    pregrasp_clearance: float = 0.08  # fingertips above the object top at the pre-grasp point (the policy never saw the object: approach from well above it)
-    place_clearance: float = 0.008  # release this far above the table
-    rod_end_margin: float = 0.06  # dual grasp points at least this far in from the ends
-    rod_separations: tuple[float, ...] = (0.7, 0.6, 0.5, 0.4)  # grasp separations tried, widest first
-    fence_margin: float = 0.03  # the virtual fence: min distance between the two arms' links
-    # Dropped = the fingers lost the object for this many control steps, or it moved this far
-    # in the gripper frame (out of the grip even if a finger still brushes it). Smaller shifts
-    # with the fingers holding are slip, reported as max_slip_mm.
+    lift_height: float = 0.30  # m above the grasp: the object clears the platform top by ~8 cm
+    retreat_height: float = 0.12  # m the gripper rises after the release
+    fingertip_clearance: float = 0.005  # m: fingertips above the belt at the grasp
+    palm_clearance: float = 0.012  # m: object top below the palm at the grasp
+    pregrasp_clearance: float = 0.08  # m: fingertips above the object at the pre-grasp point (the policy never sees the object)
+    place_clearance: float = 0.008  # m: release this far above the table
+    rod_end_margin: float = 0.06  # m: dual grasp points at least this far in from the ends
+    rod_separations: tuple[float, ...] = (0.7, 0.6, 0.5, 0.4)  # m: grasp separations tried, widest first
+    fence_margin: float = 0.03  # m: the virtual fence's least distance between the two arms' links
+    # Dropped = the fingers lost the object for ``lost_contact_steps`` control steps, or it moved
+    # ``drop_distance`` in the gripper frame; smaller shifts are slip (reported as max_slip_mm).
     lost_contact_steps: int = 5
-    drop_distance: float = 0.05
+    drop_distance: float = 0.05  # m
     rest_speed: float = 0.02  # m/s: the object is at rest below this speed
     plan_tries: int = 50  # object poses drawn before a task is declared infeasible
 
@@ -183,21 +166,21 @@ class AgentConfig:
     """MATD3 / MADDPG (SPEC 4, the paper's Tables 1-2)."""
 
     algo: str = "matd3"  # "matd3" (twin critics, smoothing, delay) or "maddpg"
-    actor_hidden: tuple[int, ...] = (256, 128, 64)
-    critic_hidden: tuple[int, ...] = (256, 128, 64)
-    actor_lr: float = 5e-4
-    critic_lr: float = 5e-4
-    gamma: float = 0.99
-    tau: float = 0.0005
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
-    policy_delay: int = 2
-    batch_size: int = 256
-    per: bool = True
-    per_alpha: float = 0.4
-    per_beta: tuple[float, float] = (0.4, 1.0)
+    actor_hidden: tuple[int, ...] = (256, 128, 64)  # ReLU layers; 22 in, 6 tanh out
+    critic_hidden: tuple[int, ...] = (256, 128, 64)  # ReLU layers; global state + both actions in, Q out
+    actor_lr: float = 5e-4  # Adam
+    critic_lr: float = 5e-4  # Adam
+    gamma: float = 0.99  # discount
+    tau: float = 0.0005  # soft target update per actor update
+    policy_noise: float = 0.2  # target policy smoothing sigma (MATD3)
+    noise_clip: float = 0.5  # ... clipped at this
+    policy_delay: int = 2  # critic updates per actor and target update (MATD3)
+    batch_size: int = 256  # transitions per update (the total over devices)
+    per: bool = True  # prioritized replay (sum tree) instead of uniform
+    per_alpha: float = 0.4  # priority exponent
+    per_beta: tuple[float, float] = (0.4, 1.0)  # importance-weight exponent, start and end
     per_beta_frames: float = 1e5  # sampled frames over which beta reaches its final value
-    per_eps: float = 1e-6
+    per_eps: float = 1e-6  # added to |TD error| before the exponent
     priority_combine: str = "mean"  # how both agents' TD errors make one priority: mean | max
 
     def validate(self) -> None:
@@ -207,7 +190,8 @@ class AgentConfig:
         _check(self.actor_lr > 0 and self.critic_lr > 0, "agent learning rates must be > 0")
         _check(self.batch_size >= 1, f"agent.batch_size must be >= 1, got {self.batch_size}")
         _check(self.policy_delay >= 1, f"agent.policy_delay must be >= 1, got {self.policy_delay}")
-        _check(self.priority_combine in ("mean", "max"), f"agent.priority_combine must be mean or max, got {self.priority_combine!r}")
+        _check(self.priority_combine in ("mean", "max"),
+               f"agent.priority_combine must be mean or max, got {self.priority_combine!r}")
         _check(self.per_alpha >= 0 and self.per_eps > 0, "agent.per_alpha must be >= 0 and per_eps > 0")
 
 
@@ -217,26 +201,26 @@ class TrainConfig:
     """The training schedule. One iteration = num_envs x steps_per_iter env steps, then
     updates_per_iter gradient updates, all in one jitted call."""
 
-    total_env_steps: int = 1_500_000
-    num_envs: int = 32
-    steps_per_iter: int = 8
-    updates_per_iter: int = 16
-    replay_capacity: int = 20_000
-    warmup_env_steps: int = 5_000  # uniform random actions first
-    explore_noise: tuple[float, float] = (0.5, 0.2)  # linear decay over training
-    step_size_schedule: tuple[float, float] = (0.2, 0.1)
+    total_env_steps: int = 1_500_000  # the run's length, over all envs
+    num_envs: int = 32  # environments stepped together (the total over devices)
+    steps_per_iter: int = 8  # env steps per environment per iteration
+    updates_per_iter: int = 16  # gradient updates per iteration (the update-to-data ratio)
+    replay_capacity: int = 20_000  # transitions (the total over devices)
+    warmup_env_steps: int = 5_000  # uniform random actions first, no updates
+    explore_noise: tuple[float, float] = (0.5, 0.2)  # exploration sigma, linear decay over training
+    step_size_schedule: tuple[float, float] = (0.2, 0.1)  # rad per unit action, before and after the switch
     step_size_switch: float = 0.5  # fraction of training (the paper: episode 300 of 600)
-    eval_every_env_steps: int = 50_000
+    eval_every_env_steps: int = 50_000  # training-time evaluation interval
     eval_episodes: int = 50  # per mode
-    eval_noise: float = 0.01
-    eval_seed: int = 12345
-    checkpoint_every_iters: int = 200
-    seed: int = 0
+    eval_noise: float = 0.01  # action noise of the training-time evaluation
+    eval_seed: int = 12345  # the training-time evaluation's fixed episodes (picks the best policy)
+    checkpoint_every_iters: int = 200  # iterations between checkpoints
+    seed: int = 0  # the run's random seed
     # Data-parallel devices (Trainer): num_envs, replay_capacity and batch_size are totals,
     # split evenly across them. 1 = the plain single-device path.
     num_devices: int = 1
-    env: EnvConfig = field(default_factory=EnvConfig)
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)  # the reaching MDP
+    agent: AgentConfig = field(default_factory=AgentConfig)  # the learner
 
     def validate(self) -> None:
         _check(self.total_env_steps >= 1, "train.total_env_steps must be >= 1")
@@ -267,25 +251,20 @@ class TrainConfig:
 
 
 def preset(name: str) -> TrainConfig:
-    """cpu: the default, the fastest route to a good policy on a laptop CPU (about 15 min on
-    2 cores). Why these numbers: one MATD3 update at batch 256 costs ~9 ms on 2 cores while a
-    batched env step costs ~0.05 ms, so data is cheap and updates are dear; 32 envs x 8 steps
-    give 256 fresh transitions per 16 updates (update-to-data 1/16), so ~90 % of the time goes
-    to learning and every transition is still replayed ~16 times on average.
+    """The named schedules (docs/measurements.md, "Presets", says how they were chosen).
+
+    cpu: the default, the fastest route to a good policy on a laptop CPU: data is cheap and
+    updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; the
+    finer step size from 30 % of training on.
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
-    smoke: under a minute, for tests and CI."""
+    smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
+    5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
-        # Measured on 2 cores: with the paper's 2e4 replay the 32 envs refill it every ~80
-        # iterations and evaluation success swung (94 % single-arm at 0.85 M steps, 26 % at
-        # 1.0 M); a 2e5 replay keeps the approach phase in memory. The finer step size is where
-        # the 50-step hold becomes reachable, so it starts at 30 % of training.
         return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3)
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
     if name == "smoke":
-        # Small networks and an easier hold (5 steps within 5 cm) so that learning shows within
-        # a minute of updates; the task, reward terms and algorithm are otherwise the real ones.
         easy = RewardConfig(done_radius=0.05, done_hold_steps=5)
         return TrainConfig(total_env_steps=65_536, num_envs=32, steps_per_iter=8, updates_per_iter=16,
                            replay_capacity=65_536, warmup_env_steps=2_048, eval_every_env_steps=16_384,
@@ -293,3 +272,75 @@ def preset(name: str) -> TrainConfig:
                            env=EnvConfig(reward=easy),
                            agent=AgentConfig(batch_size=128, actor_hidden=(64, 64), critic_hidden=(64, 64)))
     raise ConfigError(f"unknown preset {name!r}; choose cpu, paper or smoke")
+
+
+def with_variant(cfg: TrainConfig, algo: str | None = None, per: bool | None = None, guidance: bool | None = None,
+                 seed: int | None = None, total_env_steps: int | None = None) -> TrainConfig:
+    """``cfg`` with the flags that tell the paper's variants apart (None keeps a value), validated:
+    the one place train.py's flags and the experiment suites' variants are applied."""
+    agent = dataclasses.replace(cfg.agent, **{k: v for k, v in (("algo", algo), ("per", per)) if v is not None})
+    reward = cfg.env.reward if guidance is None else dataclasses.replace(cfg.env.reward, use_guidance=guidance)
+    top = {k: v for k, v in (("seed", seed), ("total_env_steps", total_env_steps)) if v is not None}
+    out = dataclasses.replace(cfg, agent=agent, env=dataclasses.replace(cfg.env, reward=reward), **top)
+    out.validate()
+    return out
+
+
+# -------------------------------------------------------------------- (de)serialisation ----
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-JSON view of a config dataclass (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def to_json(cfg: Any) -> str:
+    """The config as JSON: what run directories store and run names hash."""
+    return json.dumps(dataclasses.asdict(cfg), indent=2)
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """``value`` read from JSON as type ``tp``; a ConfigError naming ``where`` otherwise."""
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, where)
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where} must have {len(args)} entries, got {len(value)}")
+        return tuple(_coerce(v, t, f"{where}[{i}]") for i, (v, t) in enumerate(zip(value, args)))
+    if origin in (typing.Union, types.UnionType):
+        raise ConfigError(f"{where}: union types are not supported in configs")
+    ok = {bool: lambda v: isinstance(v, bool), int: lambda v: isinstance(v, int) and not isinstance(v, bool),
+          float: lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), str: lambda v: isinstance(v, str)}
+    if tp not in ok:
+        raise ConfigError(f"{where}: unsupported field type {tp}")
+    if not ok[tp](value):
+        raise ConfigError(f"{where} must be {tp.__name__}, got {value!r}")
+    return float(value) if tp is float else value
+
+
+def from_dict(cls: type, data: Any, where: str = "config") -> Any:
+    """The config ``cls`` from a plain dict, strictly: every field present, no unknown key,
+    every value of its type. The caller validates ranges (``validate()``)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a JSON object, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field {unknown[0]!r}")
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ConfigError(f"{where}: field {missing[0]!r} is missing")
+    return cls(**{n: _coerce(data[n], hints[n], f"{where}.{n}") for n in names})
+
+
+def from_json(cls: type, text: str, where: str = "config") -> Any:
+    """``from_dict`` of a JSON text; invalid JSON is a ConfigError too."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{where} is not valid JSON ({e})") from None
+    return from_dict(cls, data, where)

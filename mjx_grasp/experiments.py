@@ -25,20 +25,20 @@ intervals over seeds, improvements), ``reward_curves.png``, ``success_steps.png`
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import json
 import math
-import os
 import pathlib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset
+from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset, to_dict, to_json, with_variant
 from mjx_grasp.evaluation import SUCCESS_BAR, first_at_bar
+from mjx_grasp.files import atomic_path, atomic_write
 from mjx_grasp.media import save_figure
+from mjx_grasp.rundir import RunDir, load_trained, read_config
 
 TEST_SEED = 2025  # the test episodes; training evaluates (and picks its best policy) on cfg.eval_seed
 TEST_EPISODES = 50
@@ -74,50 +74,43 @@ def quick_config() -> TrainConfig:
     easy = RewardConfig(done_radius=0.05, done_hold_steps=5)
     return TrainConfig(total_env_steps=2048, num_envs=16, steps_per_iter=8, updates_per_iter=4, replay_capacity=4096,
                        warmup_env_steps=512, eval_every_env_steps=1024, eval_episodes=4, checkpoint_every_iters=8,
-                       env=EnvConfig(reward=easy), agent=AgentConfig(batch_size=32, actor_hidden=(32, 32), critic_hidden=(32, 32)))
+                       env=EnvConfig(reward=easy),
+                       agent=AgentConfig(batch_size=32, actor_hidden=(32, 32), critic_hidden=(32, 32)))
 
 
 def variant_config(base: TrainConfig, v: Variant, seed: int, total_env_steps: int | None = None) -> TrainConfig:
-    env = dataclasses.replace(base.env, reward=dataclasses.replace(base.env.reward, use_guidance=v.guidance))
-    cfg = dataclasses.replace(base, seed=seed, env=env, agent=dataclasses.replace(base.agent, algo=v.algo, per=v.per))
-    if total_env_steps is not None:
-        cfg = dataclasses.replace(cfg, total_env_steps=total_env_steps)
-    cfg.validate()
-    return cfg
+    return with_variant(base, algo=v.algo, per=v.per, guidance=v.guidance, seed=seed, total_env_steps=total_env_steps)
 
 
 def run_name(cfg: TrainConfig) -> str:
     """Readable and unique: what a run trains, and a hash of its whole configuration."""
-    from mjx_grasp.training import config_to_json
-
-    digest = hashlib.sha256(config_to_json(cfg).encode()).hexdigest()[:8]
+    digest = hashlib.sha256(to_json(cfg).encode()).hexdigest()[:8]
     a = cfg.agent
     return f"{a.algo}{'-per' if a.per else ''}{'-guidance' if cfg.env.reward.use_guidance else ''}-s{cfg.seed}-{digest}"
 
 
 def _write_json(path: pathlib.Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(obj, indent=1))
 
 
 def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progress: bool = False) -> dict[str, Any]:
     """Train (or resume, or reuse) one run and test its best policy."""
     from mjx_grasp.evaluation import ReachEvaluator
-    from mjx_grasp.export import load_trained
-    from mjx_grasp.training import Trainer, config_from_json, config_to_json, train
+    from mjx_grasp.trainer import Trainer
+    from mjx_grasp.training import train
 
-    result_path = run_dir / "result.json"
+    run = RunDir(run_dir)
+    result_path = run.result
     if result_path.is_file():
         return json.loads(result_path.read_text())
     trainer = Trainer(cfg)
-    resume = (run_dir / "checkpoints" / "checkpoint.pkl").is_file()
-    if resume and config_from_json((run_dir / "config.json").read_text()) != cfg:
+    resume = run.checkpoint.is_file()
+    if resume and read_config(run) != cfg:
         raise ValueError(f"{run_dir} holds a run of another configuration; remove it or use another --out")
     summary = train(cfg, run_dir, resume=resume, progress=progress, trainer=trainer)
     blob = load_trained(run_dir)
-    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.env)(blob["actor"], TEST_NOISE)
-    result = {"run_dir": str(run_dir), "config": json.loads(config_to_json(cfg)), "env_steps": summary["env_steps"],
+    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)(blob["actor"], TEST_NOISE)
+    result = {"run_dir": str(run_dir), "config": to_dict(cfg), "env_steps": summary["env_steps"],
               "train_wall_s": round(summary["wall_s"], 1), "best_at_env_steps": summary["best"].get("env_steps"),
               "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE}
     _write_json(result_path, result)
@@ -242,12 +235,10 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
                         (("success", t[m]["success_rate"]), ("ci_lo", t[m]["ci95"][0]), ("ci_hi", t[m]["ci95"][1]),
                          ("steps", t[m]["mean_steps"]))},
                      "run_dir": r["run_dir"]})
-    tmp = out / "results.csv.tmp"
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(out / "results.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=RUN_FIELDS)
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, out / "results.csv")
     agg = aggregate(suite, runs)
     result = {"suite": suite, "runs": rows, "summary": agg, "paper": {"success_pct": PAPER_SUCCESS, "gains": PAPER_GAIN},
               "success_bar": SUCCESS_BAR,
@@ -258,7 +249,7 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
     if final:
         plot_reward_curves(runs, out / "reward_curves.png")
         plot_success_steps(agg, out / "success_steps.png")
-        (out / "report.md").write_text(report_markdown(result))
+        atomic_write(out / "report.md", report_markdown(result))
     return result
 
 
@@ -401,7 +392,7 @@ def report_markdown(result: dict) -> str:
                   *_table_head(GAIN_COLUMNS)]
         for name, g in agg["gains_over"].items():
             p = PAPER_GAIN.get(name) if suite == "compare" else None
-            cell = (lambda k: f"{p[k]:+.2f}" if p else "-")
+            cell = (lambda k, p=p: f"{p[k]:+.2f}" if p else "-")
             lines.append("| " + " | ".join([
                 name, _fmt_gain(g["single_points"]), cell("single_points"), _fmt_gain(g["dual_points"]),
                 cell("dual_points"), _fmt_gain(g["single_steps_pct"]), cell("single_steps_pct"),

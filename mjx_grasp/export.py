@@ -4,37 +4,22 @@ and to ONNX. Needs neither JAX nor MuJoCo."""
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import pickle
 from typing import Any
 
 import numpy as np
 
 from mjx_grasp import kinematics
+from mjx_grasp.files import atomic_path, atomic_write
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE
 from mjx_grasp.policy import FORMAT, FORMAT_VERSION, layer_key, params_checksum
+from mjx_grasp.rundir import load_trained
 
 JOINT_NAMES = tuple(f"arm{a + 1}_joint{k + 1}" for a in range(N_AGENTS) for k in range(6))
 
 
 class ExportError(ValueError):
     """The run directory or policy to export is missing or unusable; one-line message."""
-
-
-def load_trained(source: str | pathlib.Path) -> dict[str, Any]:
-    """The ``best_policy.pkl`` written by training (a run directory or the file itself)."""
-    path = pathlib.Path(source)
-    if path.is_dir():
-        path = path / "best_policy.pkl"
-    if not path.is_file():
-        raise ExportError(f"no trained policy at {path}")
-    try:
-        blob = pickle.loads(path.read_bytes())
-        blob["actor"]["params"], blob["config"]
-    except Exception as e:  # noqa: BLE001 - any unreadable file is one problem to the user
-        raise ExportError(f"{path} is not a policy written by train.py ({e})") from e
-    return blob
 
 
 def actor_layers(actor_params: dict) -> list[list[tuple[np.ndarray, np.ndarray]]]:
@@ -79,16 +64,8 @@ def export_npz(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.P
               for part, arr in (("kernel", w), ("bias", b))}
     meta = build_meta(layers, blob["config"], blob.get("info", {}), arrays)
     out = pathlib.Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.npz")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(out) as tmp, open(tmp, "wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
     return out
 
 
@@ -116,11 +93,4 @@ def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.
     # IR version 10 (ONNX 1.16) so that older runtimes on robot controllers can read it too
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="mjx-grasp", ir_version=10)
     onnx.checker.check_model(model)
-    out = pathlib.Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    try:
-        tmp.write_bytes(model.SerializeToString())
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return out
+    return atomic_write(out, model.SerializeToString())

@@ -145,10 +145,18 @@ def finger_yaw(q: np.ndarray) -> float:
     return float(wrap_angle(q[0] - q[5] + math.pi))
 
 
+def wrist3_base(r0: Any, yaw: Any) -> Any:
+    """A wrist3 angle that closes the fingers along world yaw ``yaw`` at base angle ``r0``.
+
+    The inverse of ``finger_yaw``; every angle a multiple of pi away closes them the same way
+    (the gripper is symmetric). Works on floats and numpy arrays alike."""
+    return r0 + math.pi - yaw
+
+
 def wrist3_for_yaw(r0: float, yaw: float, near: float = 0.0) -> float:
     """The wrist3 angle that closes the fingers along world yaw ``yaw`` (either direction:
     the gripper is symmetric) nearest to ``near``."""
-    base = r0 + math.pi - yaw
+    base = wrist3_base(r0, yaw)
     k = np.round((near - base) / math.pi)
     return float(base + k * math.pi)
 

@@ -7,19 +7,15 @@ a CPU machine: Debian packages ``libegl1 libgl1-mesa-dri``) or ``MUJOCO_GL=osmes
 
 from __future__ import annotations
 
-import os
 import pathlib
 from typing import Any
 
 import numpy as np
 
+from mjx_grasp.files import atomic_path
+
 PHASE_COLOURS = ("#dddddd", "#c6dbef", "#9ecae1", "#fdd0a2", "#c7e9c0", "#a1d99b", "#fcbba1", "#fee391",
                  "#e5f5e0", "#f2f2f2")
-
-
-def _atomic_path(path: pathlib.Path) -> pathlib.Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return path.with_name(path.name + ".tmp" + path.suffix)
 
 
 def plot_episode(log: dict[str, np.ndarray], phases: tuple[str, ...], title: str, out_dir: pathlib.Path,
@@ -86,9 +82,8 @@ def _shade_phases(ax: Any, phase: np.ndarray, names: tuple[str, ...]) -> None:
 
 def save_figure(fig: Any, path: pathlib.Path) -> pathlib.Path:
     """Write a matplotlib figure as PNG atomically (a temporary file, then a rename)."""
-    tmp = _atomic_path(path)
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     return path
 
 
@@ -131,12 +126,39 @@ class VideoRecorder:
             return None
         import imageio.v2 as imageio
 
-        tmp = _atomic_path(self.path)
-        try:
-            with imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7, macro_block_size=8) as w:
-                for frame in self.frames:
-                    w.append_data(frame)
-            os.replace(tmp, self.path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_path(self.path) as tmp, imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7,
+                                                               macro_block_size=8) as w:
+            for frame in self.frames:
+                w.append_data(frame)
         return self.path
+
+
+def plot_learning_curve(metrics_csv: pathlib.Path, out: pathlib.Path) -> pathlib.Path | None:
+    """A run's learning curve: evaluation success per mode and per-arm training return."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(metrics_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    ev = [r for r in rows if r["eval_single_success"] != ""]
+    if not ev:
+        return None
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    x = [int(r["env_steps"]) for r in ev]
+    a1.plot(x, [100 * float(r["eval_single_success"]) for r in ev], marker="o", label="single arm")
+    a1.plot(x, [100 * float(r["eval_dual_success"]) for r in ev], marker="s", label="dual arm")
+    a1.set(xlabel="env steps", ylabel="evaluation success (%)", ylim=(-2, 102), title="Reaching success")
+    a1.legend()
+    xs = [int(r["env_steps"]) for r in rows if float(r["episodes"]) > 0]
+    for arm in ("return_arm1", "return_arm2"):
+        a2.plot(xs, [float(r[arm]) for r in rows if float(r["episodes"]) > 0], lw=0.8, label=arm.replace("_", " "))
+    a2.set(xlabel="env steps", ylabel="episode return (training)", title="Reward per arm")
+    a2.legend()
+    fig.tight_layout()
+    save_figure(fig, out)
+    plt.close(fig)
+    return out

@@ -3,7 +3,7 @@ axis and applied with vmap, so both agents' layers run as one batched matmul."""
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax

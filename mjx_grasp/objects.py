@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from mjx_grasp.modes import Mode
+
 TAU_BLOCK = 3.0
 TAU_ROD = 4.0
 TAU_ROUND = 2.0
@@ -28,11 +30,6 @@ SINGLE_ARM_MAX_LENGTH = 0.30  # m: longer objects tip in one gripper
 MJX_MAX_HULL_VERTICES = 64  # keep convex meshes small: MJX cost grows with vertex count
 
 DENSITY = {"gangue": 2500.0, "wood": 700.0, "long_wood": 700.0, "rod": 7850.0, "coal": 1400.0}
-
-
-class Grasp(str, enum.Enum):
-    SINGLE = "single"
-    DUAL = "dual"
 
 
 class Shape(str, enum.Enum):
@@ -54,7 +51,7 @@ class ForeignObject:
     mesh: trimesh.Trimesh  # convex, in the object frame, centred on its centre of mass
     mbb: MinimumBoundingBox
     shape: Shape
-    grasp: Grasp
+    grasp: Mode  # how many arms take it
 
     @property
     def density(self) -> float:
@@ -75,15 +72,15 @@ def minimum_bounding_box(mesh: trimesh.Trimesh) -> MinimumBoundingBox:
     return MinimumBoundingBox(extents=np.asarray(extents)[order], transform=box_to_obj, axes=axes)
 
 
-def classify(extents: np.ndarray) -> tuple[Shape, Grasp]:
+def classify(extents: np.ndarray) -> tuple[Shape, Mode]:
     """Shape and arm count from sorted MBB extents (Eq. 25-26 and the fallback rule above)."""
     d1, d2, d3 = sorted((float(e) for e in extents), reverse=True)
     if d1 / d3 < TAU_BLOCK:
-        return Shape.BLOCK, Grasp.SINGLE
+        return Shape.BLOCK, Mode.SINGLE
     if d1 / d2 > TAU_ROD and d2 / d3 < TAU_ROUND:
-        return Shape.ROD, Grasp.DUAL
+        return Shape.ROD, Mode.DUAL
     fits = d2 <= GRIPPER_MAX_OPENING and d1 <= SINGLE_ARM_MAX_LENGTH
-    return Shape.OTHER, (Grasp.SINGLE if fits else Grasp.DUAL)
+    return Shape.OTHER, (Mode.SINGLE if fits else Mode.DUAL)
 
 
 def _finish(kind: str, mesh: trimesh.Trimesh) -> ForeignObject:
@@ -156,6 +153,7 @@ def make_rod(rng: np.random.Generator) -> ForeignObject:
     return _finish("rod", trimesh.creation.cylinder(radius=radius, height=length, sections=sections))
 
 
+FOREIGN_KINDS = ("gangue", "wood", "long_wood", "rod")  # what the cell picks off the belt
 MAKERS = {"gangue": make_gangue, "wood": make_wood, "long_wood": make_long_wood, "rod": make_rod, "coal": make_coal}
 
 

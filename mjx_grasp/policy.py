@@ -93,7 +93,8 @@ def load_policy(path: str | pathlib.Path) -> Policy:
         raise PolicyFileError(f"{path} is not an mjx-grasp policy file (format {meta.get('format')!r})")
     version = meta.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise PolicyFileError(f"{path} has format version {version}; this runtime reads up to {FORMAT_VERSION}: upgrade mjx-grasp")
+        raise PolicyFileError(f"{path} has format version {version}; this runtime reads up to {FORMAT_VERSION}: "
+                              "upgrade mjx-grasp")
     net = meta["network"]
     sizes, agents = net["sizes"], net["agents"]
     layers = []

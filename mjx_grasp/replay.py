@@ -64,7 +64,7 @@ class Layout:
     group_widths: tuple[int, ...]  # per storage matrix
 
     @classmethod
-    def of(cls, example: Pytree) -> "Layout":
+    def of(cls, example: Pytree) -> Layout:
         leaves, treedef = jax.tree_util.tree_flatten(example)
         if not leaves:
             raise ValueError("the example transition has no array leaves")

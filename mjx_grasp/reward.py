@@ -1,7 +1,9 @@
-"""The multi-factor reaching reward (SPEC 3, the paper's Eq. 14-19).
+"""The multi-factor reaching reward (SPEC 3, the paper's Eq. 14-19), as named terms.
 
-Written once for numpy and jax.numpy (the ``xp`` argument), so the MJX environment and the
-classic MuJoCo twin compute the same numbers from the same code.
+Written once for numpy and jax.numpy (the ``xp`` argument), so the MJX environment, the
+classic twin and the replay compute the same numbers from the same code. ``reward_terms``
+returns every term by name (a switched-off term is zero) and ``total_reward`` is the one
+place that sums them; the trainer logs each term per arm.
 """
 
 from __future__ import annotations
@@ -9,6 +11,16 @@ from __future__ import annotations
 from typing import Any
 
 from mjx_grasp.config import RewardConfig
+
+
+def add_term_names(cfg: RewardConfig) -> tuple[str, ...]:
+    """R_add is a staircase: one term per distance threshold (``add_0.2``, ``add_0.1``, ...)."""
+    return tuple(f"add_{t:g}" for t in cfg.add_thresholds)
+
+
+def term_names(cfg: RewardConfig) -> tuple[str, ...]:
+    """The terms in the order ``total_reward`` adds them."""
+    return ("distance", *add_term_names(cfg), "collision", "guidance", "done")
 
 
 def distance_term(dist: Any, cfg: RewardConfig, xp: Any) -> Any:
@@ -24,20 +36,27 @@ def guidance_term(dist: Any, prev_dist: Any, cfg: RewardConfig, xp: Any) -> Any:
     return xp.where(dist < prev_dist, cfg.guidance_closer, xp.where(dist > prev_dist, cfg.guidance_farther, 0.0))
 
 
-def update_hold(hold: Any, dist: Any, cfg: RewardConfig, xp: Any) -> Any:
-    """Consecutive steps within the done radius (reset to 0 on leaving it)."""
-    return xp.where(dist < cfg.done_radius, hold + 1, 0)
+def reward_terms(dist: Any, prev_dist: Any, collided: Any, newly_done: Any, active: Any, cfg: RewardConfig,
+                 xp: Any) -> dict[str, Any]:
+    """Every term per agent, zero for agents without a live target (``active`` False) and for
+    terms the config switches off."""
+    zero = xp.zeros_like(dist)
+    terms = {"distance": -cfg.alpha * dist if cfg.use_distance else zero}
+    for name, threshold, value in zip(add_term_names(cfg), cfg.add_thresholds, cfg.add_values):
+        terms[name] = value * (dist < threshold) if cfg.use_distance else zero
+    terms["collision"] = -(cfg.collision_penalty * collided) if cfg.use_collision else zero
+    terms["guidance"] = guidance_term(dist, prev_dist, cfg, xp) if cfg.use_guidance else zero
+    terms["done"] = cfg.done_bonus * newly_done if cfg.use_done else zero
+    return {k: xp.where(active, v, 0.0) for k, v in terms.items()}
 
 
-def reward(dist: Any, prev_dist: Any, collided: Any, newly_done: Any, active: Any, cfg: RewardConfig, xp: Any) -> Any:
-    """Per-agent reward; agents without a live target (``active`` False) get 0."""
-    r = xp.zeros_like(dist)
-    if cfg.use_distance:
-        r = r + distance_term(dist, cfg, xp)
-    if cfg.use_collision:
-        r = r - cfg.collision_penalty * collided
-    if cfg.use_guidance:
-        r = r + guidance_term(dist, prev_dist, cfg, xp)
-    if cfg.use_done:
-        r = r + cfg.done_bonus * newly_done
-    return xp.where(active, r, 0.0)
+def total_reward(terms: dict[str, Any], cfg: RewardConfig, xp: Any) -> Any:
+    """The reward: the switched-on terms added in ``term_names`` order (one fixed order, so
+    every backend gets the same floats)."""
+    on = {"distance": cfg.use_distance, "collision": cfg.use_collision, "guidance": cfg.use_guidance,
+          "done": cfg.use_done}
+    r = xp.zeros_like(terms["distance"])
+    for name in term_names(cfg):
+        if on.get(name, cfg.use_distance):  # the add_* terms go with the distance term
+            r = r + terms[name]
+    return r

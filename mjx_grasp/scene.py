@@ -28,6 +28,7 @@ import numpy as np
 
 from mjx_grasp import kinematics
 from mjx_grasp.config import EnvConfig, SceneConfig
+from mjx_grasp.files import atomic_write
 
 MODELS_DIR = pathlib.Path(__file__).resolve().parent.parent / "models"
 ARM_XML = MODELS_DIR / "cr5.xml"
@@ -170,11 +171,7 @@ def scene_xml(scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig()) 
 
 def write_scene(path: pathlib.Path = SCENE_XML) -> pathlib.Path:
     """(Re)write the committed scene file atomically."""
-    text = scene_xml()
-    tmp = path.with_suffix(".xml.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
+    return atomic_write(path, scene_xml())
 
 
 def _scene_file(path: pathlib.Path | str) -> str:
@@ -264,7 +261,7 @@ class SceneIndex:
     geom_arm: np.ndarray  # (ngeom,) 0 / 1 for arm geoms, -1 otherwise
 
     @staticmethod
-    def of(m: mujoco.MjModel) -> "SceneIndex":
+    def of(m: mujoco.MjModel) -> SceneIndex:
         def jid(name: str) -> int:
             return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
 

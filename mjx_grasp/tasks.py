@@ -16,15 +16,14 @@ from flax import struct
 
 from mjx_grasp import kinematics
 from mjx_grasp.config import EnvConfig, SceneConfig
-
-SINGLE, DUAL = 0, 1
+from mjx_grasp.modes import Mode
 
 
 @struct.dataclass
 class Task:
     targets: jax.Array  # (2, 3) world positions of the pre-grasp points
     has_target: jax.Array  # (2,) bool
-    mode: jax.Array  # () int: SINGLE or DUAL
+    mode: jax.Array  # () int: Mode.SINGLE or Mode.DUAL
     coal_pos: jax.Array  # (K, 3) mocap positions
     coal_quat: jax.Array  # (K, 4)
     coal_lo: jax.Array  # (K, 3) axis-aligned box of each lump (parked lumps far below)
@@ -35,9 +34,8 @@ class Task:
 class Uniforms:
     """One block of U(0, 1) draws handed out slice by slice, so a whole reset costs one PRNG call.
 
-    Every jax.random call compiles to its own threefry loop: measured here, 20 small calls
-    compiled in 2.5 s against 0.7 s for one call of the same total size, and the reset runs
-    inside every environment step (auto-reset)."""
+    Each jax.random call compiles to its own threefry loop, and the reset runs inside every
+    environment step (auto-reset); docs/measurements.md has the compile times."""
 
     def __init__(self, key: jax.Array, n: int) -> None:
         self.u, self.n, self.used = jax.random.uniform(key, (n,)), n, 0
@@ -155,7 +153,7 @@ def sample_rod_targets(draw: Uniforms, lo: jax.Array, hi: jax.Array, scene: Scen
     p1 = jnp.stack([cx - d[:, 0], cy - d[:, 1], z], -1)
     p2 = jnp.stack([cx + d[:, 0], cy + d[:, 1], z], -1)
     bases = jnp.asarray(scene.arm_bases)
-    in_belt = lambda p: (p[:, 0] >= scene.belt_x[0]) & (p[:, 0] <= scene.belt_x[1])  # noqa: E731
+    in_belt = lambda p: (p[:, 0] >= scene.belt_x[0]) & (p[:, 0] <= scene.belt_x[1])
     ok = (in_belt(p1) & in_belt(p2) & (p1[:, 1] < 0) & (p2[:, 1] > 0)
           & reachable(p1, bases[0], scene) & reachable(p2, bases[1], scene)
           & outside_coal(p1, lo, hi, env.coal_margin) & outside_coal(p2, lo, hi, env.coal_margin))
@@ -163,17 +161,18 @@ def sample_rod_targets(draw: Uniforms, lo: jax.Array, hi: jax.Array, scene: Scen
     return jnp.stack([p1[i], p2[i]]), ok[i]
 
 
-def sample_task(key: jax.Array, scene: SceneConfig, env: EnvConfig, mode: Any = -1) -> Task:
-    """A random task. ``mode`` SINGLE or DUAL fixes it; -1 draws DUAL with probability p_dual."""
+def sample_task(key: jax.Array, scene: SceneConfig, env: EnvConfig, mode: jax.Array | int | None = None) -> Task:
+    """A random task of ``mode`` (Mode.SINGLE or Mode.DUAL, or an int array of them under
+    vmap); None draws the training mix, DUAL with probability p_dual."""
     draw = Uniforms(key, draws_per_task(scene, env))
     pos, quat, lo, hi = sample_coal(draw, scene, env)
-    drawn = jnp.where(draw.take() < env.p_dual, DUAL, SINGLE)
-    mode = jnp.where(jnp.asarray(mode) < 0, drawn, mode).astype(jnp.int32)
+    drawn = jnp.where(draw.take() < env.p_dual, Mode.DUAL, Mode.SINGLE)
+    mode = (drawn if mode is None else jnp.asarray(mode)).astype(jnp.int32)
     arm = draw.integer(0, 2)
     single_p, single_ok = sample_single_target(draw, arm, lo, hi, scene, env)
     dual_p, dual_ok = sample_rod_targets(draw, lo, hi, scene, env)
     assert draw.used == draw.n, "draws_per_task is out of step with the sampler"
-    is_dual = mode == DUAL
+    is_dual = mode == Mode.DUAL
     # the idle arm's "target" is its own home TCP (never used: it has no target)
     single_targets = jnp.where(jnp.arange(2)[:, None] == arm, single_p, 0.0)
     targets = jnp.where(is_dual, dual_p, single_targets)

@@ -1,32 +1,24 @@
 """The classic-MuJoCo twin of the reaching environment (numpy, one world, no JAX in the step).
 
-It shares the constraint (``kinematics.apply_tool_down``) and the reward (``reward.reward``)
-with the MJX environment, and takes its tasks from the same sampler, so the same task and the
-same actions give the same observations and rewards (tests/test_env.py checks it). The replay
-of trained policies in classic MuJoCo builds on it.
+Same interface and same rules as the MJX environment: ``reset(key, mode) -> State``,
+``reset_to_task(task, key) -> State`` and ``step(state, action) -> State``, with the step's
+rules from ``mjx_grasp.reach`` and tasks from the same sampler, so the same key and the same
+actions give the same observations and rewards (tests/test_env.py checks it). The state is
+numpy arrays; the ``MjData`` is a workspace that each step rewrites from the state.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
+import jax
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, reward as reward_lib, scene as scene_lib
+from mjx_grasp import kinematics, reach, tasks
+from mjx_grasp import reward as reward_lib
+from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
-from mjx_grasp.observation import N_AGENTS, observe
-
-
-@dataclass
-class TwinStep:
-    obs: np.ndarray  # (2, 22)
-    reward: np.ndarray  # (2,)
-    done: np.ndarray  # (2,)
-    collided: np.ndarray  # (2,)
-    terminated: bool
-    truncated: bool
-    dist: np.ndarray  # (2,)
+from mjx_grasp.observation import N_AGENTS
+from mjx_grasp.reach import State
 
 
 class ClassicReachEnv:
@@ -38,13 +30,14 @@ class ClassicReachEnv:
         self.data = mujoco.MjData(self.model)
         self.index = scene_lib.SceneIndex.of(self.model)
         self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
-        self.step_size = env.step_size
-        self.rng = np.random.default_rng(0)
+        self._sample = jax.jit(lambda key, mode: tasks.sample_task(key, scene, env, mode))
+        self._sample_mix = jax.jit(lambda key: tasks.sample_task(key, scene, env))
 
-    def _observe(self) -> np.ndarray:
-        d = self.data
-        return observe(d.xanchor[self.index.arm_joint_ids], d.site_xpos[self.index.tcp_site], self.targets, self.done, np)
+    @property
+    def term_names(self) -> tuple[str, ...]:
+        return reward_lib.term_names(self.cfg.reward)
 
+    # -------------------------------------------------------------------------- physics ----
     def _collisions(self) -> np.ndarray:
         out = np.zeros(N_AGENTS, bool)
         arm_of = self.index.geom_arm
@@ -55,46 +48,40 @@ class ClassicReachEnv:
                         out[arm_of[g]] = True
         return out
 
-    def _kinematics(self) -> None:
+    def physics(self, task: tasks.Task, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose the arms at ``q`` among ``task``'s coal: joint anchors, TCPs, collision flags."""
         d = self.data
-        d.qpos[self.index.arm_qpos.ravel()] = self.q.ravel()
+        d.mocap_pos[self.index.coal_mocap] = task.coal_pos
+        d.mocap_quat[self.index.coal_mocap] = task.coal_quat
+        d.qpos[self.index.arm_qpos.ravel()] = q.ravel()
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_collision(self.model, d)
+        return d.xanchor[self.index.arm_joint_ids].copy(), d.site_xpos[self.index.tcp_site].copy(), self._collisions()
 
-    def reset(self, task) -> np.ndarray:
-        """Start an episode on ``task`` (a ``tasks.Task`` of numpy arrays)."""
-        self.task = task
+    # --------------------------------------------------------------------------- public ----
+    def sample_task(self, key: jax.Array, mode: int | None = None) -> tasks.Task:
+        """The MJX environment's task for the same key and mode, as numpy arrays."""
+        return tasks.to_numpy(self._sample_mix(key) if mode is None else self._sample(key, mode))
+
+    def reset_to_task(self, task: tasks.Task, key: jax.Array | np.ndarray, step_size: float | None = None) -> State:
+        """An episode on ``task`` (numpy arrays); ``key`` seeds the episode's action noise."""
+        task = tasks.to_numpy(task)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
-        self.data.mocap_pos[self.index.coal_mocap] = np.asarray(task.coal_pos)
-        self.data.mocap_quat[self.index.coal_mocap] = np.asarray(task.coal_quat)
-        self.targets = np.asarray(task.targets, dtype=float)
-        self.done = ~np.asarray(task.has_target, bool)
-        self.q = self.home_q.copy()
-        self.hold = np.zeros(N_AGENTS, int)
-        self.steps = 0
-        self._kinematics()
-        self.dist = np.linalg.norm(self.targets - self.data.site_xpos[self.index.tcp_site], axis=-1)
-        return self._observe()
+        anchors, tcp, _ = self.physics(task, self.home_q)
+        step = self.cfg.step_size if step_size is None else step_size
+        return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), float(self.cfg.action_noise),
+                                   np.asarray(jax.random.key_data(key), np.uint32), self.term_names, np)
 
-    def step(self, action: np.ndarray, noise: np.ndarray | None = None) -> TwinStep:
-        cfg, rcfg = self.cfg, self.cfg.reward
-        a = np.clip(np.asarray(action, float), cfg.action_low, cfg.action_high)
-        if noise is not None:
-            a = a + noise
-        active = ~self.done
-        q_new = np.clip(self.q + self.step_size * a, kinematics.JOINT_LIMITS[:, 0], kinematics.JOINT_LIMITS[:, 1])
-        q_new = kinematics.apply_tool_down(q_new)
-        self.q = np.where(active[:, None], q_new, self.q)
-        self._kinematics()
-        collided = self._collisions()
-        dist = np.linalg.norm(self.targets - self.data.site_xpos[self.index.tcp_site], axis=-1)
-        self.hold = reward_lib.update_hold(self.hold, dist, rcfg, np)
-        newly_done = active & (self.hold >= rcfg.done_hold_steps)
-        r = reward_lib.reward(dist, self.dist, collided, newly_done, active, rcfg, np)
-        self.done = self.done | newly_done
-        self.dist = dist
-        self.steps += 1
-        terminated = bool(np.all(self.done))
-        truncated = self.steps >= cfg.episode_length and not terminated
-        return TwinStep(obs=self._observe(), reward=r, done=self.done.copy(), collided=collided,
-                        terminated=terminated, truncated=truncated, dist=dist)
+    def reset(self, key: jax.Array, mode: int | None = None) -> State:
+        """The MJX environment's first state for the same key and mode, in numpy."""
+        k_task, k_stream = jax.random.split(key)
+        return self.reset_to_task(self.sample_task(k_task, mode), k_stream)
+
+    def step(self, state: State, action: np.ndarray) -> State:
+        noise = None
+        if state.action_noise > 0:  # the episode's stream and the step number fix the draw
+            z = np.random.default_rng([*state.rng.tolist(), int(state.step_count)]).standard_normal(action.shape)
+            noise = state.action_noise * z
+        q = reach.command(state.q, np.asarray(action, float), noise, ~state.done, state.step_size, self.cfg, np)
+        anchors, tcp, collided = self.physics(state.task, q)
+        return reach.advance(state, q, anchors, tcp, collided, self.cfg, np)

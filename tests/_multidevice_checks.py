@@ -8,12 +8,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 from mjx_grasp.agents import MultiAgentTD3, Transition
 from mjx_grasp.config import AgentConfig
+from mjx_grasp.distributed import to_host
 from mjx_grasp.experiments import quick_config
-from mjx_grasp.training import Trainer, load_checkpoint, to_host, train
+from mjx_grasp.rundir import RunDir, load_checkpoint
+from mjx_grasp.trainer import Trainer
+from mjx_grasp.training import train
 
 pytestmark = pytest.mark.skipif(jax.device_count() < 2, reason="needs 2 devices (run via test_multidevice.py)")
 
@@ -33,7 +37,8 @@ def test_a_sharded_update_equals_the_full_batch_update():
     cfg = AgentConfig(batch_size=64, actor_hidden=(32, 32), critic_hidden=(32, 32), policy_noise=0.0)
     one, two = MultiAgentTD3(cfg), MultiAgentTD3(cfg, axis_name="data")
     state = one.init(jax.random.PRNGKey(0))
-    batch, weights, key = _random_batch(64), jnp.asarray(np.random.default_rng(1).uniform(0.2, 1, 64), jnp.float32), jax.random.PRNGKey(2)
+    batch, key = _random_batch(64), jax.random.PRNGKey(2)
+    weights = jnp.asarray(np.random.default_rng(1).uniform(0.2, 1, 64), jnp.float32)
     mesh = Mesh(np.array(jax.devices()[:2]), ("data",))
     sharded = jax.jit(jax.shard_map(lambda s, b, w: two.update(s, b, w, key), mesh=mesh,
                                     in_specs=(P(), P("data"), P("data")), out_specs=(P(), P("data"), P()),
@@ -77,7 +82,8 @@ def test_two_devices_keep_identical_parameters_and_resume_exactly(two_device_tra
     resumed = train(cfg, tmp_path / "cut", resume=True, progress=False, trainer=tr)["state"]
     for a, b in zip(jax.tree_util.tree_leaves(to_host(straight)), jax.tree_util.tree_leaves(to_host(resumed))):
         assert np.array_equal(a, b)
-    ts, _ = load_checkpoint(tmp_path / "cut", tr.init(), tr)
+    host, _ = load_checkpoint(RunDir(tmp_path / "cut"), tr.init())
+    ts = tr.put(host)
     assert _device_copies_equal(ts.agent)
 
 

@@ -84,7 +84,8 @@ def test_actor_and_targets_update_exactly_every_second_step():
     st2 = ag2.init(jax.random.PRNGKey(0))
     before = st2.actor
     st2, _, _ = jax.jit(ag2.update)(st2, b, jnp.ones(8), jax.random.PRNGKey(0))
-    assert not np.allclose(np.asarray(st2.actor["params"]["Dense_0"]["kernel"]), np.asarray(before["params"]["Dense_0"]["kernel"]))
+    kernel = lambda actor: np.asarray(actor["params"]["Dense_0"]["kernel"])
+    assert not np.allclose(kernel(st2.actor), kernel(before))
 
 
 def test_soft_update_formula():

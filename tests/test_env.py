@@ -7,10 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import kinematics, reward as reward_lib, tasks
+from mjx_grasp import kinematics, reach, tasks
+from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.env import ReachEnv
+from mjx_grasp.modes import Mode
 from mjx_grasp.twin import ClassicReachEnv
+from mjx_grasp.wrappers import AutoReset
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +23,10 @@ def env() -> ReachEnv:
 
 @pytest.fixture(scope="module")
 def fns(env):
-    return {"reset": jax.jit(env.reset), "step": jax.jit(env.step),
-            "vstep": jax.jit(jax.vmap(env.step)), "vreset": jax.jit(jax.vmap(env.reset))}
+    """The auto-resetting env's functions, compiled once for the module."""
+    auto = AutoReset(env)
+    return {"reset": jax.jit(auto.reset), "step": jax.jit(auto.step),
+            "vstep": jax.jit(jax.vmap(auto.step)), "vreset": jax.jit(jax.vmap(auto.reset))}
 
 
 def test_targets_avoid_grown_coal_boxes_and_are_reachable():
@@ -37,13 +42,14 @@ def test_targets_avoid_grown_coal_boxes_and_are_reachable():
         _, ok = kinematics.tool_down_ik(rel)
         assert ok.all() and (np.linalg.norm(rel, axis=1) <= kinematics.MAX_REACH).all()
         lo, hi = t.coal_lo[sel], t.coal_hi[sel]
-        inside = np.all((p[:, None, :2] >= lo[:, :, :2] - cfg.coal_margin) & (p[:, None, :2] <= hi[:, :, :2] + cfg.coal_margin), -1)
+        m = cfg.coal_margin
+        inside = np.all((p[:, None, :2] >= lo[:, :, :2] - m) & (p[:, None, :2] <= hi[:, :, :2] + m), -1)
         assert not inside.any()
         # each arm's area
         assert ((p[:, 1] < 0) if arm == 0 else (p[:, 1] > 0)).all()
     # the mix: about half dual, single tasks split between arms, primary region about 70 %
-    assert 0.45 < (t.mode == tasks.DUAL).mean() < 0.55
-    single = t.mode == tasks.SINGLE
+    assert 0.45 < (t.mode == Mode.DUAL).mean() < 0.55
+    single = t.mode == Mode.SINGLE
     arm0 = t.has_target[single, 0]
     assert 0.45 < arm0.mean() < 0.55
     p = np.where(arm0[:, None], t.targets[single, 0], t.targets[single, 1])
@@ -51,7 +57,7 @@ def test_targets_avoid_grown_coal_boxes_and_are_reachable():
     primary = np.linalg.norm(p[:, :2] - b[:, :2], axis=1) <= cfg.primary_radius
     assert 0.65 < primary.mean() < 0.75
     # dual targets: one rod, grasp points at the configured separation
-    dual = t.mode == tasks.DUAL
+    dual = t.mode == Mode.DUAL
     sep = np.linalg.norm(t.targets[dual, 1] - t.targets[dual, 0], axis=1)
     assert (sep >= cfg.rod_grasp_separation[0] - 1e-5).all() and (sep <= cfg.rod_grasp_separation[1] + 1e-5).all()
 
@@ -92,14 +98,51 @@ def test_reward_terms_on_hand_built_cases():
         return dataclasses.replace(cfg, **{**flags, **on})
 
     one = np.ones(2)
-    r = reward_lib.reward(one, one, np.array([True, False]), np.array([False, False]), np.array([True, True]),
-                          only(use_collision=True), np)
+    def reward(dist, prev, collided, newly_done, active, c):
+        terms = reward_lib.reward_terms(dist, prev, collided, newly_done, active, c, np)
+        assert list(terms) == list(reward_lib.term_names(c))
+        return terms, reward_lib.total_reward(terms, c, np)
+
+    terms, r = reward(one, one, np.array([True, False]), np.array([False, False]), np.array([True, True]),
+                      only(use_collision=True))
     np.testing.assert_allclose(r, [-1.0, 0.0])
-    r = reward_lib.reward(one, one, np.array([False, False]), np.array([True, False]), np.array([True, True]),
-                          only(use_done=True), np)
+    np.testing.assert_allclose(terms["collision"], [-1.0, 0.0])
+    assert all(not terms[k].any() for k in terms if k != "collision")  # switched-off terms are zero
+    _, r = reward(one, one, np.array([False, False]), np.array([True, False]), np.array([True, True]),
+                  only(use_done=True))
     np.testing.assert_allclose(r, [10.0, 0.0])
-    r = reward_lib.reward(one, 2 * one, np.array([True, True]), np.array([True, True]), np.array([False, True]), cfg, np)
-    assert r[0] == 0.0  # an agent with no live target gets nothing
+    terms, r = reward(one, 2 * one, np.array([True, True]), np.array([True, True]), np.array([False, True]), cfg)
+    assert r[0] == 0.0 and all(v[0] == 0.0 for v in terms.values())  # an agent with no live target gets nothing
+    # the terms by name add up to the reward, and the staircase R_add pays each threshold passed
+    d = np.array([0.5, 0.15, 0.05, 0.005])
+    terms, r = reward(d, d + 0.01, np.zeros(4, bool), np.zeros(4, bool), np.ones(4, bool), cfg)
+    np.testing.assert_allclose(r, sum(terms.values()))
+    np.testing.assert_allclose(terms["add_0.2"] + terms["add_0.1"] + terms["add_0.01"], [0.0, 0.1, 0.3, 0.6])
+    np.testing.assert_allclose(terms["guidance"], 0.05)
+
+
+@pytest.mark.parametrize("xp", [np, jnp])
+def test_step_core_commands_and_hold_rule(xp):
+    """The one definition of the step's rules (reach.command / reach.judge), on both array types."""
+    cfg = EnvConfig()
+    q = xp.asarray(np.tile(np.array(cfg.home_pose), (2, 1)))
+    action = xp.asarray(np.array([[3.0, -3.0, 0.5, 1.0, 1.0, 0.25]] * 2))  # out of range: clipped to [-1, 1]
+    q_new = np.asarray(reach.command(q, action, None, xp.asarray([True, False]), 0.1, cfg, xp))
+    want = kinematics.apply_tool_down(np.asarray(q)[0] + 0.1 * np.clip(np.asarray(action)[0], -1, 1))
+    np.testing.assert_allclose(q_new[0], want, atol=1e-6)
+    np.testing.assert_array_equal(q_new[1], np.asarray(q)[1])  # an agent that is not active holds still
+    limit = kinematics.JOINT_LIMITS[2, 1]
+    at_limit = np.asarray(q).copy()
+    at_limit[0, 2] = limit
+    out = np.asarray(reach.command(xp.asarray(at_limit), xp.ones((2, 6)), None, xp.asarray([True, True]), 0.2, cfg, xp))
+    assert out[0, 2] == pytest.approx(limit)  # never past a joint limit
+    # the hold counts steps strictly inside the radius: at exactly the radius it starts again
+    rc = RewardConfig()
+    hold, done, terms, r = reach.judge(xp.asarray([49, 49]), xp.asarray([False, False]),
+                                       xp.asarray([rc.done_radius / 2, rc.done_radius]), xp.asarray([0.1, 0.1]),
+                                       xp.asarray([False, False]), xp.asarray([True, True]), rc, xp)
+    assert np.asarray(hold).tolist() == [50, 0] and np.asarray(done).tolist() == [True, False]
+    assert float(np.asarray(terms["done"])[0]) == rc.done_bonus and float(np.asarray(terms["done"])[1]) == 0.0
 
 
 def _at_home_target(env, state, arm_targets_home=(True, True)):
@@ -126,7 +169,7 @@ def test_done_bonus_after_exactly_50_consecutive_steps(env, fns):
 
 
 def test_done_agent_holds_still_and_episode_ends_when_all_done(env, fns):
-    s = fns["reset"](jax.random.PRNGKey(1), tasks.DUAL)
+    s = fns["reset"](jax.random.PRNGKey(1), Mode.DUAL)
     s = s.replace(done=jnp.array([True, False]))
     q0 = np.asarray(s.q)
     s2 = fns["step"](s, jnp.ones((2, 6)))
@@ -144,7 +187,7 @@ def test_episode_truncates_at_the_step_limit(env, fns):
 
 
 def _posed(env, fns, q):
-    s = fns["reset"](jax.random.PRNGKey(4), tasks.DUAL)
+    s = fns["reset"](jax.random.PRNGKey(4), Mode.DUAL)
     s = s.replace(q=jnp.asarray(q, jnp.float32))
     return fns["step"](s, jnp.zeros((2, 6)))
 
@@ -182,25 +225,29 @@ def test_vmap_of_64_envs_equals_64_single_runs(env, fns):
     np.testing.assert_allclose(np.asarray(sb.obs), np.stack([np.asarray(s.obs) for s in singles]), atol=1e-6)
 
 
-@pytest.mark.parametrize("mode", [tasks.SINGLE, tasks.DUAL])
+@pytest.mark.parametrize("mode", [Mode.SINGLE, Mode.DUAL])
 def test_mjx_and_classic_twin_agree_over_a_full_episode(env, fns, mode):
     twin = ClassicReachEnv()
-    s = fns["reset"](jax.random.PRNGKey(10 + mode), mode)
-    obs = twin.reset(tasks.to_numpy(s.task))
-    np.testing.assert_allclose(obs, np.asarray(s.obs), atol=1e-5)
+    key = jax.random.PRNGKey(10 + mode)
+    s = fns["reset"](key, mode)
+    t = twin.reset(key, mode)  # one interface: the same key gives the same task
+    np.testing.assert_array_equal(t.task.targets, np.asarray(s.task.targets))
+    np.testing.assert_allclose(t.obs, np.asarray(s.obs), atol=1e-5)
     rng = np.random.default_rng(mode)
     # smooth random actions (a random walk) so that the arm wanders without flailing
     a = np.zeros((2, 6))
-    for t in range(env.cfg.episode_length):
+    for k in range(env.cfg.episode_length):
         a = np.clip(0.9 * a + 0.3 * rng.normal(size=(2, 6)), -1, 1)
         s = fns["step"](s, jnp.asarray(a, jnp.float32))
-        out = twin.step(a.astype(np.float32))
-        np.testing.assert_allclose(out.obs, np.asarray(s.final_obs), atol=1e-5, err_msg=f"step {t}")
-        np.testing.assert_allclose(out.reward, np.asarray(s.reward), atol=1e-5, err_msg=f"step {t}")
-        assert out.collided.tolist() == np.asarray(s.collided).tolist()
-        if out.terminated or out.truncated:
+        t = twin.step(t, a.astype(np.float32))
+        np.testing.assert_allclose(t.obs, np.asarray(s.final_obs), atol=1e-5, err_msg=f"step {k}")
+        np.testing.assert_allclose(t.reward, np.asarray(s.reward), atol=1e-5, err_msg=f"step {k}")
+        for name in env.term_names:
+            np.testing.assert_allclose(t.terms[name], np.asarray(s.terms[name]), atol=1e-5, err_msg=f"{name}, step {k}")
+        assert t.collided.tolist() == np.asarray(s.collided).tolist()
+        if t.terminated or t.truncated:
             break
-    assert t == env.cfg.episode_length - 1 or out.terminated
+    assert k == env.cfg.episode_length - 1 or t.terminated
 
 
 @pytest.mark.long

@@ -10,11 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import evaluation, experiments, tasks
-from mjx_grasp.config import EnvConfig, RewardConfig, TrainConfig
-from mjx_grasp.training import eval_episode_keys
-
 import eval as eval_cli
+from mjx_grasp import evaluation, experiments
+from mjx_grasp.config import EnvConfig, RewardConfig, TrainConfig
+from mjx_grasp.evaluation import eval_episode_keys
+from mjx_grasp.modes import Mode
 
 
 def test_wilson_interval_against_published_values():
@@ -47,7 +47,7 @@ def test_mean_ci_and_the_papers_way_of_counting_gains():
 
 
 def test_learning_speed_is_the_first_evaluation_at_the_papers_bar(tmp_path):
-    assert evaluation.SUCCESS_BAR == pytest.approx({"single": 0.8512, "dual": 0.9517})
+    assert pytest.approx({"single": 0.8512, "dual": 0.9517}) == evaluation.SUCCESS_BAR
     rows = [("", ""), ("0.9", "0.94"), ("0.84", "0.98"), ("", ""), ("0.86", "0.96"), ("1.0", "1.0")]
     with open(tmp_path / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -81,11 +81,11 @@ def test_the_ablation_shares_the_comparisons_runs():
 
 
 def test_the_same_seed_gives_the_same_test_episodes():
-    modes = jnp.array([tasks.SINGLE] * 8 + [tasks.DUAL] * 8)
+    modes = jnp.array([Mode.SINGLE] * 8 + [Mode.DUAL] * 8)
     a, b, c = eval_episode_keys(modes, 7), eval_episode_keys(modes, 7), eval_episode_keys(modes, 8)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     # episode i of a mode does not depend on how many episodes of the other mode run
-    dual_only = eval_episode_keys(jnp.array([tasks.DUAL] * 8), 7)
+    dual_only = eval_episode_keys(jnp.array([Mode.DUAL] * 8), 7)
     assert np.array_equal(dual_only, a[8:])
 
 
@@ -103,7 +103,7 @@ def test_the_same_seed_gives_the_same_numbers(easy_evaluator):
     cfg, actor, ev = easy_evaluator
     first, again = ev(actor, 0.05), ev(actor, 0.05)
     assert first == again
-    assert 0 < first["single"]["successes"] + first["dual"]["successes"]  # not a trivial all-fail
+    assert first["single"]["successes"] + first["dual"]["successes"] > 0  # not a trivial all-fail
     other = evaluation.ReachEvaluator(cfg, 16, seed=6)(actor, 0.05)
     assert other != first
 

@@ -11,13 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import eval as eval_cli
 from mjx_grasp import export
 from mjx_grasp.agents import MultiAgentTD3
-from mjx_grasp.config import AgentConfig, TrainConfig
+from mjx_grasp.config import AgentConfig, TrainConfig, to_json
 from mjx_grasp.policy import PolicyFileError, load_policy
-from mjx_grasp.training import config_to_json, save_policy
-
-import eval as eval_cli
+from mjx_grasp.rundir import save_policy
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +27,7 @@ def trained(tmp_path_factory):
     actor = agent.init(jax.random.PRNGKey(0)).actor
     run = tmp_path_factory.mktemp("run")
     save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.5})
-    (run / "config.json").write_text(config_to_json(cfg))
+    (run / "config.json").write_text(to_json(cfg))
     return run, agent, actor
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from mjx_grasp import kinematics, objects, scene
 from mjx_grasp.config import SceneConfig
+from mjx_grasp.modes import Mode
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +92,7 @@ def test_reach_model_has_the_same_geometry_as_the_full_scene(model, index):
     from mujoco.mjx._src.collision_driver import geom_pairs
 
     def candidate_pairs(m):
-        gname = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))  # noqa: E731
+        gname = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))
         return sorted(tuple(sorted((gname(a), gname(b)))) for a, b, _ in geom_pairs(m))
     assert len(candidate_pairs(model)) > 50 and candidate_pairs(reach) == candidate_pairs(model)
 
@@ -186,7 +187,7 @@ def test_object_classification(kind, grasp):
     rng = np.random.default_rng(7)
     for _ in range(40):
         obj = objects.make_object(kind, rng)
-        assert obj.grasp.value == grasp, (kind, obj.mbb.extents)
+        assert obj.grasp.label == grasp, (kind, obj.mbb.extents)
         assert obj.mesh.is_convex and len(obj.mesh.vertices) <= objects.MJX_MAX_HULL_VERTICES
         e = obj.mbb.extents
         assert e[0] >= e[1] >= e[2] > 0
@@ -197,10 +198,10 @@ def test_object_classification(kind, grasp):
 
 
 def test_classification_rule_on_hand_built_boxes():
-    assert objects.classify(np.array([0.1, 0.09, 0.08])) == (objects.Shape.BLOCK, objects.Grasp.SINGLE)
-    assert objects.classify(np.array([0.8, 0.02, 0.02])) == (objects.Shape.ROD, objects.Grasp.DUAL)
-    assert objects.classify(np.array([0.2, 0.08, 0.03]))[1] == objects.Grasp.SINGLE  # flat plank, fits
-    assert objects.classify(np.array([0.5, 0.3, 0.05]))[1] == objects.Grasp.DUAL  # wide board
+    assert objects.classify(np.array([0.1, 0.09, 0.08])) == (objects.Shape.BLOCK, Mode.SINGLE)
+    assert objects.classify(np.array([0.8, 0.02, 0.02])) == (objects.Shape.ROD, Mode.DUAL)
+    assert objects.classify(np.array([0.2, 0.08, 0.03]))[1] == Mode.SINGLE  # flat plank, fits
+    assert objects.classify(np.array([0.5, 0.3, 0.05]))[1] == Mode.DUAL  # wide board
 
 
 def test_minimum_bounding_box_of_a_rotated_box():

@@ -13,18 +13,18 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_grasp import kinematics, objects, sequence
-from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig, TrainConfig
-
 import eval as eval_cli
+from mjx_grasp import kinematics, objects, pick_place
+from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig, TrainConfig
+from mjx_grasp.modes import Mode
 
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
 
 
-def _episode(kind: str, seed: int, plan_hook=None) -> tuple[sequence.EpisodeResult, sequence.ReplayWorld]:
-    task, _ = sequence.sample_task(np.random.default_rng(seed), kind)
-    world = sequence.ReplayWorld(task)
-    return sequence.Episode(world, None, SEQ).run(reach="ik", plan_hook=plan_hook), world
+def _episode(kind: str, seed: int, plan_hook=None) -> tuple[pick_place.EpisodeResult, pick_place.ReplayWorld]:
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(seed), kind)
+    world = pick_place.ReplayWorld(task)
+    return pick_place.Episode(world, None, SEQ).run(reach="ik", plan_hook=plan_hook), world
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def rod_run():
 
 
 def _phase(log, name):
-    return log["phase"] == sequence.PHASES.index(name)
+    return log["phase"] == pick_place.PHASES.index(name)
 
 
 # ------------------------------------------------------------------------------- IK -----
@@ -72,12 +72,12 @@ def test_wrist3_for_yaw_turns_the_fingers_to_the_asked_direction():
 
 
 # ---------------------------------------------------------------------------- tasks -----
-@pytest.mark.parametrize("kind", sequence.OBJECT_KINDS)
+@pytest.mark.parametrize("kind", objects.FOREIGN_KINDS)
 def test_sampled_tasks_fit_the_object_and_the_scene(kind):
     rng = np.random.default_rng(11)
     for _ in range(6):
-        task, plan = sequence.sample_task(rng, kind)
-        assert task.dual == (task.target.obj.grasp == objects.Grasp.DUAL)
+        task, plan = pick_place.sample_replay_task(rng, kind)
+        assert task.dual == (task.target.obj.grasp == Mode.DUAL)
         assert task.dual == (kind in ("long_wood", "rod"))
         for a in task.arms:
             for lump in task.coal:  # pre-grasp points clear of every lump's grown box
@@ -122,30 +122,30 @@ def test_a_rod_is_carried_by_both_arms_at_a_constant_grasp_distance(rod_run):
 
 def test_opening_the_gripper_mid_lift_is_reported_as_a_drop():
     def let_go(plan):
-        lift = np.flatnonzero(plan.phase == sequence.PHASES.index("lift"))
-        plan.fingers[lift[20]:, :] = sequence.FINGERS_OPEN
+        lift = np.flatnonzero(plan.phase == pick_place.PHASES.index("lift"))
+        plan.fingers[lift[20]:, :] = pick_place.FINGERS_OPEN
         return plan
 
     result, _ = _episode("wood", 3, plan_hook=let_go)
     assert result.outcome == "dropped", result.summary()
 
 
-def _replace_lift(arm: int, target: np.ndarray, world: sequence.ReplayWorld):
+def _replace_lift(arm: int, target: np.ndarray, world: pick_place.ReplayWorld):
     """A plan hook that sends ``arm`` to ``target`` instead of lifting."""
     def hook(plan):
-        lift = np.flatnonzero(plan.phase == sequence.PHASES.index("lift"))
+        lift = np.flatnonzero(plan.phase == pick_place.PHASES.index("lift"))
         start = plan.q[lift[0] - 1, arm]
         q, ok = kinematics.tool_down_ik(target - world.bases[arm])
         assert ok
         q = kinematics.unwrap_near(q, start)
         q[5] = start[5]
-        plan.q[lift, arm] = sequence._lerp(start, q, len(lift))
+        plan.q[lift, arm] = pick_place.lerp(start, q, len(lift))
         return plan
     return hook
 
 
 def test_driving_the_fingers_into_the_belt_is_a_collision():
-    task, _ = sequence.sample_task(np.random.default_rng(3), "wood")
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(3), "wood")
     a = task.arms[0]
     # reach for a point 1 cm above the belt near its front edge, away from the object: the
     # fingertips go 1 cm into the belt
@@ -154,16 +154,16 @@ def test_driving_the_fingers_into_the_belt_is_a_collision():
     for lump in task.coal:
         lo, hi = lump.aabb()
         assert not (np.all(task.pregrasp[a, :2] >= lo[:2] - 0.05) and np.all(task.pregrasp[a, :2] <= hi[:2] + 0.05))
-    world = sequence.ReplayWorld(task)
-    result = sequence.Episode(world, None, SEQ).run(reach="ik")
+    world = pick_place.ReplayWorld(task)
+    result = pick_place.Episode(world, None, SEQ).run(reach="ik")
     assert result.outcome == "collision", result.summary()
     assert "finger" in result.detail and "cell_floor" in result.detail
 
 
 def test_the_fence_stops_an_arm_heading_into_the_other():
-    task, _ = sequence.sample_task(np.random.default_rng(9), "wood")  # an object near the middle
-    world = sequence.ReplayWorld(task)
-    ep = sequence.Episode(world, None, SEQ)
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(9), "wood")  # an object near the middle
+    world = pick_place.ReplayWorld(task)
+    ep = pick_place.Episode(world, None, SEQ)
     worker = task.arms[0]
     idle = 1 - worker
     # while the worker lifts, the idle arm heads for a point 6 cm beside the worker's gripper
@@ -176,7 +176,7 @@ def test_the_fence_stops_an_arm_heading_into_the_other():
     assert not ep.collisions  # stopped before the links touched
     q = ep.q_cmd.copy()
     q[0, 2] = 3.0  # the elbow's limit is 2.79
-    with pytest.raises(sequence.FenceStop, match="joint limits"):
+    with pytest.raises(pick_place.FenceStop, match="joint limits"):
         ep.fence(q)
 
 
@@ -185,13 +185,14 @@ def test_the_fence_stops_an_arm_heading_into_the_other():
 def untrained_policy(tmp_path_factory):
     from mjx_grasp import export
     from mjx_grasp.agents import MultiAgentTD3
-    from mjx_grasp.training import config_to_json, save_policy
+    from mjx_grasp.config import to_json
+    from mjx_grasp.rundir import save_policy
 
     cfg = TrainConfig()
     actor = MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor
     run = tmp_path_factory.mktemp("run")
     save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.0})
-    (run / "config.json").write_text(config_to_json(cfg))
+    (run / "config.json").write_text(to_json(cfg))
     return export.export_npz(run, run / "best_policy.npz")
 
 

@@ -9,6 +9,8 @@ import pytest
 
 from mjx_grasp import training
 from mjx_grasp.config import preset
+from mjx_grasp.rundir import RunDir, RunDirError, load_checkpoint, read_config
+from mjx_grasp.trainer import Trainer, TrainingError
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +22,7 @@ def cfg():
 
 @pytest.fixture(scope="module")
 def trainer(cfg):
-    return training.Trainer(cfg)
+    return Trainer(cfg)
 
 
 @pytest.fixture(scope="module")
@@ -53,13 +55,16 @@ def test_run_directory_holds_every_artifact(full_run, cfg):
     assert len(rows) == 1 + cfg.iterations
     assert summary["env_steps"] == cfg.total_env_steps
     assert summary["updates"] == (cfg.iterations - 1) * cfg.updates_per_iter  # no updates during warm-up
-    assert training.config_from_json((run_dir / "config.json").read_text()) == cfg
+    assert read_config(RunDir(run_dir)) == cfg
+    header = rows[0].split(",")
+    for term in ("distance", "add_0.01", "collision", "guidance", "done"):  # every reward term, per arm
+        assert f"reward_{term}_arm1" in header and f"reward_{term}_arm2" in header
 
 
 def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer, tmp_path):
     _, uninterrupted = full_run
     training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=6)  # killed after iter 6
-    ckpt, _ = training.load_checkpoint(tmp_path, trainer.init())
+    ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
     assert int(ckpt.iteration) == 4  # the last checkpoint; iterations 5-6 are redone
     resumed = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
     for a, b in zip(_leaves(uninterrupted["state"]), _leaves(resumed["state"])):
@@ -70,7 +75,7 @@ def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer,
 
 def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer, tmp_path, monkeypatch):
     training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=4)
-    before = (tmp_path / training.CHECKPOINT_NAME).read_bytes()
+    before = (tmp_path / RunDir.CHECKPOINT).read_bytes()
     real = trainer.iterate
 
     def poisoned(ts):
@@ -80,32 +85,32 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer
         return ts, stats
 
     monkeypatch.setattr(trainer, "iterate", poisoned)
-    with pytest.raises(training.TrainingError, match="critic_loss is nan at iteration 6"):
+    with pytest.raises(TrainingError, match="critic_loss is nan at iteration 6"):
         training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
-    assert (tmp_path / training.CHECKPOINT_NAME).read_bytes() == before
-    assert not list(tmp_path.rglob("*.tmp"))
+    assert (tmp_path / RunDir.CHECKPOINT).read_bytes() == before
+    assert not list(tmp_path.rglob("*.tmp*"))
 
 
 def test_checkpoint_of_another_config_is_refused(cfg, trainer, full_run, tmp_path):
     run_dir, _ = full_run
-    blob = pickle.loads((run_dir / training.CHECKPOINT_NAME).read_bytes())
+    blob = pickle.loads((run_dir / RunDir.CHECKPOINT).read_bytes())
     blob["leaves"] = blob["leaves"][:-1]
     (tmp_path / "checkpoints").mkdir()
-    (tmp_path / training.CHECKPOINT_NAME).write_bytes(pickle.dumps(blob))
-    with pytest.raises(training.TrainingError, match="does not match"):
-        training.load_checkpoint(tmp_path, trainer.init())
-    (tmp_path / training.CHECKPOINT_NAME).write_bytes(b"garbage")
-    with pytest.raises(training.TrainingError, match="unreadable"):
-        training.load_checkpoint(tmp_path, trainer.init())
+    (tmp_path / RunDir.CHECKPOINT).write_bytes(pickle.dumps(blob))
+    with pytest.raises(RunDirError, match="does not match"):
+        load_checkpoint(RunDir(tmp_path), trainer.init())
+    (tmp_path / RunDir.CHECKPOINT).write_bytes(b"garbage")
+    with pytest.raises(RunDirError, match="unreadable"):
+        load_checkpoint(RunDir(tmp_path), trainer.init())
 
 
 @pytest.mark.long
 def test_smoke_preset_learns(tmp_path):
     cfg = preset("smoke")
-    trainer = training.Trainer(cfg)
+    trainer = Trainer(cfg)
     final_step = cfg.step_size_schedule[-1]
     untrained = jax.device_get(trainer.evaluate(trainer.init().agent.actor, final_step))
     summary = training.train(cfg, tmp_path, progress=False, trainer=trainer)
     trained = jax.device_get(trainer.evaluate(summary["state"].agent.actor, final_step))
-    score = lambda ev: float(ev["eval_single_success"]) + float(ev["eval_dual_success"])  # noqa: E731
+    score = lambda ev: float(ev["eval_single_success"]) + float(ev["eval_dual_success"])
     assert score(trained) >= score(untrained) + 0.2, (untrained, trained)

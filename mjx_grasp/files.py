@@ -1,0 +1,46 @@
+"""Atomic file writes: the one writer every file of the project goes through.
+
+A file is first written to a temporary name beside its target, flushed to disk, renamed over
+the target, and the folder is synced, so a reader (or a run that was killed mid-write) sees
+the old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+from collections.abc import Iterator
+
+
+def _fsync_path(path: pathlib.Path, directory: bool = False) -> None:
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if directory else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | pathlib.Path) -> Iterator[pathlib.Path]:
+    """A temporary path to write ``path`` through; it replaces ``path`` when the block ends
+    without an error and is removed otherwise. It keeps the target's suffix, for writers
+    that choose a format by it (matplotlib, imageio, numpy)."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        yield tmp
+        _fsync_path(tmp)
+        os.replace(tmp, path)
+        _fsync_path(path.parent, directory=True)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write(path: str | pathlib.Path, payload: bytes | str) -> pathlib.Path:
+    """Write ``payload`` (text is UTF-8) to ``path`` atomically; returns the path."""
+    data = payload.encode() if isinstance(payload, str) else payload
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+    return pathlib.Path(path)

@@ -1,0 +1,285 @@
+"""One episode in the replay world: the policy's reach, then the plan, under the fence.
+
+While running, a safety check (the paper's "virtual fence") stops the arms before a command
+that leaves the joint limits or brings the two arms' links within ``fence_margin``. The joint
+controller ramps each set-point with velocity feed-forward and integral action
+(docs/replay_physics.md).
+
+Success: the object ends at rest inside the placement area, was never dropped, and no arm
+touched the other arm, the belt, the platform, the placement table or a coal lump.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import kinematics, tasks
+from mjx_grasp import reach as reach_core
+from mjx_grasp import reward as reward_lib
+from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS
+from mjx_grasp.pick_place.plan import PHASES, lerp, make_plan, sample_replay_task
+from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
+
+OUTCOMES = ("success", "reach_timeout", "grip_failed", "dropped", "collision", "fence", "missed_placement",
+            "not_at_rest")
+INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
+
+
+@dataclass
+class EpisodeLog:
+    """Per control step: phase, measured joint angles (2, 6), TCP positions (2, 3), and the
+    object's centre; what the plots and the tests read."""
+
+    phase: list[int] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+    tcp: list[np.ndarray] = field(default_factory=list)
+    object_pos: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"phase": np.array(self.phase), "q": np.array(self.q), "tcp": np.array(self.tcp),
+                "object_pos": np.array(self.object_pos)}
+
+
+@dataclass
+class EpisodeResult:
+    kind: str
+    grasp: str  # single | dual
+    outcome: str  # one of OUTCOMES
+    reach_steps: int
+    total_steps: int
+    detail: str = ""
+    redraws: int = 0
+    max_slip: float = 0.0  # m the object moved in the gripper while carried
+    sim_time: float = 0.0  # simulated seconds
+    log: EpisodeLog | None = None
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "success"
+
+    def summary(self) -> dict:
+        return {"kind": self.kind, "grasp": self.grasp, "outcome": self.outcome, "success": self.success,
+                "reach_steps": self.reach_steps, "total_steps": self.total_steps, "detail": self.detail,
+                "redraws": self.redraws, "max_slip_mm": round(1000 * self.max_slip, 1), "sim_time_s": round(self.sim_time, 2)}
+
+
+class FenceStop(Exception):
+    """The safety check refused a command (joint limits or the arms too close)."""
+
+
+class Episode:
+    """Runs one task in the replay world: the policy's reach, then the plan, under the fence."""
+
+    def __init__(self, world: ReplayWorld, policy, seq: SequenceConfig = SequenceConfig(),
+                 noise: float = 0.0, rng: np.random.Generator | None = None, frame_callback=None) -> None:
+        self.world, self.policy, self.seq = world, policy, seq
+        self.noise = noise
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.frame_callback = frame_callback
+        self.log = EpisodeLog()
+        self.collisions: list[str] = []
+        self.q_cmd = world.home_q.copy()
+        self.max_slip = 0.0  # how far the object moved in the gripper while carried
+        self.integral = np.zeros_like(self.q_cmd)
+        self.sim_time = 0.0
+        self.finger_cmd = np.full(N_AGENTS, FINGERS_OPEN)
+
+    # -- one control step -----------------------------------------------------------------
+    def fence(self, q_cmd: np.ndarray) -> None:
+        for a in range(N_AGENTS):
+            if not kinematics.within_limits(q_cmd[a]):
+                raise FenceStop(f"arm{a + 1} command leaves its joint limits")
+        dist = self.world.arm_distance(q_cmd, self.seq.fence_margin)
+        if dist < self.seq.fence_margin:
+            raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
+
+    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, slowdown: float = 1.0) -> None:
+        """Check the command, move to it, log the result.
+
+        The set-point is ramped linearly from the last command. In the reach the move then
+        blocks until the joints settle (the policy's step semantics); in the scripted phases the
+        ramp lasts long enough to keep every joint below ``script_joint_speed`` and the next
+        step follows without stopping, so a held object is carried smoothly."""
+        self.fence(q_cmd)
+        w, d = self.world, self.world.data
+        q_from = self.q_cmd
+        self.q_cmd = q_cmd.copy()
+        self.finger_cmd = np.asarray(fingers, float).copy()
+        d.ctrl[w.index.finger_act[:, 0]] = self.finger_cmd
+        d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
+        arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
+        settle = phase == "reach"
+        ramp = self.seq.control_substeps
+        if not settle:
+            seconds = float(np.max(np.abs(q_cmd - q_from))) / self.seq.script_joint_speed
+            ramp = math.ceil(slowdown * max(ramp, seconds / w.model.opt.timestep))
+        # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
+        velocity = ((q_cmd - q_from) / (ramp * w.model.opt.timestep)).ravel()
+        for n in range(1, (self.seq.max_substeps if settle else ramp) + 1):
+            moving = n < ramp
+            d.ctrl[arm_act] = (q_from + (q_cmd - q_from) * min(1.0, n / ramp)).ravel() + (
+                w.servo_lead * velocity if moving else 0.0) + self.integral.ravel()
+            mujoco.mj_step(w.model, d)
+            if (settle and n >= ramp and n % 5 == 0
+                    and np.max(np.abs(d.qpos[arm_qpos] - self.q_cmd.ravel())) < self.seq.settle_tolerance):
+                break
+        self.sim_time = d.time
+        # integral action of the joint controller: the set-point drifts to cancel steady errors
+        # under load (a held object's weight, two arms sharing a rod), as an industrial
+        # controller's payload compensation does
+        err = self.q_cmd - d.qpos[w.index.arm_qpos]
+        self.integral = np.clip(self.integral + self.seq.integral_gain * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
+        # fingers may touch the object from the descent on (straddling it, holding it, letting go)
+        hits = w.arm_collisions(d, fingers_on_object=PHASES.index(phase) >= PHASES.index("descend"))
+        if hits:
+            self.collisions.extend(f"{phase}: {h}" for h in hits)
+        self.log.phase.append(PHASES.index(phase))
+        self.log.q.append(d.qpos[w.index.arm_qpos].copy())
+        self.log.tcp.append(d.site_xpos[w.index.tcp_site].copy())
+        self.log.object_pos.append(d.xpos[w.object_body].copy())
+        if self.frame_callback is not None:
+            self.frame_callback(w.model, d)
+
+    # -- the reach ------------------------------------------------------------------------
+    def reach(self) -> tuple[bool, int]:
+        """The policy drives the arms to the pre-grasp points under the reaching step's rules
+        (``mjx_grasp.reach``, as in training); True once every targeted agent is done.
+
+        The servos carry out each joint command (``control``); contacts are judged by the
+        replay itself (any arm contact ends the episode), so the reach's reward is not used."""
+        w, d, env = self.world, self.world.data, self.world.env
+        has_target = np.zeros(N_AGENTS, bool)
+        has_target[list(w.task.arms)] = True
+        tcp = d.site_xpos[w.index.tcp_site].copy()
+        # the idle arm's target is its own TCP: it is done from the start
+        targets = np.where(has_target[:, None], w.task.pregrasp, tcp)
+        goal = tasks.Task(targets=targets, has_target=has_target, mode=np.int32(w.task.mode), coal_pos=np.zeros((0, 3)),
+                          coal_quat=np.zeros((0, 4)), coal_lo=np.zeros((0, 3)), coal_hi=np.zeros((0, 3)),
+                          valid=np.array(True))  # the coal lies in the replay world
+        state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
+                                         self.policy.step_size, self.noise, None, reward_lib.term_names(env.reward), np)
+        no_contact = np.zeros(N_AGENTS, bool)
+        for k in range(env.episode_length):
+            active = ~state.done
+            actions = np.zeros((N_AGENTS, ACT_SIZE), np.float32)
+            noise = np.zeros((N_AGENTS, ACT_SIZE)) if self.noise > 0 else None
+            for a in np.flatnonzero(active):  # done agents hold still: their actions are not asked for
+                actions[a] = self.policy.act(a, state.obs[a])
+                if noise is not None:
+                    noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
+            q = reach_core.command(self.q_cmd, actions, noise, active, state.step_size, env, np)
+            self.control(q, self.finger_cmd, "reach")
+            state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
+                                       d.site_xpos[w.index.tcp_site].copy(), no_contact, env, np)
+            if state.terminated:
+                return True, k + 1
+        return False, env.episode_length
+
+    # -- the whole episode ----------------------------------------------------------------
+    def reach_by_ik(self) -> tuple[bool, int]:
+        """Diagnostic stand-in for the policy: joint-space moves straight to the IK solution of
+        each pre-grasp point (separates the policy's failures from the script's)."""
+        w = self.world
+        q_goal = self.q_cmd.copy()
+        for a in w.task.arms:
+            q, ok = kinematics.tool_down_ik(w.task.pregrasp[a] - w.bases[a])
+            if not ok:
+                return False, 0
+            q_goal[a] = kinematics.unwrap_near(q, self.q_cmd[a])
+        for q in lerp(self.q_cmd, q_goal, 40):
+            self.control(q, self.finger_cmd, "reach")
+        return True, 0
+
+    def run(self, reach: str = "policy", plan_hook=None) -> EpisodeResult:
+        """The whole episode. ``reach``: "policy" (the trained actors) or "ik" (diagnostic).
+        ``plan_hook(plan) -> plan`` may edit the scripted plan (tests force failures with it)."""
+        w, seq = self.world, self.seq
+        task = w.task
+        kind = task.target.obj.kind
+        grasp = task.mode.label
+
+        def result(outcome: str, reach_steps: int, detail: str = "") -> EpisodeResult:
+            return EpisodeResult(kind=kind, grasp=grasp, outcome=outcome, reach_steps=reach_steps,
+                                 total_steps=len(self.log.phase), detail=detail, redraws=task.redraws,
+                                 max_slip=self.max_slip, sim_time=self.sim_time, log=self.log)
+
+        try:
+            reached, reach_steps = self.reach() if reach == "policy" else self.reach_by_ik()
+        except FenceStop as e:
+            return result("fence", len(self.log.phase), f"reach: {e}")
+        if not reached:
+            return result("reach_timeout", reach_steps)
+        if self.collisions:
+            return result("collision", reach_steps, self.collisions[0])
+        plan = make_plan(w, self.q_cmd.copy(), seq)
+        if plan is None:
+            return result("fence", reach_steps, "no joint-limit-safe plan from the reached pose")
+        if plan_hook is not None:
+            plan = plan_hook(plan)
+        obj_in_grip = None
+        lost = 0
+        grip_ok_steps = 0
+        k = 0
+        try:
+            while k < len(plan.q):
+                phase = PHASES[plan.phase[k]]
+                self.control(plan.q[k], plan.fingers[k], phase, plan.slowdown[k])
+                d = w.data
+                if self.collisions:  # the first thing that went wrong is the one reported
+                    return result("collision", reach_steps, self.collisions[0])
+                if phase == "grip":
+                    grip_ok_steps = grip_ok_steps + 1 if w.holding(d, task.arms) else 0
+                    if grip_ok_steps >= seq.grip_settle_steps:
+                        k = plan.attached_from  # the fingers hold: go on to the lift
+                        lead = task.arms[0]
+                        obj_in_grip = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
+                        continue
+                    if k + 1 == plan.attached_from:
+                        return result("grip_failed", reach_steps, f"fingers did not hold after {seq.grip_max_steps} steps")
+                elif plan.attached_from <= k < plan.attached_until and phase != "release":
+                    lead = task.arms[0]
+                    now = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
+                    slip = float(np.linalg.norm(now - obj_in_grip))
+                    lost = 0 if w.holding(d, task.arms) else lost + 1
+                    self.max_slip = max(self.max_slip, slip)
+                    if lost >= seq.lost_contact_steps:
+                        return result("dropped", reach_steps, f"{phase}: the fingers lost the object")
+                    if slip > seq.drop_distance:
+                        return result("dropped", reach_steps, f"{phase}: object moved {slip * 1000:.0f} mm in the gripper")
+                k += 1
+        except FenceStop as e:
+            return result("fence", reach_steps, f"{PHASES[plan.phase[k]]}: {e}")
+        outcome, detail = self.judge_placement()
+        return result(outcome, reach_steps, detail)
+
+    def judge_placement(self) -> tuple[str, str]:
+        """Inside the placement area's rim, resting on its table, and still."""
+        w, d, scene = self.world, self.world.data, self.world.scene
+        t = w.task.target
+        rot = d.xmat[w.object_body].reshape(3, 3)
+        v = t.obj.mesh.vertices @ rot.T + d.xpos[w.object_body]
+        if not w.inside_placement(d, margin=-1e-3):
+            return "missed_placement", f"object at {np.round(d.xpos[w.object_body], 3).tolist()}"
+        if abs(v[:, 2].min() - scene.belt_top) > 0.01:
+            return "missed_placement", f"object bottom {v[:, 2].min():.3f} m, table top {scene.belt_top:.3f} m"
+        speed = float(np.linalg.norm(d.cvel[w.object_body][3:]))
+        if speed > self.seq.rest_speed:
+            return "not_at_rest", f"object still moving at {speed:.3f} m/s"
+        return "success", ""
+
+
+def run_episode(policy, kind: str, rng: np.random.Generator,
+                seq: SequenceConfig = SequenceConfig(),
+                scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig(),
+                noise: float = 0.0, frame_callback=None, reach: str = "policy") -> EpisodeResult:
+    """Draw a task of ``kind``, build its world and run the whole sequence."""
+    if reach not in ("policy", "ik"):
+        raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
+    task, _ = sample_replay_task(rng, kind, scene, env, seq)
+    world = ReplayWorld(task, scene, env)
+    return Episode(world, policy, seq, noise, rng, frame_callback).run(reach)

@@ -1,0 +1,348 @@
+"""The scripted part of an episode, planned in full before anything moves.
+
+From the reached pre-grasp pose, every waypoint is solved by the analytic tool-down IK of
+``kinematics``:
+
+  align     joint-space move from the reached pose to the grasp yaw (fingers across the object)
+  descend   straight down to the grasp height
+  grip      close until both fingers of every gripping arm hold the object
+  lift      TCP height interpolated over N steps, x and y fixed (Eq. 27-33)
+  transfer  one arm: base rotation at constant radius and height, away from the other arm;
+            two arms: both TCPs moved in lock step along -x at constant y and height (Eq. 34-41),
+            so the grasp points keep their distance; the object lands at the mirror of its
+            belt position in the placement area
+  place     lower over N steps, open (release), retreat upwards, let the object settle
+
+A plan exists only if every waypoint is reachable inside the joint limits. ``plan_is_clear``
+then sweeps it kinematically with the object attached: no contact between an arm and anything
+but the object in its fingers. ``sample_replay_task`` redraws poses that fail either check.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import kinematics, objects
+from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
+from mjx_grasp.observation import N_AGENTS
+from mjx_grasp.pick_place.tasks import ReplayTask, draw_coal, propose_task, rod_points, rod_separations
+from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, ReplayWorld, site_pose
+
+PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
+PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
+GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
+EASE_STEPS = 4  # steps at each end of a segment that take longer (up to 3x), so the motion
+#                 starts and stops gently: the servos then track the waypoints within a millimetre
+
+
+@dataclass
+class Plan:
+    """Joint targets (K, 2, 6), finger targets (K, 2) and the phase of every control step of
+    the scripted part, starting at the reached pre-grasp pose."""
+
+    q: np.ndarray
+    fingers: np.ndarray
+    phase: np.ndarray  # (K,) index into PHASES
+    tcp: np.ndarray  # (K, 2, 3) planned TCP positions
+    attached_from: int  # first step with the object in the gripper (the lift's start)
+    attached_until: int  # first step after the release
+    slowdown: np.ndarray  # (K,) duration factor of each step: segments ease in and out
+
+
+class Unreachable(Exception):
+    """A waypoint is out of reach with the tool down, or a joint leaves its limits."""
+
+
+# -------------------------------------------------------------------- IK and interpolation -----
+def wrist3_branches(r0: float, yaw: float) -> np.ndarray:
+    """Every wrist3 angle inside the joint limits that closes the fingers along ``yaw``."""
+    lo, hi = kinematics.JOINT_LIMITS[5]
+    base = kinematics.wrist3_base(r0, yaw)
+    ks = np.arange(np.ceil((lo - base) / math.pi), np.floor((hi - base) / math.pi) + 1)
+    return base + ks * math.pi
+
+
+def _ik_path(points: np.ndarray, base: np.ndarray, q_prev: np.ndarray, yaw: float | None = None) -> np.ndarray:
+    """Tool-down IK along (K, 3) world points, continuous in every joint.
+
+    ``yaw`` keeps the fingers' world direction fixed, on the wrist3 branch continuous with
+    ``q_prev`` (a gripper never flips half a turn mid-move); without it wrist3 stays at
+    ``q_prev``'s angle. Raises Unreachable if a point is out of reach or a joint leaves its limits."""
+    out = np.zeros((len(points), 6))
+    q_ref = q_prev
+    for k, p in enumerate(points):
+        q, ok = kinematics.tool_down_ik(p - base)
+        if not ok:
+            raise Unreachable(f"TCP point {np.round(p, 3).tolist()} is out of reach")
+        out[k] = kinematics.unwrap_near(q, q_ref, joints=(0, 3))
+        q_ref = out[k]
+    if yaw is None:
+        out[:, 5] = q_prev[5]
+    else:
+        branch = kinematics.wrist3_base(out[:, 0], yaw)
+        out[:, 5] = branch + math.pi * np.round((q_prev[5] - branch[0]) / math.pi)
+    if not all(kinematics.within_limits(q) for q in out):
+        raise Unreachable("the path leaves the joint limits")
+    return out
+
+
+def lerp(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+    """n points from a (exclusive) to b (inclusive): the paper's r_i = i / N, i = 1..N."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    r = (np.arange(1, n + 1) / n).reshape((n,) + (1,) * max(a.ndim, 1))
+    return (1 - r) * a + r * b
+
+
+def _finger_ramp(start: float, end: float, n: int) -> np.ndarray:
+    """n finger targets from ``start`` (exclusive) to ``end`` (inclusive)."""
+    return lerp(np.array(start), np.array(end), n).ravel()
+
+
+def _raised(points: np.ndarray, dz: float) -> np.ndarray:
+    out = points.copy()
+    out[:, 2] += dz
+    return out
+
+
+def _ease(phase: np.ndarray) -> np.ndarray:
+    out = np.ones(len(phase))
+    edges = np.r_[0, np.flatnonzero(np.diff(phase)) + 1, len(phase)]
+    for start, end in itertools.pairwise(edges):
+        j = np.arange(end - start)
+        out[start:end] += 2 * (np.maximum(0, 1 - j / EASE_STEPS) + np.maximum(0, 1 - (end - start - 1 - j) / EASE_STEPS))
+    return out
+
+
+# ------------------------------------------------------------------------------ the plan -----
+class _Script:
+    """A plan under construction: segments of joint and finger targets, one phase each.
+
+    A segment moves the gripping arms; the others hold their last targets with the fingers open."""
+
+    def __init__(self, world: ReplayWorld, q_start: np.ndarray) -> None:
+        self.world, self.arms, self.q_start = world, world.task.arms, q_start
+        self.q: list[np.ndarray] = []
+        self.fingers: list[np.ndarray] = []
+        self.phase: list[int] = []
+
+    @property
+    def steps(self) -> int:
+        return sum(len(s) for s in self.q)
+
+    def last(self, a: int) -> np.ndarray:
+        """Arm ``a``'s last joint targets (6,)."""
+        return self.q[-1][-1, a] if self.q else self.q_start[a]
+
+    def add(self, phase: str, q_arms: dict[int, np.ndarray], fingers: float | np.ndarray) -> None:
+        """A segment: joint targets (K, 6) per moving arm; fingers, one value or one per step."""
+        k = len(next(iter(q_arms.values())))
+        q = np.repeat((self.q[-1][-1] if self.q else self.q_start)[None], k, 0).copy()
+        for a, qa in q_arms.items():
+            q[:, a] = qa
+        f = np.full((k, N_AGENTS), FINGERS_OPEN)
+        f[:, list(self.arms)] = np.broadcast_to(np.asarray(fingers, float).reshape(-1), (k,))[:, None]
+        self.q.append(q)
+        self.fingers.append(f)
+        self.phase.extend([PHASES.index(phase)] * k)
+
+    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float,
+             yaw: dict[int, float]) -> None:
+        """Each gripping arm's TCP in n steps along a straight line from its row of ``start``
+        (2, 3) to that of ``end``, the fingers along ``yaw[arm]``."""
+        self.add(phase, {a: _ik_path(lerp(start[a], end[a], n), self.world.bases[a], self.last(a), yaw[a])
+                         for a in self.arms}, fingers)
+
+    def hold(self, phase: str, n: int, fingers: float | np.ndarray) -> None:
+        """n steps in place (the fingers may move)."""
+        self.add(phase, {a: np.repeat(self.last(a)[None], n, 0) for a in self.arms}, fingers)
+
+    def finish(self, attached_from: int, attached_until: int) -> Plan:
+        q = np.concatenate(self.q)
+        tcp = np.zeros(q.shape[:2] + (3,))
+        for a in range(N_AGENTS):
+            base = np.eye(4)
+            base[:3, 3] = self.world.bases[a]
+            for k in range(len(q)):
+                tcp[k, a] = kinematics.forward_kinematics(q[k, a], base)[1][:3, 3]
+        phase = np.array(self.phase)
+        return Plan(q=q, fingers=np.concatenate(self.fingers), phase=phase, tcp=tcp,
+                    attached_from=attached_from, attached_until=attached_until, slowdown=_ease(phase))
+
+
+def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) -> Plan | None:
+    """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
+
+    The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
+    that keep the whole sequence inside the joint limits."""
+    options = []
+    for a in world.task.arms:
+        q, ok = kinematics.tool_down_ik(world.task.pregrasp[a] - world.bases[a])
+        if not ok:
+            return None
+        r0 = kinematics.unwrap_near(q, q_reached[a], joints=(0,))[0]
+        r5 = wrist3_branches(r0, world.task.finger_yaw)
+        options.append(r5[np.argsort(np.abs(r5 - q_reached[a, 5]))])
+    for choice in itertools.product(*options):
+        try:
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)))
+        except Unreachable:
+            continue
+    return None
+
+
+def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float]) -> Plan:
+    """The plan with the given wrist3 angle per gripping arm at the align move; raises Unreachable."""
+    task, n = world.task, seq.interp_steps
+    script = _Script(world, q_reached)
+    grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
+    script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
+    script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
+    ramp = min(GRIP_CLOSE_STEPS, seq.grip_max_steps)
+    script.hold("grip", seq.grip_max_steps, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, ramp),
+                                                  np.full(seq.grip_max_steps - ramp, FINGERS_CLOSED)])
+    attached_from = script.steps
+    top = _raised(task.grasp, seq.lift_height)
+    script.line("lift", task.grasp, top, n, FINGERS_CLOSED, grasp_yaw)
+    ends = _transfer(script, top, grasp_yaw, n)
+    low = ends.copy()
+    low[:, 2] = task.grasp[:, 2] + seq.place_clearance
+    # a base rotation turned the fingers with it: keep their yaw from here on
+    place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in task.arms}
+    script.line("place", ends, low, n, FINGERS_CLOSED, place_yaw)
+    script.hold("release", seq.open_steps, _finger_ramp(FINGERS_CLOSED, FINGERS_OPEN, seq.open_steps))
+    attached_until = script.steps
+    script.line("retreat", low, _raised(low, seq.retreat_height), seq.retreat_steps, FINGERS_OPEN, place_yaw)
+    script.hold("settle", seq.settle_steps, FINGERS_OPEN)
+    return script.finish(attached_from, attached_until)
+
+
+def _align(script: _Script, wrist3: dict[int, float], n: int) -> dict[int, np.ndarray]:
+    """Joint-space moves in n steps from the reached pose to the pre-grasp pose with the grasp
+    yaw, on the wrist3 branch of ``wrist3[arm]``."""
+    task, moves = script.world.task, {}
+    for a in script.arms:
+        q_branch = script.last(a).copy()
+        q_branch[5] = wrist3[a]  # picks the branch; the move itself starts at the reached pose
+        goal = _ik_path(task.pregrasp[a][None], script.world.bases[a], q_branch, task.finger_yaw)[0]
+        moves[a] = lerp(script.last(a), goal, n)
+    return moves
+
+
+def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int) -> np.ndarray:
+    """Carry the object in n steps from above the belt to above the mirror of its position
+    (x -> -x) in the placement area; returns where the TCPs end (2, 3)."""
+    if script.world.task.dual:
+        ends = _lock_step_ends(top)
+        script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
+        return ends
+    a = script.arms[0]
+    base = script.world.bases[a]
+    path = _base_rotation(a, base, top[a], n)
+    script.add("transfer", {a: _ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
+    ends = top.copy()
+    ends[a] = path[-1]
+    return ends
+
+
+def _lock_step_ends(top: np.ndarray) -> np.ndarray:
+    """Two arms: both TCPs shifted along x by the same amount, taking the grasp points' centre
+    from x to -x; y and height stay, so the points keep their distance."""
+    shift = np.array([-(top[0, 0] + top[1, 0]), 0.0, 0.0])
+    return top + shift
+
+
+def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+    """One arm: n TCP points (n, 3) swinging about the arm's base at constant radius and height
+    from ``start`` to its mirror point (x -> -x), on the side away from the other arm."""
+    rel = start - base
+    radius, phi0 = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
+    phi1 = math.atan2(rel[1], -rel[0])  # the mirror point, same radius and height
+    # arm 1 (y < 0) swings clockwise, arm 2 anticlockwise
+    if arm == 0:
+        phi1 = phi1 - 2 * math.pi if phi1 > phi0 else phi1
+    else:
+        phi1 = phi1 + 2 * math.pi if phi1 < phi0 else phi1
+    phis = lerp(np.array(phi0), np.array(phi1), n).ravel()
+    return np.stack([base[0] + radius * np.cos(phis), base[1] + radius * np.sin(phis), np.full(n, start[2])], -1)
+
+
+# ------------------------------------------------------------------------ the plan's sweep -----
+def plan_is_clear(world: ReplayWorld, plan: Plan) -> bool:
+    """Kinematic sweep of the scripted part with the object attached to the gripper:
+    no arm contact with anything but the held object, no object contact with the platform,
+    the coal or the placement rim on the way, and a landing inside the placement area."""
+    m, d, index = world.model, world.scratch, world.index
+    t = world.task.target
+    lead = world.task.arms[0]
+    d.qpos[:] = world.data.qpos
+    d.qpos[index.arm_qpos.ravel()] = plan.q[plan.attached_from].ravel()
+    mujoco.mj_kinematics(m, d)
+    tcp0 = site_pose(d, index.tcp_site[lead])
+    obj0 = np.eye(4)
+    obj0[:3, :3], obj0[:3, 3] = t.rot, t.pos
+    rel = np.linalg.inv(tcp0) @ obj0
+    qpos = index.arm_qpos.ravel()
+    for k in range(len(plan.q)):
+        d.qpos[qpos] = plan.q[k].ravel()
+        d.qpos[index.finger_qpos] = plan.fingers[k][:, None]
+        if plan.attached_from <= k < plan.attached_until:
+            mujoco.mj_kinematics(m, d)
+            pose = site_pose(d, index.tcp_site[lead]) @ rel
+            quat = np.zeros(4)
+            mujoco.mju_mat2Quat(quat, pose[:3, :3].ravel())
+            d.qpos[world.object_qpos: world.object_qpos + 7] = [*pose[:3, 3], *quat]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        if world.arm_collisions(d, fingers_on_object=plan.phase[k] >= PHASES.index("descend")):
+            return False
+        if k == plan.attached_until - 1 and not world.inside_placement(d, margin=PLACEMENT_PLAN_MARGIN):
+            return False  # it would land on the rim or outside
+        if plan.attached_from + 1 <= k < plan.attached_until - 1:
+            hits = {n for n in world.object_contacts(d, below=-1e-3) if not n.startswith(("arm1_finger", "arm2_finger"))}
+            if hits:
+                return False
+    return True
+
+
+# ------------------------------------------------------------------------- task sampling -----
+def sample_replay_task(rng: np.random.Generator, kind: str,
+                       scene: SceneConfig = SceneConfig(),
+                       env: EnvConfig = EnvConfig(),
+                       seq: SequenceConfig = SequenceConfig()) -> tuple[ReplayTask, Plan]:
+    """A task whose whole plan is kinematically feasible and collision-free, and that plan.
+
+    Raises RuntimeError if ``seq.plan_tries`` poses in a row fail (a scene that cannot work)."""
+    if kind not in objects.FOREIGN_KINDS:
+        raise ValueError(f"unknown object kind {kind!r}; choose from {objects.FOREIGN_KINDS}")
+    for redraws in range(seq.plan_tries):
+        task = propose_task(rng, kind, scene, env, seq)
+        if task is None:
+            continue
+        task.coal = draw_coal(rng, task.target, task.grasp[list(task.arms)], scene, env)
+        plan = _clear_plan(task, scene, env, seq)
+        if plan is not None:
+            task.redraws = redraws
+            return task, plan
+    raise RuntimeError(f"no feasible {kind} pose in {seq.plan_tries} draws")
+
+
+def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> Plan | None:
+    """The plan from the home pose if it is feasible and clear; a rod tries each grasp
+    separation in turn (and keeps the points of the one that works)."""
+    bases = np.array(scene.arm_bases)
+    for sep in rod_separations(task.target, seq) if task.dual else [None]:
+        if sep is not None:
+            task.grasp = rod_points(task.target, sep, task.grasp[0, 2])
+            task.pregrasp[:, :2] = task.grasp[:, :2]
+            if not all(kinematics.tool_down_ik(task.pregrasp[a] - bases[a])[1] for a in task.arms):
+                continue
+        world = ReplayWorld(task, scene, env)
+        plan = make_plan(world, world.home_q.copy(), seq)
+        if plan is not None and plan_is_clear(world, plan):
+            return plan
+    return None

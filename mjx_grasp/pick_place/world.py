@@ -1,0 +1,143 @@
+"""The replay world: the reaching scene plus a task's object and coal, with real contacts.
+
+The object is a free convex mesh with its material's density; the coal lumps are static
+convex meshes. The contact and solver settings that make a grip hold are explained, with the
+measurements that chose them, in docs/replay_physics.md.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import kinematics, objects
+from mjx_grasp import scene as scene_lib
+from mjx_grasp.config import EnvConfig, SceneConfig
+from mjx_grasp.observation import N_AGENTS
+from mjx_grasp.pick_place.tasks import ReplayTask
+
+FINGERS_OPEN, FINGERS_CLOSED = 0.07, 0.0  # finger actuator targets
+# Elliptic friction cones plus MuJoCo's no-slip pass keep a held object from creeping out of
+# the soft contacts (docs/replay_physics.md).
+REPLAY_NOSLIP_ITERATIONS = 5
+# Soft-finger contacts on the object: condim 4 adds torsional friction, so two finger pads
+# resist the object pivoting about the line between them (docs/replay_physics.md).
+OBJECT_CONDIM = 4
+# An object in the replay touches everything that can carry, hold or hit it.
+OBJECT_CONAFFINITY = (scene_lib.WORLD_BIT | scene_lib.OBJECT_BIT | scene_lib.CARRIER_BIT | scene_lib.COAL_BIT
+                      | sum(scene_lib.FINGER_BITS) | sum(scene_lib.DISTAL_BITS) | sum(scene_lib.PROXIMAL_BITS))
+PLACEMENT_RIM_WALL = 2 * scene_lib.PLACEMENT_RIM_HALF_THICKNESS
+
+
+class ReplayWorld:
+    """The replay scene of one task: the reaching scene plus the object (a free convex mesh
+    with its material's density) and the coal lumps (static convex meshes)."""
+
+    def __init__(self, task: ReplayTask, scene: SceneConfig = SceneConfig(),
+                 env: EnvConfig = EnvConfig()) -> None:
+        self.task, self.scene, self.env = task, scene, env
+        spec = scene_lib.build_spec(scene, env)
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
+        t = task.target
+        body = objects.add_to_spec(spec, t.obj, "object", t.pos, t.quat, free=True, contype=scene_lib.OBJECT_BIT,
+                                   conaffinity=OBJECT_CONAFFINITY)
+        body.geoms[0].condim = OBJECT_CONDIM
+        for i, c in enumerate(task.coal):
+            objects.add_to_spec(spec, c.obj, f"lump{i}", c.pos, c.quat, free=False, rgba=(0.06, 0.06, 0.07, 1.0),
+                                contype=scene_lib.COAL_BIT, conaffinity=scene_lib.OBJECT_BIT)
+        # the keyframe stores the old qpos size: rewrite it with the object's free joint
+        key = spec.keys[0]
+        key.qpos = list(key.qpos) + [*t.pos, *t.quat]
+        self.model = spec.compile()
+        m = self.model
+        self.data = mujoco.MjData(m)
+        self.scratch = mujoco.MjData(m)  # for the planner's sweep and the fence's look-ahead
+        self.index = scene_lib.SceneIndex.of(m)
+        self.bases = np.array(scene.arm_bases)
+        self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
+
+        def gid(name: str) -> int:
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+        self.object_geom = gid("object")
+        self.object_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+        self.object_qpos = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
+        self.finger_geoms = np.array([[gid(f"{p}finger_left"), gid(f"{p}finger_right")] for p in scene_lib.ARM_PREFIXES])
+        self.arm_collision_geoms = [
+            np.array([g for g in range(m.ngeom) if self.index.geom_arm[g] == a and m.geom_contype[g] | m.geom_conaffinity[g]])
+            for a in range(N_AGENTS)]
+        act = self.index.arm_act.ravel()
+        # kv / kp of each arm joint's position servo (biasprm holds -kp, -kv)
+        self.servo_lead = m.actuator_biasprm[act, 2] / m.actuator_biasprm[act, 1]
+        mujoco.mj_resetDataKeyframe(m, self.data, 0)
+        mujoco.mj_forward(m, self.data)
+
+    # -- contacts ------------------------------------------------------------------------
+    def arm_collisions(self, d: mujoco.MjData, fingers_on_object: bool = True) -> list[str]:
+        """Penetrating contacts of an arm with anything: the other arm, the belt, the platform,
+        the placement table, a coal lump, or the object. Fingers on the object are expected
+        while grasping (``fingers_on_object``); any other link on it never is."""
+        out = []
+        arm_of = self.index.geom_arm
+        m = self.model
+        fingers = set(self.finger_geoms.ravel().tolist())
+        for c in d.contact[: d.ncon]:
+            if c.dist >= -1e-3:
+                continue
+            g1, g2 = int(c.geom1), int(c.geom2)
+            a1, a2 = arm_of[g1], arm_of[g2]
+            if a1 < 0 and a2 < 0:
+                continue
+            other = g2 if a1 >= 0 else g1
+            mine = g1 if a1 >= 0 else g2
+            if other == self.object_geom and mine in fingers and fingers_on_object:
+                continue
+            out.append(f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, mine)}-"
+                       f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)}")
+        return out
+
+    def object_contacts(self, d: mujoco.MjData, below: float = 1e-3) -> set[str]:
+        """Names of the geoms the object touches (contact distance below ``below``)."""
+        names = set()
+        for c in d.contact[: d.ncon]:
+            if self.object_geom in (c.geom1, c.geom2) and c.dist < below:
+                other = c.geom2 if c.geom1 == self.object_geom else c.geom1
+                names.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(other)))
+        return names
+
+    def holding(self, d: mujoco.MjData, arms: tuple[int, ...]) -> bool:
+        """Both fingers of every arm in ``arms`` touch the object."""
+        touching = self.object_contacts(d)
+        return all(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) in touching
+                   for a in arms for g in self.finger_geoms[a])
+
+    def arm_distance(self, q: np.ndarray, limit: float) -> float:
+        """Smallest distance between the two arms' collision geoms at joint angles ``q`` (2, 6),
+        capped at ``limit`` (the fence's look-ahead, on a scratch copy of the state)."""
+        m, d = self.model, self.scratch
+        d.qpos[:] = self.data.qpos
+        d.qpos[self.index.arm_qpos.ravel()] = q.ravel()
+        mujoco.mj_kinematics(m, d)
+        best = limit
+        for g1 in self.arm_collision_geoms[0]:
+            for g2 in self.arm_collision_geoms[1]:
+                best = min(best, mujoco.mj_geomDistance(m, d, int(g1), int(g2), best, None))
+        return best
+
+    def inside_placement(self, d: mujoco.MjData, margin: float = 0.0) -> bool:
+        """The object's hull lies within the placement area's rim (footprint only)."""
+        rot = d.xmat[self.object_body].reshape(3, 3)
+        v = self.task.target.obj.mesh.vertices @ rot.T + d.xpos[self.object_body]
+        s = self.scene
+        rim = PLACEMENT_RIM_WALL + margin
+        return bool(v[:, 0].min() >= s.placement_x[0] + rim and v[:, 0].max() <= s.placement_x[1] - rim
+                    and v[:, 1].min() >= s.belt_y[0] + rim and v[:, 1].max() <= s.belt_y[1] - rim)
+
+
+def site_pose(d: mujoco.MjData, site: int) -> np.ndarray:
+    """The 4x4 world pose of a site."""
+    t = np.eye(4)
+    t[:3, :3] = d.site_xmat[site].reshape(3, 3)
+    t[:3, 3] = d.site_xpos[site]
+    return t

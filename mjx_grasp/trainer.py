@@ -1,0 +1,213 @@
+"""The compiled training step: one call steps N envs K times (scan), adds the transitions to
+the replay, and runs U updates (scan); and the jitted evaluation of the actors.
+
+With ``num_devices`` > 1 the same iteration runs data parallel under ``jax.shard_map``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
+from mjx_grasp.config import TrainConfig
+from mjx_grasp.distributed import DATA_AXIS, commit, place
+from mjx_grasp.env import ReachEnv
+from mjx_grasp.evaluation import evaluate_actor
+from mjx_grasp.modes import Mode
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_SIZE
+from mjx_grasp.reach import State
+from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
+from mjx_grasp.wrappers import AutoReset
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (NaN loss, bad run directory); the message is one line."""
+
+
+@struct.dataclass
+class TrainState:
+    agent: AgentState
+    replay: ReplayState
+    env: State
+    rng: jax.Array
+    env_steps: jax.Array  # () int32
+    iteration: jax.Array  # () int32
+    frames_sampled: jax.Array  # () float32, for the PER beta schedule
+
+
+class Trainer:
+    """The compiled parts of a training run.
+
+    With ``cfg.num_devices`` = D > 1 the iteration is data parallel over a 1-D mesh of the
+    first D devices (all processes' devices under ``jax.distributed``): each device steps
+    num_envs / D environments, keeps its own replay of capacity / D, samples batch_size / D
+    per update, and the update sums gradients across the devices (``MultiAgentTD3``), so the
+    parameters stay identical everywhere. One device is the plain jitted path."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.n_dev = cfg.num_devices
+        self.reach_env = ReachEnv(cfg.env)
+        self.env = AutoReset(self.reach_env)
+        buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
+        self.replay = buf_cls(cfg.replay_capacity // self.n_dev, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
+        self.local_batch = cfg.agent.batch_size // self.n_dev
+        if self.n_dev == 1:
+            self.mesh = None
+            self.agent = MultiAgentTD3(cfg.agent)
+            self.iterate = jax.jit(self._iterate, donate_argnums=0)
+        else:
+            from jax.sharding import Mesh, NamedSharding
+            from jax.sharding import PartitionSpec as P
+
+            devices = jax.devices()
+            if len(devices) < self.n_dev:
+                raise TrainingError(f"--devices {self.n_dev} asked, but JAX sees {len(devices)} device(s)")
+            self.mesh = Mesh(np.array(devices[: self.n_dev]), (DATA_AXIS,))
+            self.agent = MultiAgentTD3(cfg.agent, axis_name=DATA_AXIS)
+            specs = self.partition_specs()
+            # check_vma off: the replay size and the learn/skip branch are the same on every
+            # device (equal adds), which the type system cannot know
+            sharded = jax.shard_map(self._iterate, mesh=self.mesh, in_specs=(specs,),
+                                    out_specs=(specs, jax.sharding.PartitionSpec()), check_vma=False)
+            # shardings pinned on both sides: left to XLA, the empty MJX fields (shape [n, 0])
+            # come out replicated, the second call misses the cache and compiles it all again
+            state_sharding = self.sharding_prefix()
+            self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
+                                   out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
+        self.evaluate = jax.jit(self._evaluate)
+
+    def partition_specs(self) -> TrainState:
+        """How each part of the state lies on the mesh: parameters and counters replicated,
+        environments, replay slices and random streams split over the data axis."""
+        from jax.sharding import PartitionSpec as P
+
+        return TrainState(agent=P(), replay=P(DATA_AXIS), env=P(DATA_AXIS), rng=P(DATA_AXIS), env_steps=P(),
+                          iteration=P(), frames_sampled=P())
+
+    def sharding_prefix(self) -> TrainState:
+        """One NamedSharding per part of the state (a pytree prefix of it, as jit accepts)."""
+        from jax.sharding import NamedSharding
+
+        return jax.tree_util.tree_map(lambda spec: NamedSharding(self.mesh, spec), self.partition_specs(),
+                                      is_leaf=lambda x: isinstance(x, jax.sharding.PartitionSpec))
+
+    def shardings(self, ts: TrainState) -> Any:
+        """The sharding of every leaf of ``ts``."""
+        return jax.tree_util.tree_map(lambda sharding, sub: jax.tree_util.tree_map(lambda _: sharding, sub),
+                                      self.sharding_prefix(), ts,
+                                      is_leaf=lambda x: isinstance(x, jax.sharding.NamedSharding))
+
+    def put(self, ts: TrainState) -> TrainState:
+        """The state on this trainer's device(s), own buffers (the iteration donates them)."""
+        return commit(ts) if self.mesh is None else place(ts, self.shardings(ts))
+
+    # ------------------------------------------------------------------------ state ----
+    def init(self) -> TrainState:
+        k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
+        env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
+        z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
+        example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
+                             truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
+        replay = self.replay.init(example)
+        if self.n_dev > 1:  # one replay slice and one random stream per device
+            replay = jax.tree_util.tree_map(lambda x: jnp.stack([x] * self.n_dev), replay)
+            k_rng = jax.random.split(k_rng, self.n_dev)
+        ts = TrainState(agent=self.agent.init(k_agent), replay=replay, env=env_state,
+                        rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
+                        frames_sampled=jnp.zeros((), jnp.float32))
+        return self.put(jax.device_get(ts))
+
+    def schedules(self, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Exploration sigma and joint step size at this point of training."""
+        frac = jnp.clip(env_steps.astype(jnp.float32) / self.cfg.total_env_steps, 0.0, 1.0)
+        n0, n1 = self.cfg.explore_noise
+        s0, s1 = self.cfg.step_size_schedule
+        return n0 + frac * (n1 - n0), jnp.where(frac < self.cfg.step_size_switch, s0, s1)
+
+    # -------------------------------------------------------------------- iteration ----
+    def _iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One iteration; under shard_map, one device's share of it (its envs, its replay)."""
+        cfg = self.cfg
+        if self.n_dev > 1:  # this device's replay slice and random stream
+            ts = ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
+        total = self.agent._across  # sums over the devices (identity on one)
+        sigma, step_size = self.schedules(ts.env_steps)
+        k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
+        env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size))
+        warm = ts.env_steps < cfg.warmup_env_steps
+
+        def env_step(s: State, key: jax.Array):
+            k_n, k_u = jax.random.split(key)
+            a = self.agent.act(ts.agent.actor, s.obs)
+            a = jnp.clip(a + sigma * jax.random.normal(k_n, a.shape), -1.0, 1.0)
+            a = jnp.where(warm, jax.random.uniform(k_u, a.shape, minval=-1.0, maxval=1.0), a)
+            nxt = jax.vmap(self.env.step)(s, a)
+            newly = nxt.was_active & ~s.done & (nxt.final_obs[..., -1] > 0.5)
+            tr = Transition(obs=s.obs, action=a, reward=nxt.reward, next_obs=nxt.final_obs, terminal=newly,
+                            truncated=nxt.truncated, active=nxt.was_active)
+            return nxt, (tr, nxt.metrics)
+
+        env_state, (trs, mets) = jax.lax.scan(env_step, env_state, jax.random.split(k_roll, cfg.steps_per_iter))
+        flat = jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), trs)
+        replay = self.replay.add(ts.replay, flat)
+
+        def update(carry, key):
+            agent, replay, frames = carry
+            k_s, k_u = jax.random.split(key)
+            beta = beta_schedule(frames, *cfg.agent.per_beta, cfg.agent.per_beta_frames)
+            batch, idx, w = self.replay.sample(replay, k_s, self.local_batch, beta)
+            agent, td, losses = self.agent.update(agent, batch, w, k_u)
+            replay = self.replay.update_priorities(replay, idx, td)
+            return (agent, replay, frames + cfg.agent.batch_size), losses
+
+        can_learn = (~warm) & (replay.size >= self.local_batch)
+
+        def learn(args):
+            agent, replay, frames = args
+            (agent, replay, frames), losses = jax.lax.scan(update, (agent, replay, frames),
+                                                           jax.random.split(k_upd, cfg.updates_per_iter))
+            return agent, replay, frames, {"critic_loss": jnp.mean(losses["critic_loss"]),
+                                           "actor_loss": jnp.nanmean(losses["actor_loss"])}
+
+        def skip(args):
+            agent, replay, frames = args
+            return agent, replay, frames, {"critic_loss": jnp.zeros(()), "actor_loss": jnp.zeros(())}
+
+        agent, replay, frames, losses = jax.lax.cond(can_learn, learn, skip, (ts.agent, replay, ts.frames_sampled))
+        ended = mets["episode_done"]
+        count = total(ended.sum())
+        n_ended = jnp.maximum(count, 1)
+        stats = {**losses, "sigma": sigma, "step_size": step_size, "episodes": count,
+                 "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
+                 "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended,
+                 "learned": can_learn}
+        per_arm = {"return": mets["episode_return"], **{f"reward_{k}": v for k, v in mets["episode_terms"].items()}}
+        for name, value in per_arm.items():  # mean over the episodes that ended, per arm
+            for j in range(N_AGENTS):
+                stats[f"{name}_arm{j + 1}"] = total(jnp.sum(jnp.where(ended, value[..., j], 0.0))) / n_ended
+        if self.n_dev > 1:
+            replay, k_next = jax.tree_util.tree_map(lambda x: x[None], replay), k_next[None]
+        ts = ts.replace(agent=agent, replay=replay, env=env_state, rng=k_next,
+                        env_steps=ts.env_steps + cfg.env_steps_per_iter, iteration=ts.iteration + 1,
+                        frames_sampled=frames)
+        return ts, stats
+
+    # ------------------------------------------------------------------- evaluation ----
+    def _evaluate(self, actor: Any, step_size: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic actor on the fixed test episodes of both modes, in one batch."""
+        e = self.cfg.eval_episodes
+        modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
+        out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size, self.cfg.eval_noise)
+        res = {}
+        for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
+            succ, steps = out["success"][sl], out["steps"][sl]
+            res[f"eval_{name}_success"] = succ.mean()
+            res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
+        return res
