@@ -2,41 +2,52 @@
 
     python train.py                                   # the cpu preset (about 15 minutes)
     python train.py --preset smoke --run-dir runs/smoke
-    python train.py --resume runs/cpu
+    python train.py --resume runs/cpu                 # continue a run (also after Ctrl-C or a kill)
+    python train.py --run-dir runs/cpu --overwrite    # delete the run there and start over
     python train.py --devices 4                       # data parallel over 4 local devices
     python train.py --coordinator host0:1234 --num-processes 2 --process-id 0   # on every host
+
+A folder that holds a run is never replaced without --overwrite; one trainer at a time may
+write a run. Ctrl-C (or SIGTERM) stops at the next iteration with a checkpoint, exit 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import pathlib
 import sys
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=["cpu", "paper", "smoke"], default="cpu")
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/<preset>-<algo>-s<seed>")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--overwrite", action="store_true", help="delete the run already in --run-dir and start over")
+    p.add_argument("--seed", type=cli.seed, default=None)
     p.add_argument("--algo", choices=["matd3", "maddpg"], default=None)
     p.add_argument("--per", action=argparse.BooleanOptionalAction, default=None, help="prioritized replay")
     p.add_argument("--guidance", action=argparse.BooleanOptionalAction, default=None, help="guidance reward term")
-    p.add_argument("--total-env-steps", type=int, default=None)
+    p.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None)
     p.add_argument("--resume", type=pathlib.Path, default=None, metavar="RUN_DIR")
     p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--devices", type=int, default=None,
+    p.add_argument("--devices", type=cli.bounded_int(1, 4096, "--devices"), default=None,
                    help="data-parallel devices (default: every device JAX sees, over all processes)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="multi-host: process 0's address")
-    p.add_argument("--num-processes", type=int, default=None)
-    p.add_argument("--process-id", type=int, default=None)
-    return p.parse_args(argv)
+    p.add_argument("--num-processes", type=cli.bounded_int(1, 4096, "--num-processes"), default=None)
+    p.add_argument("--process-id", type=cli.bounded_int(0, 4095, "--process-id"), default=None)
+    args = p.parse_args(argv)
+    if args.resume is not None and (args.overwrite or args.run_dir is not None):
+        p.error("--resume continues the run in its own folder: it takes neither --run-dir nor --overwrite")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
+    from mjx_grasp.cli import error, print_json
+
     multihost = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     try:
         if any(multihost):
@@ -46,16 +57,16 @@ def main(argv: list[str] | None = None) -> int:
 
             initialize(args.coordinator, args.num_processes, args.process_id)
     except (ValueError, RuntimeError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return error(str(e))
     import jax
 
     from mjx_grasp.config import ConfigError, preset, with_variant
     from mjx_grasp.distributed import state_checksum
-    from mjx_grasp.rundir import RunDir, RunDirError, read_config
+    from mjx_grasp.rundir import RunDir, RunDirError, check_writable, read_config
     from mjx_grasp.trainer import TrainingError
-    from mjx_grasp.training import train
+    from mjx_grasp.training import Interrupted, train
 
+    run_dir = args.resume if args.resume is not None else args.run_dir
     try:
         if args.resume is not None:
             run = RunDir(args.resume)
@@ -72,13 +83,20 @@ def main(argv: list[str] | None = None) -> int:
             cfg.validate()
             run_dir = args.run_dir or pathlib.Path("runs") / f"{args.preset}-{cfg.agent.algo}-s{cfg.seed}"
             resume = False
-        summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress)
+        check_writable(run_dir, "the run directory")
+        summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress, overwrite=args.overwrite)
+    except Interrupted as e:
+        error(str(e))
+        return 130
+    except KeyboardInterrupt:
+        error("interrupted before training started" if run_dir is None else
+              f"interrupted; {run_dir} is intact: continue with  python train.py --resume {run_dir}")
+        return 130
     except (ConfigError, TrainingError, RunDirError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
-                      "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "devices": cfg.num_devices,
-                      "process": jax.process_index(), "params_sha256": state_checksum(summary["state"].agent)}))
+        return error(str(e))
+    print_json({"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
+                "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "devices": cfg.num_devices,
+                "process": jax.process_index(), "params_sha256": state_checksum(summary["state"].agent)})
     return 0
 
 

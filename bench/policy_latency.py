@@ -30,12 +30,12 @@ def _random_policy(tmp: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
 
     from mjx_grasp import export
     from mjx_grasp.agents import MultiAgentTD3
-    from mjx_grasp.config import TrainConfig
-    from mjx_grasp.rundir import save_policy
+    from mjx_grasp.config import TrainConfig, to_dict
 
     cfg = TrainConfig()
-    save_policy(tmp / "best_policy.pkl", MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor, cfg, {})
-    return export.export_npz(tmp, tmp / "policy.npz"), export.export_onnx(tmp, tmp / "policy.onnx")
+    npz = export.write_policy(tmp / "policy.npz", MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor,
+                              to_dict(cfg), {})
+    return npz, export.export_onnx(npz, tmp / "policy.onnx")
 
 
 def main() -> None:
@@ -60,8 +60,7 @@ def main() -> None:
             import onnxruntime as ort
 
             if onnx_path is None:
-                has_run = (npz.parent / "best_policy.pkl").exists()
-                onnx_path = export.export_onnx(npz.parent, tmp / "policy.onnx") if has_run else None
+                onnx_path = export.export_onnx(npz, tmp / "policy.onnx")
             if onnx_path is not None:
                 opts = ort.SessionOptions()
                 opts.intra_op_num_threads = 1

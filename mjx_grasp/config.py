@@ -224,6 +224,10 @@ class TrainConfig:
 
     def validate(self) -> None:
         _check(self.total_env_steps >= 1, "train.total_env_steps must be >= 1")
+        _check(self.total_env_steps + self.num_envs * self.steps_per_iter < 2**31,
+               f"train.total_env_steps ({self.total_env_steps}) must stay below 2^31 (the env-step counter is int32)")
+        for name in ("seed", "eval_seed"):
+            _check(0 <= getattr(self, name) < 2**31, f"train.{name} must be in [0, 2^31), got {getattr(self, name)}")
         _check(self.num_envs >= 1 and self.steps_per_iter >= 1, "train.num_envs and steps_per_iter must be >= 1")
         _check(self.updates_per_iter >= 0, "train.updates_per_iter must be >= 0")
         _check(self.replay_capacity >= self.num_envs * self.steps_per_iter,

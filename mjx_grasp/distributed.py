@@ -47,6 +47,13 @@ def to_host(tree: Any) -> Any:
     return jax.tree_util.tree_map(get, tree)
 
 
+def any_process(flag: bool) -> bool:
+    """Whether ``flag`` is set on any process (a collective: every process must call it)."""
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.asarray(flag))))
+
+
 def host_barrier(name: str, timeout_s: float = 1800.0) -> None:
     """Wait until every process reaches ``name``; nothing to wait for in a one-process run.
 

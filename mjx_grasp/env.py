@@ -18,12 +18,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjx_grasp import kinematics, reach, tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
+from mjx_grasp.mjx_quiet import mjx
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
 
@@ -119,7 +119,11 @@ class ReachEnv:
 
     def step(self, state: State, action: jax.Array) -> State:
         """One step of the reaching MDP (no reset: see ``wrappers.AutoReset``)."""
-        keys = self.step_keys(state.rng)
+        return self.step_with_keys(state, action, self.step_keys(state.rng))
+
+    def step_with_keys(self, state: State, action: jax.Array, keys: StepKeys) -> State:
+        """``step`` with the keys of ``step_keys(state.rng)`` already split (a wrapper that
+        also resets uses the same split)."""
         noise = state.action_noise * jax.random.normal(keys.noise, action.shape)
         q = reach.command(state.q, action, noise, ~state.done, state.step_size, self.cfg, jnp)
         data = self.physics(state.data, q)

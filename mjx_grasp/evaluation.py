@@ -73,14 +73,20 @@ def eval_episode_keys(modes: jax.Array, seed: int) -> jax.Array:
 def evaluate_actor(env: Any, agent: Any, actor: Any, modes: jax.Array, seed: int,
                    step_size: jax.Array | float | None = None, action_noise: jax.Array | float = 0.0
                    ) -> dict[str, jax.Array]:
-    """Run one episode per entry of ``modes`` with the deterministic actor (SPEC 6).
+    """Run one episode per entry of ``modes`` with the deterministic actor (SPEC 6), on the
+    fixed keys of ``eval_episode_keys``. Modes must come grouped (all SINGLE first, then DUAL)
+    for the keys to line up."""
+    return evaluate_episodes(env, agent, actor, eval_episode_keys(modes, seed), modes, step_size, action_noise)
 
-    Returns per-episode ``success`` (every targeted arm done) and ``steps`` (completion step).
-    Modes must come grouped (all SINGLE first, then DUAL) for the fixed keys to line up. The
-    env is not auto-reset: an episode's outcome is read at its first end.
-    """
+
+def evaluate_episodes(env: Any, agent: Any, actor: Any, keys: jax.Array, modes: jax.Array,
+                      step_size: jax.Array | float | None = None, action_noise: jax.Array | float = 0.0
+                      ) -> dict[str, jax.Array]:
+    """One episode per (key, mode) with the deterministic actor: per-episode ``success``
+    (every targeted arm done) and ``steps`` (completion step). The env is not auto-reset:
+    an episode's outcome is read at its first end."""
     n = modes.shape[0]
-    state = jax.vmap(env.reset)(eval_episode_keys(modes, seed), modes)
+    state = jax.vmap(env.reset)(keys, modes)
     size = env.cfg.step_size if step_size is None else step_size
     state = state.replace(step_size=jnp.full_like(state.step_size, size),
                           action_noise=jnp.full_like(state.action_noise, action_noise))
@@ -101,12 +107,13 @@ def evaluate_actor(env: Any, agent: Any, actor: Any, modes: jax.Array, seed: int
 class ReachEvaluator:
     """Success and completion steps of an actor on a fixed, reproducible set of test episodes.
 
-    Compiled once per configuration; the action noise is an argument of the compiled
-    function, so a robustness table costs one compile. Episode i of a mode always gets the
-    same task for the same seed (``eval_episode_keys``)."""
+    Compiled once per configuration, for batches of at most ``batch`` episodes (a larger test
+    set runs batch after batch, so memory stays flat); the action noise is an argument of the
+    compiled function, so a robustness table costs one compile. Episode i of a mode always
+    gets the same task for the same seed (``eval_episode_keys``)."""
 
     def __init__(self, cfg: Any, episodes: int, seed: int, modes: tuple[str, ...] = ("single", "dual"),
-                 env: Any = None) -> None:
+                 env: Any = None, batch: int = 1024) -> None:
         from mjx_grasp.agents import MultiAgentTD3
         from mjx_grasp.env import ReachEnv
 
@@ -115,13 +122,22 @@ class ReachEvaluator:
         self.modes, self.episodes = modes, episodes
         env = env if env is not None else ReachEnv(cfg.env)
         agent = MultiAgentTD3(cfg.agent)
-        codes = jnp.concatenate([jnp.full(episodes, Mode.parse(m)) for m in modes])
+        self.codes = jnp.concatenate([jnp.full(episodes, Mode.parse(m)) for m in modes])
+        self.keys = jax.jit(eval_episode_keys, static_argnums=1)(self.codes, seed)
+        self.batch = min(batch, len(self.codes))
         step = cfg.step_size_schedule[-1]  # the policy's final step size
-        self._run = jax.jit(lambda actor, noise: evaluate_actor(env, agent, actor, codes, seed, step, noise))
+        self._run = jax.jit(lambda actor, keys, codes, noise: evaluate_episodes(env, agent, actor, keys, codes, step,
+                                                                                noise))
 
     def __call__(self, actor: Any, noise: float) -> dict[str, dict[str, Any]]:
-        out = jax.device_get(self._run(actor, np.float32(noise)))
-        success, steps = np.asarray(out["success"]), np.asarray(out["steps"])
+        n, b = len(self.codes), self.batch
+        success, steps = np.zeros(n, bool), np.zeros(n, np.int32)
+        for start in range(0, n, b):
+            idx = np.minimum(np.arange(start, start + b), n - 1)  # the last batch repeats its last episode
+            out = jax.device_get(self._run(actor, self.keys[idx], self.codes[idx], np.float32(noise)))
+            take = slice(0, min(b, n - start))
+            success[start:start + b] = np.asarray(out["success"])[take]
+            steps[start:start + b] = np.asarray(out["steps"])[take]
         res = {}
         for i, mode in enumerate(self.modes):
             sl = slice(i * self.episodes, (i + 1) * self.episodes)

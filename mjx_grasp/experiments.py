@@ -36,6 +36,7 @@ import numpy as np
 
 from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset, to_dict, to_json, with_variant
 from mjx_grasp.evaluation import SUCCESS_BAR, first_at_bar
+from mjx_grasp.export import actor_params
 from mjx_grasp.files import atomic_path, atomic_write
 from mjx_grasp.media import save_figure
 from mjx_grasp.rundir import RunDir, load_trained, read_config
@@ -103,13 +104,13 @@ def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progres
     result_path = run.result
     if result_path.is_file():
         return json.loads(result_path.read_text())
-    trainer = Trainer(cfg)
-    resume = run.checkpoint.is_file()
+    resume = run.config.is_file()  # an interrupted run continues from its checkpoint
     if resume and read_config(run) != cfg:
         raise ValueError(f"{run_dir} holds a run of another configuration; remove it or use another --out")
+    trainer = Trainer(cfg)
     summary = train(cfg, run_dir, resume=resume, progress=progress, trainer=trainer)
-    blob = load_trained(run_dir)
-    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)(blob["actor"], TEST_NOISE)
+    policy, _ = load_trained(run_dir)
+    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)(actor_params(policy), TEST_NOISE)
     result = {"run_dir": str(run_dir), "config": to_dict(cfg), "env_steps": summary["env_steps"],
               "train_wall_s": round(summary["wall_s"], 1), "best_at_env_steps": summary["best"].get("env_steps"),
               "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE}

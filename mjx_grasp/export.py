@@ -1,5 +1,5 @@
-"""Export trained actors to a self-describing ``.npz`` (numpy runtime: ``mjx_grasp.policy``)
-and to ONNX. Needs neither JAX nor MuJoCo."""
+"""Trained actors as a self-describing ``.npz`` (numpy runtime: ``mjx_grasp.policy``) and as
+ONNX. Needs neither JAX nor MuJoCo."""
 
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ import numpy as np
 from mjx_grasp import kinematics
 from mjx_grasp.files import atomic_path, atomic_write
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE
-from mjx_grasp.policy import FORMAT, FORMAT_VERSION, layer_key, params_checksum
-from mjx_grasp.rundir import load_trained
+from mjx_grasp.policy import FORMAT, FORMAT_VERSION, Policy, layer_key, meta_checksum, params_checksum
 
 JOINT_NAMES = tuple(f"arm{a + 1}_joint{k + 1}" for a in range(N_AGENTS) for k in range(6))
 
@@ -56,26 +55,45 @@ def build_meta(layers, config: dict, info: dict, arrays: dict[str, np.ndarray]) 
     }
 
 
-def export_npz(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
-    """Write the policy file atomically: a temporary file beside ``out``, then a rename."""
-    blob = load_trained(source)
-    layers = actor_layers(blob["actor"])
+def write_policy(out: str | pathlib.Path, actor: Any, config: dict, info: dict) -> pathlib.Path:
+    """The policy file of the actors' flax parameters (stacked over agents), atomically, with
+    ``config`` (the TrainConfig as a dict) and ``info`` (plain JSON data) in its metadata."""
+    layers = actor_layers(actor)
     arrays = {layer_key(j, i, part): arr for j, agent in enumerate(layers) for i, (w, b) in enumerate(agent)
               for part, arr in (("kernel", w), ("bias", b))}
-    meta = build_meta(layers, blob["config"], blob.get("info", {}), arrays)
+    meta = build_meta(layers, config, info, arrays)
+    meta["checksum"]["meta"] = meta_checksum(meta)
     out = pathlib.Path(out)
     with atomic_path(out) as tmp, open(tmp, "wb") as f:
         np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
     return out
 
 
+def export_npz(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
+    """Copy the policy of ``source`` (a run directory or a policy file) to ``out``, after
+    checking it in full (format, shapes, checksums)."""
+    from mjx_grasp.rundir import load_trained, resolve_policy
+
+    load_trained(source)
+    return atomic_write(out, resolve_policy(source).read_bytes())
+
+
+def actor_params(policy: Policy) -> dict:
+    """The flax parameters of the actors (stacked over agents) from a loaded policy."""
+    n_layers = len(policy.layers[0])
+    return {"params": {f"Dense_{i}": {"kernel": np.stack([agent[i][0] for agent in policy.layers]),
+                                      "bias": np.stack([agent[i][1] for agent in policy.layers])}
+                       for i in range(n_layers)}}
+
+
 def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
     """One ONNX model with both actors: inputs obs_arm1 / obs_arm2 (batch, 22), outputs
     action_arm1 / action_arm2 (batch, 6)."""
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    layers = actor_layers(load_trained(source)["actor"])
+    from mjx_grasp.rundir import load_trained
+
+    layers = load_trained(source)[0].layers
     nodes, inits, inputs, outputs = [], [], [], []
     for j, agent in enumerate(layers):
         x = f"obs_arm{j + 1}"
@@ -92,5 +110,14 @@ def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.
     graph = helper.make_graph(nodes, "mjx_grasp_actors", inputs, outputs, inits)
     # IR version 10 (ONNX 1.16) so that older runtimes on robot controllers can read it too
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="mjx-grasp", ir_version=10)
-    onnx.checker.check_model(model)
+    onnx_checker().check_model(model)
     return atomic_write(out, model.SerializeToString())
+
+
+def onnx_checker() -> Any:
+    """onnx's model checker; an ExportError saying how to install onnx if it is missing."""
+    try:
+        import onnx
+    except ImportError:
+        raise ExportError("ONNX export needs the onnx package: pip install -e '.[export]'") from None
+    return onnx.checker

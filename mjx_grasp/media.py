@@ -87,6 +87,40 @@ def save_figure(fig: Any, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
+class MediaError(RuntimeError):
+    """A video cannot be rendered or encoded; the message is one line."""
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return text[0] if text else type(e).__name__
+
+
+def check_video_output(width: int, height: int) -> None:
+    """Fail now, not after the episodes, if a video of this size cannot be made here: an
+    OpenGL context for MuJoCo's renderer, a frame of this size, and ffmpeg for the encoder."""
+    import mujoco
+
+    from mjx_grasp import scene as scene_lib
+
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except Exception as e:  # noqa: BLE001 - any failure means no encoder
+        raise MediaError(f"no video encoder: {_first_line(e)} (pip install imageio-ffmpeg)") from None
+    model = scene_lib.load_model()
+    limit = (model.vis.global_.offwidth, model.vis.global_.offheight)
+    if width > limit[0] or height > limit[1]:
+        raise MediaError(f"--video-size {width} {height} exceeds the scene's offscreen buffer {limit[0]} x {limit[1]}")
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+        renderer.close()
+    except Exception as e:  # noqa: BLE001 - any failure here means no rendering
+        raise MediaError(f"cannot render a video here: {_first_line(e)} (README, 'Videos': MUJOCO_GL=egl needs "
+                         "libegl1 and libgl1-mesa-dri)") from None
+
+
 class VideoRecorder:
     """Collects frames from a ``frame_callback(model, data)`` and writes an MP4 on ``close``
     (atomically: a temporary file, then a rename). Renders every ``every``-th call."""
@@ -126,10 +160,15 @@ class VideoRecorder:
             return None
         import imageio.v2 as imageio
 
-        with atomic_path(self.path) as tmp, imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7,
-                                                               macro_block_size=8) as w:
-            for frame in self.frames:
-                w.append_data(frame)
+        try:
+            with atomic_path(self.path) as tmp, imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7,
+                                                                   macro_block_size=8, ffmpeg_log_level="error") as w:
+                for frame in self.frames:
+                    w.append_data(frame)
+        except Exception as e:  # noqa: BLE001 - a failed encoder is one problem to the user
+            raise MediaError(f"could not write the video {self.path}: {_first_line(e)}") from None
+        finally:
+            self.frames = []
         return self.path
 
 

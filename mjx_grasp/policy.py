@@ -43,6 +43,13 @@ def params_checksum(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
+def meta_checksum(meta: dict[str, Any]) -> str:
+    """SHA-256 of the metadata's canonical JSON, its own checksum entry left out."""
+    rest = {k: v for k, v in meta.items() if k != "checksum"}
+    rest["checksum"] = {k: v for k, v in meta.get("checksum", {}).items() if k != "meta"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True).encode()).hexdigest()
+
+
 class Policy:
     """Both actors as plain numpy layers: ReLU hidden layers, tanh output."""
 
@@ -74,27 +81,9 @@ class Policy:
         return float(self.meta["action"]["step_size"])
 
 
-def load_policy(path: str | pathlib.Path) -> Policy:
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise PolicyFileError(f"policy file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in f.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
-        raise PolicyFileError(f"{path} is not a readable policy file (truncated or corrupted: {e})") from e
-    if "meta" not in arrays:
-        raise PolicyFileError(f"{path} has no 'meta' entry: not an mjx-grasp policy file")
-    try:
-        meta = json.loads(str(arrays.pop("meta")))
-    except json.JSONDecodeError as e:
-        raise PolicyFileError(f"{path}: its metadata is not valid JSON ({e})") from e
-    if meta.get("format") != FORMAT:
-        raise PolicyFileError(f"{path} is not an mjx-grasp policy file (format {meta.get('format')!r})")
-    version = meta.get("format_version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise PolicyFileError(f"{path} has format version {version}; this runtime reads up to {FORMAT_VERSION}: "
-                              "upgrade mjx-grasp")
+def _checked_layers(path: pathlib.Path, meta: dict[str, Any], arrays: dict[str, np.ndarray]
+                    ) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Every layer of every agent, checked against the layout, finiteness and the checksums."""
     net = meta["network"]
     sizes, agents = net["sizes"], net["agents"]
     layers = []
@@ -116,4 +105,35 @@ def load_policy(path: str | pathlib.Path) -> Policy:
     expected = meta.get("checksum", {}).get("params")
     if params_checksum(arrays) != expected:
         raise PolicyFileError(f"{path}: parameter checksum mismatch (the weights were altered or damaged)")
+    expected_meta = meta["checksum"].get("meta")  # files of mjx-grasp 0.1.0 have none
+    if expected_meta is not None and meta_checksum(meta) != expected_meta:
+        raise PolicyFileError(f"{path}: metadata checksum mismatch (the description was altered or damaged)")
+    return layers
+
+
+def load_policy(path: str | pathlib.Path) -> Policy:
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+        raise PolicyFileError(f"{path} is not a readable policy file (truncated or corrupted: {e})") from e
+    if "meta" not in arrays:
+        raise PolicyFileError(f"{path} has no 'meta' entry: not an mjx-grasp policy file")
+    try:
+        meta = json.loads(str(arrays.pop("meta")))
+    except json.JSONDecodeError as e:
+        raise PolicyFileError(f"{path}: its metadata is not valid JSON ({e})") from e
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise PolicyFileError(f"{path} is not an mjx-grasp policy file")
+    version = meta.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise PolicyFileError(f"{path} has format version {version}; this runtime reads up to {FORMAT_VERSION}: "
+                              "upgrade mjx-grasp")
+    try:
+        layers = _checked_layers(path, meta, arrays)
+    except (AttributeError, KeyError, TypeError, ValueError) as e:
+        raise PolicyFileError(f"{path}: its metadata is malformed ({type(e).__name__}: {e})") from None
     return Policy(layers, meta)

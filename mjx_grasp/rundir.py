@@ -1,33 +1,48 @@
 """A training run on disk: the run directory's file names and how each file is read and written.
 
-    config.json                 the TrainConfig (strict JSON, see config.from_dict)
-    metrics.csv                 one row per iteration (training.metric_fields)
-    tb/                         TensorBoard events
-    checkpoints/checkpoint.pkl  the whole training state, replaced atomically
-    best_policy.pkl             the actors at the best evaluation, with the config
-    best_policy.npz             the same in the exported format (mjx_grasp.policy)
-    learning_curve.png          evaluation success and per-arm return
-    result.json                 the test of a finished experiment run (mjx_grasp.experiments)
+    config.json                       the TrainConfig (strict JSON, see config.from_dict)
+    metrics.csv                       one row per iteration (training.metric_fields)
+    tb/                               TensorBoard events
+    checkpoints/checkpoint.msgpack    the whole training state, replaced atomically
+    best_policy.npz                   the actors at the best evaluation (mjx_grasp.policy format)
+    learning_curve.png                evaluation success and per-arm return
+    .lock                             held by the one trainer writing the run
 
-Every file goes through ``files.atomic_write``. JAX is imported only where a checkpoint is
-restored, so the export path needs numpy alone.
+Nothing here runs code from a file: the checkpoint is msgpack (flax.serialization) holding
+only named arrays and plain data, the policy is a numpy ``.npz`` read without pickle, and both
+carry a SHA-256 of their contents. A state is restored by name, so a field that differs from
+what this version expects is refused with its name. Every file goes through
+``files.atomic_write``. JAX is imported only where a checkpoint is restored.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import hashlib
 import io
 import json
+import os
 import pathlib
-import pickle
+import shutil
+import socket
+import tempfile
+from collections.abc import Iterator
 from typing import Any
+
+import numpy as np
 
 from mjx_grasp.config import ConfigError, TrainConfig, from_json, to_json
 from mjx_grasp.files import atomic_path, atomic_write
 
+CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
+CHECKPOINT_VERSION = 1
+PICKLE_REFUSED = ("is a pickle written by an older mjx-grasp; it is not loaded, since a pickle can run code. "
+                  "{what}")
+
 
 class RunDirError(ValueError):
-    """A run directory or one of its files is missing or unusable; one-line message."""
+    """A run directory or one of its files is missing, damaged or in use; one-line message."""
 
 
 class RunDir:
@@ -36,11 +51,13 @@ class RunDir:
     CONFIG = "config.json"
     METRICS = "metrics.csv"
     TENSORBOARD = "tb"
-    CHECKPOINT = "checkpoints/checkpoint.pkl"
-    BEST_POLICY = "best_policy.pkl"
-    BEST_POLICY_EXPORT = "best_policy.npz"
+    CHECKPOINT = "checkpoints/checkpoint.msgpack"
+    BEST_POLICY = "best_policy.npz"
     LEARNING_CURVE = "learning_curve.png"
     RESULT = "result.json"  # a finished experiment run's test (mjx_grasp.experiments)
+    LOCK = ".lock"
+    OLD_CHECKPOINT = "checkpoints/checkpoint.pkl"  # written by versions before the msgpack format
+    OLD_POLICY = "best_policy.pkl"
 
     def __init__(self, path: str | pathlib.Path) -> None:
         self.path = pathlib.Path(path)
@@ -49,9 +66,61 @@ class RunDir:
         self.tensorboard = self.path / self.TENSORBOARD
         self.checkpoint = self.path / self.CHECKPOINT
         self.best_policy = self.path / self.BEST_POLICY
-        self.best_policy_export = self.path / self.BEST_POLICY_EXPORT
         self.learning_curve = self.path / self.LEARNING_CURVE
         self.result = self.path / self.RESULT
+        self.lock = self.path / self.LOCK
+
+    def run_files(self) -> list[pathlib.Path]:
+        """What a training run leaves here (what starting over replaces)."""
+        names = (self.CONFIG, self.METRICS, self.TENSORBOARD, "checkpoints", self.BEST_POLICY, self.LEARNING_CURVE,
+                 self.RESULT, self.OLD_POLICY)
+        return [self.path / n for n in names if (self.path / n).exists()]
+
+
+# --------------------------------------------------------------------------- the folder ----
+def check_writable(folder: pathlib.Path, what: str) -> None:
+    """``folder`` exists (created if needed) and takes a new file; a RunDirError otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as e:
+        raise RunDirError(f"{what} {folder} is not writable ({e.strerror or e})") from None
+
+
+def prepare_new_run(run: RunDir, overwrite: bool) -> list[pathlib.Path]:
+    """Make ``run`` ready for a new run: refused if it holds one, unless ``overwrite``, which
+    removes the old run's files. Returns what was removed."""
+    old = run.run_files()
+    if old and not overwrite:
+        names = ", ".join(p.name for p in old)
+        raise RunDirError(f"{run.path} already holds a run ({names}): continue it with --resume {run.path}, "
+                          f"or start over with --overwrite (which deletes them)")
+    for p in old:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    return old
+
+
+@contextlib.contextmanager
+def run_lock(run: RunDir) -> Iterator[None]:
+    """Held while one trainer writes ``run``: a second one is refused. The operating system
+    releases the lock when the holder exits in any way, so a lock left by a killed trainer is
+    stale and taken over."""
+    import fcntl
+
+    run.path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(run.lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
+            raise RunDirError(f"{run.path} is in use by another trainer ({holder}); wait for it or stop it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 # ------------------------------------------------------------------------------ config ----
@@ -63,7 +132,11 @@ def read_config(run: RunDir) -> TrainConfig:
     """The run's config, checked like one built in code (every field, its type and range)."""
     if not run.config.is_file():
         raise RunDirError(f"{run.config} not found")
-    cfg = from_json(TrainConfig, run.config.read_text(), where=str(run.config))
+    try:
+        text = run.config.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{run.config} is unreadable ({e})") from None
+    cfg = from_json(TrainConfig, text, where=str(run.config))
     try:
         cfg.validate()
     except ConfigError as e:
@@ -72,62 +145,94 @@ def read_config(run: RunDir) -> TrainConfig:
 
 
 # -------------------------------------------------------------------------- checkpoint ----
-def save_checkpoint(run: RunDir, host_leaves: list, extra: dict) -> None:
-    """The whole training state as host arrays (``distributed.to_host`` leaves), atomically."""
-    atomic_write(run.checkpoint, pickle.dumps({"leaves": host_leaves, "extra": extra}))
-
-
-def load_checkpoint(run: RunDir, template: Any) -> tuple[Any, dict]:
-    """The state saved in ``run`` as host arrays in the structure of ``template``, and extras."""
+def state_dict(tree: Any) -> dict[str, np.ndarray]:
+    """Every leaf of a pytree by its path (``.agent.actor['params']['Dense_0']['kernel']``)."""
     import jax
-    import numpy as np
+
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def _digest(extra: str, arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256(extra.encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_checkpoint(run: RunDir, host_state: Any, extra: dict) -> None:
+    """The whole training state (host arrays, ``distributed.to_host``) and ``extra`` (plain
+    JSON data), atomically."""
+    from flax import serialization
+
+    arrays = state_dict(host_state)
+    extra_json = json.dumps(extra)
+    blob = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "extra": extra_json, "state": arrays,
+            "sha256": _digest(extra_json, arrays)}
+    atomic_write(run.checkpoint, serialization.msgpack_serialize(blob))
+
+
+def has_checkpoint(run: RunDir) -> bool:
+    """A checkpoint is there (an older version's pickle counts: resuming it is refused)."""
+    return run.checkpoint.is_file() or (run.path / RunDir.OLD_CHECKPOINT).is_file()
+
+
+def read_checkpoint(run: RunDir) -> tuple[dict[str, np.ndarray], dict]:
+    """The named arrays and extras of ``run``'s checkpoint, its format, version and checksum
+    checked (before anything is built from it)."""
+    from flax import serialization
 
     path = run.checkpoint
     if not path.is_file():
+        if (run.path / RunDir.OLD_CHECKPOINT).is_file():
+            raise RunDirError(f"{run.path / RunDir.OLD_CHECKPOINT} " + PICKLE_REFUSED.format(
+                what="Finish the run with the version that wrote it, or start over with --overwrite."))
         raise RunDirError(f"no checkpoint to resume in {run.path}")
     try:
-        blob = pickle.loads(path.read_bytes())
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the same problem to the user
-        raise RunDirError(f"checkpoint {path} is unreadable: {e}") from e
-    treedef = jax.tree_util.tree_structure(template)
-    tmpl = jax.tree_util.tree_leaves(template)
-    if len(blob["leaves"]) != len(tmpl) or any(a.shape != np.shape(b) for a, b in zip(blob["leaves"], tmpl)):
-        raise RunDirError(f"checkpoint {path} does not match this configuration")
-    return jax.tree_util.tree_unflatten(treedef, [np.asarray(x) for x in blob["leaves"]]), blob["extra"]
+        blob = serialization.msgpack_restore(path.read_bytes())
+        fmt, version, extra, arrays, digest = (blob["format"], blob["version"], blob["extra"], blob["state"],
+                                               blob["sha256"])
+    except Exception as e:  # noqa: BLE001 - every unreadable file is the same problem to the user
+        raise RunDirError(f"checkpoint {path} is unreadable (truncated or not a checkpoint: {e})") from None
+    if fmt != CHECKPOINT_FORMAT:
+        raise RunDirError(f"{path} is not an mjx-grasp checkpoint (format {fmt!r})")
+    if not isinstance(version, int) or version > CHECKPOINT_VERSION:
+        raise RunDirError(f"{path} has checkpoint version {version}; this mjx-grasp reads up to "
+                          f"{CHECKPOINT_VERSION}: upgrade mjx-grasp")
+    if not isinstance(arrays, dict) or not all(isinstance(v, np.ndarray) for v in arrays.values()):
+        raise RunDirError(f"{path}: its state is not a table of named arrays")
+    if not isinstance(extra, str) or _digest(extra, arrays) != digest:
+        raise RunDirError(f"{path}: checksum mismatch (the file was altered or damaged)")
+    return arrays, json.loads(extra)
 
 
-# ------------------------------------------------------------------------------ policy ----
-def _numpy_tree(tree: Any) -> Any:
-    import numpy as np
+def restore(arrays: dict[str, np.ndarray], template: Any, path: pathlib.Path) -> Any:
+    """``arrays`` (by name) in the structure of ``template``; every field of the template must
+    be there with its shape and dtype, and nothing else."""
+    import jax
 
-    if isinstance(tree, dict):
-        return {k: _numpy_tree(v) for k, v in tree.items()}
-    return np.asarray(tree)
-
-
-def save_policy(path: pathlib.Path, actor: Any, cfg: TrainConfig, info: dict) -> None:
-    """The actors' parameters (as numpy arrays) with the config that made them."""
-    atomic_write(path, pickle.dumps({"actor": _numpy_tree(actor), "config": json.loads(to_json(cfg)), "info": info}))
-
-
-def load_trained(source: str | pathlib.Path) -> dict[str, Any]:
-    """The policy saved by training (a run directory or its best_policy.pkl)."""
-    path = pathlib.Path(source)
-    if path.is_dir():
-        path = RunDir(path).best_policy
-    if not path.is_file():
-        raise RunDirError(f"no trained policy at {path}")
-    try:
-        blob = pickle.loads(path.read_bytes())
-        blob["actor"]["params"], blob["config"]
-    except Exception as e:  # noqa: BLE001 - any unreadable file is one problem to the user
-        raise RunDirError(f"{path} is not a policy written by train.py ({e})") from e
-    return blob
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    # names, shapes and dtypes only: the template's arrays may live on other hosts
+    want = {jax.tree_util.keystr(p): (tuple(x.shape), np.dtype(x.dtype)) for p, x in leaves}
+    for name, (shape, dtype) in want.items():
+        if name not in arrays:
+            raise RunDirError(f"{path} does not match this configuration: field {name} is missing")
+        got = arrays[name]
+        if got.shape != shape or got.dtype != dtype:
+            raise RunDirError(f"{path} does not match this configuration: field {name} is "
+                              f"{got.dtype}{list(got.shape)}, expected {dtype}{list(shape)}")
+    unknown = sorted(set(arrays) - set(want))
+    if unknown:
+        raise RunDirError(f"{path} does not match this configuration: unknown field {unknown[0]}")
+    return jax.tree_util.tree_unflatten(treedef, [arrays[jax.tree_util.keystr(p)] for p, _ in leaves])
 
 
-def trained_config(blob: dict[str, Any]) -> TrainConfig:
-    """The TrainConfig stored with a trained policy."""
-    return from_json(TrainConfig, json.dumps(blob["config"]), where="the policy's config")
+def load_checkpoint(run: RunDir, template: Any) -> tuple[Any, dict]:
+    """The state saved in ``run`` as host arrays in the structure of ``template``, and its extras."""
+    arrays, extra = read_checkpoint(run)
+    return restore(arrays, template, run.checkpoint), extra
 
 
 # ----------------------------------------------------------------------------- metrics ----
@@ -142,16 +247,76 @@ def append_metrics(run: RunDir, fields: list[str], row: dict) -> None:
         csv.writer(f).writerow([row.get(k, "") for k in fields])
 
 
-def truncate_metrics(run: RunDir, last_iteration: int) -> None:
-    """Drop rows written after the checkpoint we resume from (they will be redone)."""
-    with open(run.metrics, newline="") as f:
+def _row_ok(row: list[str], width: int) -> bool:
+    """A complete row: every column, and numbers where numbers belong."""
+    if len(row) != width:
+        return False
+    try:
+        int(row[0])
+        [float(x) for x in row[1:] if x != ""]
+    except ValueError:
+        return False
+    return True
+
+
+def repair_metrics(run: RunDir, fields: list[str], last_iteration: int) -> str | None:
+    """metrics.csv made to end at ``last_iteration`` (the checkpoint being resumed: later rows
+    are redone). A row cut by a kill is dropped; a missing file is started again. Returns a
+    one-line note of what was repaired, or None; a file of other columns is refused."""
+    if not run.metrics.is_file():
+        start_metrics(run, fields)
+        return (f"{run.metrics} was missing: started a new one" +
+                (f" (iterations 1-{last_iteration} are not in it)" if last_iteration else ""))
+    with open(run.metrics, newline="", errors="replace") as f:
         rows = list(csv.reader(f))
-    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= last_iteration]
+    if not rows or rows[0] != fields:
+        raise RunDirError(f"{run.metrics} does not hold this version's columns: move it aside to resume "
+                          "(a new one is then started)")
+    good = [r for r in rows[1:] if _row_ok(r, len(fields))]
+    keep = [r for r in good if int(r[0]) <= last_iteration]
+    damaged = len(rows) - 1 - len(good)
     with atomic_path(run.metrics) as tmp, open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(keep)
+        csv.writer(f).writerows([fields, *keep])
+    if damaged:
+        return f"{run.metrics}: dropped {damaged} incomplete row(s)"
+    return None
 
 
 def read_metrics(run: RunDir | pathlib.Path | str) -> list[dict[str, str]]:
     run = run if isinstance(run, RunDir) else RunDir(run)
     with open(run.metrics, newline="") as f:
         return list(csv.DictReader(f))
+
+
+# ------------------------------------------------------------------------------ policy ----
+def resolve_policy(source: str | pathlib.Path) -> pathlib.Path:
+    """The policy file of ``source``: an exported ``.npz``, or a run directory's best policy."""
+    path = pathlib.Path(source)
+    if path.is_dir():
+        run = RunDir(path)
+        if not run.best_policy.is_file() and (path / RunDir.OLD_POLICY).is_file():
+            path = path / RunDir.OLD_POLICY
+        else:
+            path = run.best_policy
+    if path.suffix == ".pkl" and path.is_file():
+        raise RunDirError(f"{path} " + PICKLE_REFUSED.format(
+            what="Export it with the version that wrote it (python eval.py export RUN --out policy.npz) "
+                 "and use the .npz."))
+    if not path.is_file():
+        raise RunDirError(f"no trained policy at {path}")
+    return path
+
+
+def load_trained(source: str | pathlib.Path) -> tuple[Any, TrainConfig]:
+    """The policy of ``source`` (checked: format, shapes, checksum) and the config that trained it."""
+    from mjx_grasp.policy import PolicyFileError, load_policy
+
+    path = resolve_policy(source)
+    try:
+        policy = load_policy(path)
+    except PolicyFileError as e:
+        raise RunDirError(str(e)) from None
+    cfg = policy.meta.get("training_config")
+    if cfg is None:
+        raise RunDirError(f"{path} holds no training config: it was not written by train.py")
+    return policy, from_json(TrainConfig, json.dumps(cfg), where=f"{path}: training_config")

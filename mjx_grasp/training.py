@@ -6,7 +6,11 @@ Every process of a multi-host run executes this loop; process 0 alone writes fil
 
 from __future__ import annotations
 
+import contextlib
 import pathlib
+import signal
+import sys
+import threading
 import time
 from typing import Any
 
@@ -14,18 +18,22 @@ import jax
 import numpy as np
 
 from mjx_grasp import reward as reward_lib
-from mjx_grasp.config import TrainConfig
-from mjx_grasp.distributed import host_barrier, is_writer, to_host
-from mjx_grasp.export import export_npz
+from mjx_grasp.config import TrainConfig, to_dict
+from mjx_grasp.distributed import any_process, host_barrier, is_writer, to_host
+from mjx_grasp.export import write_policy
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.rundir import (
     RunDir,
     append_metrics,
-    load_checkpoint,
+    check_writable,
+    has_checkpoint,
+    prepare_new_run,
+    read_checkpoint,
+    repair_metrics,
+    restore,
+    run_lock,
     save_checkpoint,
-    save_policy,
     start_metrics,
-    truncate_metrics,
     write_config,
 )
 from mjx_grasp.trainer import Trainer, TrainingError
@@ -42,33 +50,95 @@ def metric_fields(cfg: TrainConfig) -> list[str]:
              "episodes", "train_success", "train_steps"] + [f"{k}_{a}" for k in per_arm for a in arms] + EVAL_FIELDS)
 
 
-def _resume_state(trainer: Trainer, run: RunDir) -> tuple[Any, dict]:
-    template = trainer.init()
-    host, extra = load_checkpoint(run, template)
-    return trainer.put(host), extra
+class Interrupted(Exception):
+    """Training stopped on SIGINT or SIGTERM at an iteration boundary, its checkpoint written."""
+
+    def __init__(self, run_dir: pathlib.Path, iteration: int, env_steps: int) -> None:
+        super().__init__(f"interrupted at iteration {iteration} (env step {env_steps}); the checkpoint in {run_dir} "
+                         f"is current: continue with  python train.py --resume {run_dir}")
+        self.run_dir, self.iteration, self.env_steps = run_dir, iteration, env_steps
+
+
+class StopRequest:
+    """While entered, SIGINT and SIGTERM ask the loop to stop at the next iteration boundary;
+    a second signal stops at once (KeyboardInterrupt). Outside the main thread it does nothing."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print(f"\n{signal.Signals(signum).name}: stopping after this iteration (again to stop at once)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+    def agreed(self) -> bool:
+        """Whether any process was asked to stop (every process must call this together)."""
+        if jax.process_count() == 1:
+            return self.requested
+        return any_process(self.requested)
+
+
+def _warn(message: str | None) -> None:
+    if message:
+        print(f"warning: {message}", file=sys.stderr, flush=True)
 
 
 def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progress: bool = True,
-          stop_after_iters: int | None = None, trainer: Trainer | None = None) -> dict:
+          stop_after_iters: int | None = None, trainer: Trainer | None = None, overwrite: bool = False) -> dict:
     """Run (or resume) training in ``run_dir``; returns the final summary.
 
-    ``trainer`` lets callers (tests, suites) reuse compiled functions for the same config;
-    ``stop_after_iters`` ends early as a kill would (the last checkpoint stays as written)."""
+    A folder that holds a run is refused unless ``resume`` (continue from its checkpoint, or
+    from the start if it has none yet) or ``overwrite`` (delete it and start over). One trainer
+    at a time (``rundir.run_lock``). SIGINT / SIGTERM stop at an iteration boundary with a
+    checkpoint (``Interrupted``). ``trainer`` lets callers (tests, suites) reuse compiled
+    functions for the same config; ``stop_after_iters`` ends early as a kill would (the last
+    checkpoint stays as written)."""
     t0 = time.perf_counter()  # wall_s counts setup and compile too
     run = RunDir(run_dir)
-    run.path.mkdir(parents=True, exist_ok=True)
+    writes = is_writer()  # every process computes; process 0 alone writes
+    check_writable(run.path, "the run directory")
+    if not resume and not overwrite:  # every process looks before any writes, so all of them agree
+        prepare_new_run(run, overwrite=False)
+    with run_lock(run) if writes else contextlib.nullcontext():
+        if not resume and overwrite and writes:
+            removed = prepare_new_run(run, overwrite=True)
+            if removed:
+                print(f"--overwrite: deleted {', '.join(p.name for p in removed)} in {run.path}", file=sys.stderr)
+        host_barrier("run-directory-ready")
+        return _train_locked(cfg, run, resume, progress, stop_after_iters, trainer, t0)
+
+
+def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, stop_after_iters: int | None,
+                  trainer: Trainer | None, t0: float) -> dict:
+    writes = is_writer()
+    saved = read_checkpoint(run) if resume and has_checkpoint(run) else None  # checked before any compile
     trainer = trainer if trainer is not None else Trainer(cfg)
     if trainer.cfg != cfg:
         raise TrainingError("the trainer given was built for another configuration")
     fields = metric_fields(cfg)
     best = {"score": -1.0, "eval": None}
-    writes = is_writer()  # every process computes; process 0 alone writes
-    if resume:
-        ts, extra = _resume_state(trainer, run)
+    if saved is not None:
+        arrays, extra = saved
+        ts = trainer.put(restore(arrays, trainer.init(), run.checkpoint))
         best = extra.get("best", best)
         if writes:
-            truncate_metrics(run, int(to_host(ts.iteration)))
+            _warn(repair_metrics(run, fields, int(to_host(ts.iteration))))
     else:
+        if resume:
+            _warn(f"{run.path} has no checkpoint yet: starting its run from the beginning")
         ts = trainer.init()
         if writes:
             write_config(run, cfg)
@@ -93,52 +163,63 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
         iterate = trainer.iterate.lower(ts).compile()
         host_barrier("iteration-compiled")
     logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *EVAL_FIELDS)]
-    for it in range(start_iter, n_iters):
-        t_it = time.perf_counter()
-        ts, stats = iterate(ts)
-        stats = to_host(stats)
-        dt = time.perf_counter() - t_it
-        for name in ("critic_loss", "actor_loss"):
-            if not np.isfinite(stats[name]):
-                raise TrainingError(f"{name} is {stats[name]} at iteration {it + 1} (env step {int(to_host(ts.env_steps))}); "
-                                    f"the last good checkpoint in {run.path} is left as it was")
-        env_steps = int(to_host(ts.env_steps))
-        row = {"iteration": it + 1, "env_steps": env_steps, "wall_s": round(time.perf_counter() - t0, 3),
-               "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
-               **{k: float(stats[k]) for k in logged}}
-        if (it + 1) % evals_every == 0 or it + 1 == n_iters:
-            _, step_size = trainer.schedules(ts.env_steps)
-            ev = to_host(trainer.evaluate(ts.agent.actor, step_size))
-            last_eval = {k: float(v) for k, v in ev.items()}
-            row.update(last_eval)
-            score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
-            if score > best["score"]:
-                best = {"score": score, "eval": dict(last_eval), "env_steps": env_steps}
-                actor = to_host(ts.agent.actor)
-                if writes:
-                    save_policy(run.best_policy, actor, cfg, best)
-                    export_npz(run.best_policy, run.best_policy_export)
-        if writes:
-            append_metrics(run, fields, row)
-            for k, v in row.items():
-                if k not in ("iteration", "env_steps") and v != "":
-                    writer.add_scalar(k, v, row["env_steps"])
-        if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters:
-            leaves = jax.tree_util.tree_leaves(to_host(ts))  # a gather: every process takes part
-            if writes:
-                save_checkpoint(run, leaves, {"best": best})
-        if bar is not None:
-            bar.update(cfg.env_steps_per_iter)
-            bar.set_postfix(upd_s=row["updates_per_s"], succ_single=last_eval.get("eval_single_success", float("nan")),
-                            succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
-        if stop_after_iters is not None and it + 1 - start_iter >= stop_after_iters:
-            break
-    if bar is not None:
-        bar.close()
-    if writes:
-        writer.close()
-        from mjx_grasp.media import plot_learning_curve
 
-        plot_learning_curve(run.metrics, run.learning_curve)
+    def checkpoint() -> None:
+        host = to_host(ts)  # a gather: every process takes part
+        if writes:
+            save_checkpoint(run, host, {"best": best})
+
+    try:
+        with StopRequest() as stop:
+            for it in range(start_iter, n_iters):
+                t_it = time.perf_counter()
+                ts, stats = iterate(ts)
+                stats = to_host(stats)
+                dt = time.perf_counter() - t_it
+                for name in ("critic_loss", "actor_loss"):
+                    if not np.isfinite(stats[name]):
+                        raise TrainingError(f"{name} is {stats[name]} at iteration {it + 1} (env step "
+                                            f"{int(to_host(ts.env_steps))}); the last good checkpoint in {run.path} "
+                                            "is left as it was")
+                env_steps = int(to_host(ts.env_steps))
+                row = {"iteration": it + 1, "env_steps": env_steps, "wall_s": round(time.perf_counter() - t0, 3),
+                       "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
+                       **{k: float(stats[k]) for k in logged}}
+                if (it + 1) % evals_every == 0 or it + 1 == n_iters:
+                    _, step_size = trainer.schedules(ts.env_steps)
+                    ev = to_host(trainer.evaluate(ts.agent.actor, step_size))
+                    last_eval = {k: float(v) for k, v in ev.items()}
+                    row.update(last_eval)
+                    score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
+                    if score > best["score"]:
+                        best = {"score": score, "eval": dict(last_eval), "env_steps": env_steps}
+                        actor = to_host(ts.agent.actor)
+                        if writes:
+                            write_policy(run.best_policy, actor, to_dict(cfg), best)
+                if writes:
+                    append_metrics(run, fields, row)
+                    for k, v in row.items():
+                        if k not in ("iteration", "env_steps") and v != "":
+                            writer.add_scalar(k, v, row["env_steps"])
+                stopping = stop.agreed()
+                if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters or stopping:
+                    checkpoint()
+                if bar is not None:
+                    bar.update(cfg.env_steps_per_iter)
+                    bar.set_postfix(upd_s=row["updates_per_s"],
+                                    succ_single=last_eval.get("eval_single_success", float("nan")),
+                                    succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
+                if stopping:
+                    raise Interrupted(run.path, it + 1, env_steps)
+                if stop_after_iters is not None and it + 1 - start_iter >= stop_after_iters:
+                    break
+    finally:
+        if bar is not None:
+            bar.close()
+        if writes:
+            writer.close()
+            from mjx_grasp.media import plot_learning_curve
+
+            plot_learning_curve(run.metrics, run.learning_curve)
     return {"env_steps": int(to_host(ts.env_steps)), "updates": int(to_host(ts.agent.updates)), "best": best,
             "last_eval": last_eval, "wall_s": time.perf_counter() - t0, "state": ts}

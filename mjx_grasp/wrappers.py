@@ -39,7 +39,7 @@ class AutoReset:
 
     def step(self, state: State, action: jax.Array) -> State:
         keys = self.env.step_keys(state.rng)
-        stepped = self.env.step(state, action)
+        stepped = self.env.step_with_keys(state, action, keys)
         ended = stepped.terminated | stepped.truncated
         m = state.metrics
         keep = lambda running, total: jnp.where(ended, running, total)

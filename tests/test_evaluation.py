@@ -164,8 +164,9 @@ def test_robustness_command_prints_the_table(quick_suite, capsys):
 
 
 def test_experiments_refuses_bad_arguments(tmp_path, capsys):
-    assert eval_cli.main(["experiments", "--suite", "compare", "--seeds", "0", "--out", str(tmp_path), "--quick"]) == 2
-    assert "--seeds" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused by the argument parser, before any work
+        eval_cli.main(["experiments", "--suite", "compare", "--seeds", "0", "--out", str(tmp_path), "--quick"])
+    assert e.value.code == 2 and "--seeds" in capsys.readouterr().err
 
 
 def test_quick_config_is_a_valid_small_run():

@@ -14,19 +14,19 @@ import pytest
 import eval as eval_cli
 from mjx_grasp import export
 from mjx_grasp.agents import MultiAgentTD3
-from mjx_grasp.config import AgentConfig, TrainConfig, to_json
+from mjx_grasp.config import AgentConfig, TrainConfig, to_dict, to_json
 from mjx_grasp.policy import PolicyFileError, load_policy
-from mjx_grasp.rundir import save_policy
+from mjx_grasp.rundir import RunDir
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A policy file as training writes it, with random (untrained) full-size actors."""
+    """A run directory's best policy as training writes it, with random (untrained) full-size actors."""
     cfg = TrainConfig(agent=AgentConfig())
     agent = MultiAgentTD3(cfg.agent)
     actor = agent.init(jax.random.PRNGKey(0)).actor
     run = tmp_path_factory.mktemp("run")
-    save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.5})
+    export.write_policy(RunDir(run).best_policy, actor, to_dict(cfg), {"score": 0.5})
     (run / "config.json").write_text(to_json(cfg))
     return run, agent, actor
 
@@ -101,6 +101,7 @@ def _meta_edit(fn):
     ("truncated", "truncated or corrupted"),
     ("checksum", "checksum mismatch"),
     ("newer", "format version 2"),
+    ("meta", "metadata checksum mismatch"),
     ("shape", "shapes"),
     ("nan", "NaN"),
 ])
@@ -115,6 +116,8 @@ def test_bad_files_are_refused(exported, tmp_path, case, message, capsys):
         _rewrite(good, bad, lambda a: a.__setitem__("agent0.layer1.bias", a["agent0.layer1.bias"] + 1e-3))
     elif case == "newer":
         _rewrite(good, bad, _meta_edit(lambda m: m.__setitem__("format_version", 2)))
+    elif case == "meta":  # a description edited by hand: here, a larger step size
+        _rewrite(good, bad, _meta_edit(lambda m: m["action"].__setitem__("step_size", 0.2)))
     elif case == "shape":
         _rewrite(good, bad, lambda a: a.__setitem__("agent1.layer0.kernel", a["agent1.layer0.kernel"][:, :100]))
     elif case == "nan":
@@ -132,8 +135,8 @@ def test_bad_files_are_refused(exported, tmp_path, case, message, capsys):
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
 
 
-def test_export_is_atomic(trained, tmp_path, monkeypatch):
-    run, _, _ = trained
+def test_policy_writes_are_atomic(trained, tmp_path, monkeypatch):
+    _, _, actor = trained
     target = tmp_path / "policy.npz"
 
     def broken_savez(f, **arrays):
@@ -142,7 +145,7 @@ def test_export_is_atomic(trained, tmp_path, monkeypatch):
 
     monkeypatch.setattr(export.np, "savez", broken_savez)
     with pytest.raises(OSError, match="disk full"):
-        export.export_npz(run, target)
+        export.write_policy(target, actor, to_dict(TrainConfig()), {})
     assert not target.exists() and list(tmp_path.iterdir()) == []
 
 
@@ -157,3 +160,12 @@ def test_export_command_line(trained, tmp_path, capsys):
     bad.mkdir()
     (bad / "best_policy.pkl").write_bytes(pickle.dumps({"nope": 1}))
     assert eval_cli.main(["export", str(bad), "--out", str(tmp_path / "r.npz")]) == 2
+    assert "pickle" in capsys.readouterr().err and not (tmp_path / "r.npz").exists()
+    # the ONNX target is checked before the .npz is written
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where a folder should be")
+    assert eval_cli.main(["export", str(run), "--out", str(tmp_path / "s.npz"), "--onnx", str(blocked / "p.onnx")]) == 2
+    assert "not writable" in capsys.readouterr().err and not (tmp_path / "s.npz").exists()
+    # an exported file is a policy source too, and export checks it in full
+    assert eval_cli.main(["export", str(tmp_path / "p.npz"), "--out", str(tmp_path / "t.npz")]) == 0
+    assert (tmp_path / "t.npz").read_bytes() == (tmp_path / "p.npz").read_bytes()

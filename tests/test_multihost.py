@@ -44,7 +44,7 @@ def test_two_processes_on_localhost_train_to_equal_parameters(tmp_path):
     assert all(s["devices"] == 2 and s["updates"] > 0 for s in summaries)
     assert summaries[0]["params_sha256"] == summaries[1]["params_sha256"]
     # process 0 alone wrote the run directory
-    assert (run / "checkpoints" / "checkpoint.pkl").is_file() and (run / "best_policy.npz").is_file()
+    assert (run / "checkpoints" / "checkpoint.msgpack").is_file() and (run / "best_policy.npz").is_file()
     # the 2-process checkpoint loads back into 2 processes: every host gets the same parameters
     resumed = _two_processes(["--resume", str(run)])
     assert [s["params_sha256"] for s in resumed] == [summaries[0]["params_sha256"]] * 2

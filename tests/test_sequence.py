@@ -185,15 +185,12 @@ def test_the_fence_stops_an_arm_heading_into_the_other():
 def untrained_policy(tmp_path_factory):
     from mjx_grasp import export
     from mjx_grasp.agents import MultiAgentTD3
-    from mjx_grasp.config import to_json
-    from mjx_grasp.rundir import save_policy
+    from mjx_grasp.config import to_dict
 
     cfg = TrainConfig()
     actor = MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor
     run = tmp_path_factory.mktemp("run")
-    save_policy(run / "best_policy.pkl", actor, cfg, {"score": 0.0})
-    (run / "config.json").write_text(to_json(cfg))
-    return export.export_npz(run, run / "best_policy.npz")
+    return export.write_policy(run / "best_policy.npz", actor, to_dict(cfg), {"score": 0.0})
 
 
 def _rendering_available() -> bool:

@@ -1,14 +1,19 @@
 """The training loop: one jitted iteration, exact resume, NaN guard, run-directory contents."""
 
+import csv
 import dataclasses
-import pickle
+import os
+import pathlib
+import shutil
+import signal
 
 import jax
 import numpy as np
 import pytest
 
-from mjx_grasp import training
-from mjx_grasp.config import preset
+import train as train_cli
+from mjx_grasp import rundir, training
+from mjx_grasp.config import preset, to_json
 from mjx_grasp.rundir import RunDir, RunDirError, load_checkpoint, read_config
 from mjx_grasp.trainer import Trainer, TrainingError
 
@@ -47,8 +52,7 @@ def test_one_iteration_is_one_device_call(trainer):
 
 def test_run_directory_holds_every_artifact(full_run, cfg):
     run_dir, summary = full_run
-    for name in ("config.json", "metrics.csv", "checkpoints/checkpoint.pkl", "best_policy.pkl", "best_policy.npz",
-                 "learning_curve.png"):
+    for name in ("config.json", "metrics.csv", "checkpoints/checkpoint.msgpack", "best_policy.npz", "learning_curve.png"):
         assert (run_dir / name).is_file(), name
     assert any((run_dir / "tb").iterdir())
     rows = (run_dir / "metrics.csv").read_text().strip().splitlines()
@@ -91,17 +95,130 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer
     assert not list(tmp_path.rglob("*.tmp*"))
 
 
-def test_checkpoint_of_another_config_is_refused(cfg, trainer, full_run, tmp_path):
+def _resave(src: pathlib.Path, dst: pathlib.Path, edit) -> None:
+    """A checkpoint rewritten after ``edit(blob)``, its checksum made valid again (so only the
+    edit itself can be what is refused)."""
+    from flax import serialization
+
+    blob = serialization.msgpack_restore(src.read_bytes())
+    edit(blob)
+    blob["sha256"] = rundir._digest(blob["extra"], blob["state"])
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    dst.write_bytes(serialization.msgpack_serialize(blob))
+
+
+ACTOR_KERNEL = ".agent.actor['params']['Dense_0']['kernel']"
+
+
+@pytest.mark.parametrize("case,message", [
+    ("truncated", "unreadable"),
+    ("flipped", "checksum mismatch|unreadable"),
+    ("garbage", "unreadable"),
+    ("newer", "checkpoint version 2"),
+    ("shape", "field .agent.actor.*float32\\[2, 21, 64\\], expected float32\\[2, 22, 64\\]"),
+    ("missing", "field .agent.actor.* is missing"),
+    ("unknown", "unknown field .extra_field"),
+])
+def test_a_damaged_or_mismatched_checkpoint_is_refused_and_left_as_it_was(cfg, trainer, full_run, tmp_path, case,
+                                                                          message, capsys):
     run_dir, _ = full_run
-    blob = pickle.loads((run_dir / RunDir.CHECKPOINT).read_bytes())
-    blob["leaves"] = blob["leaves"][:-1]
-    (tmp_path / "checkpoints").mkdir()
-    (tmp_path / RunDir.CHECKPOINT).write_bytes(pickle.dumps(blob))
-    with pytest.raises(RunDirError, match="does not match"):
+    good = (run_dir / RunDir.CHECKPOINT).read_bytes()
+    bad = tmp_path / RunDir.CHECKPOINT
+    bad.parent.mkdir(parents=True)
+    if case == "truncated":
+        bad.write_bytes(good[: len(good) // 2])
+    elif case == "flipped":
+        flipped = bytearray(good)
+        flipped[len(good) // 2] ^= 0x01
+        bad.write_bytes(bytes(flipped))
+    elif case == "garbage":
+        bad.write_bytes(b"garbage")
+    elif case == "newer":
+        _resave(run_dir / RunDir.CHECKPOINT, bad, lambda b: b.__setitem__("version", 2))
+    elif case == "shape":
+        _resave(run_dir / RunDir.CHECKPOINT, bad, lambda b: b["state"].__setitem__(
+            ACTOR_KERNEL, b["state"][ACTOR_KERNEL][:, :21]))
+    elif case == "missing":
+        _resave(run_dir / RunDir.CHECKPOINT, bad, lambda b: b["state"].pop(ACTOR_KERNEL))
+    elif case == "unknown":
+        _resave(run_dir / RunDir.CHECKPOINT, bad, lambda b: b["state"].__setitem__(".extra_field", np.zeros(3)))
+    before = bad.read_bytes()
+    with pytest.raises(RunDirError, match=message):
         load_checkpoint(RunDir(tmp_path), trainer.init())
-    (tmp_path / RunDir.CHECKPOINT).write_bytes(b"garbage")
-    with pytest.raises(RunDirError, match="unreadable"):
-        load_checkpoint(RunDir(tmp_path), trainer.init())
+    # and at the command line: one line, exit 2, the file untouched
+    (tmp_path / "config.json").write_text(to_json(cfg))
+    assert train_cli.main(["--resume", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error:"), err
+    assert bad.read_bytes() == before
+
+
+def test_a_finished_run_is_not_replaced_without_overwrite(cfg, trainer, full_run, tmp_path, capsys):
+    run_dir, finished = full_run
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    with pytest.raises(RunDirError, match="already holds a run"):
+        training.train(cfg, copy, progress=False, trainer=trainer)
+    assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
+    (copy / "tb" / "old-events").write_text("events of the old run")
+    again = training.train(cfg, copy, progress=False, trainer=trainer, overwrite=True)
+    assert "deleted" in capsys.readouterr().err
+    assert not (copy / "tb" / "old-events").exists()  # the old run's TensorBoard events are gone, not mixed in
+    for x, y in zip(_leaves(finished["state"]), _leaves(again["state"])):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_second_trainer_is_refused_and_a_stale_lock_is_taken_over(cfg, trainer, tmp_path):
+    run = RunDir(tmp_path / "run")
+    with rundir.run_lock(run), pytest.raises(RunDirError, match="in use by another trainer .pid"):
+        training.train(cfg, run.path, progress=False, trainer=trainer, stop_after_iters=1)
+    assert not run.config.exists()  # refused before writing anything
+    run.lock.write_text("pid 999999 on a-host-that-died")  # left by a killed trainer: nobody holds it
+    training.train(cfg, run.path, progress=False, trainer=trainer, stop_after_iters=1)
+    assert run.metrics.is_file()
+
+
+def test_sigint_stops_at_an_iteration_boundary_with_a_checkpoint(cfg, trainer, full_run, tmp_path, monkeypatch):
+    _, uninterrupted = full_run
+    real = trainer.iterate
+
+    def interrupted_at_3(ts):
+        out = real(ts)
+        if int(out[0].iteration) == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # as Ctrl-C would, in the middle of the run
+        return out
+
+    monkeypatch.setattr(trainer, "iterate", interrupted_at_3)
+    with pytest.raises(training.Interrupted, match="--resume") as e:
+        training.train(cfg, tmp_path, progress=False, trainer=trainer)
+    assert e.value.iteration == 3
+    ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
+    assert int(ckpt.iteration) == 3  # not a multiple of checkpoint_every_iters: written for the stop
+    monkeypatch.setattr(trainer, "iterate", real)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    resumed = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
+    for a, b in zip(_leaves(uninterrupted["state"]), _leaves(resumed["state"])):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("damage", ["cut", "deleted"])
+def test_a_damaged_metrics_file_is_repaired_on_resume(cfg, trainer, tmp_path, damage, capsys):
+    training.train(cfg, tmp_path, progress=False, trainer=trainer, stop_after_iters=6)  # checkpoint at 4
+    metrics = tmp_path / RunDir.METRICS
+    if damage == "cut":
+        text = metrics.read_text()
+        metrics.write_text(text[: len(text) - 25])  # killed in the middle of writing row 6
+    else:
+        metrics.unlink()
+    summary = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
+    assert summary["env_steps"] == cfg.total_env_steps
+    assert "warning:" in capsys.readouterr().err
+    rows = list(csv.reader(metrics.open()))
+    iterations = [int(r[0]) for r in rows[1:]]
+    assert iterations == (list(range(1, cfg.iterations + 1)) if damage == "cut" else list(range(5, cfg.iterations + 1)))
+    assert all(len(r) == len(rows[0]) for r in rows)
+    assert (tmp_path / RunDir.LEARNING_CURVE).is_file()
 
 
 @pytest.mark.long

@@ -1,0 +1,87 @@
+"""What train.py and eval.py share: argument types with range checks, output checks made
+before any work, and clean stdout (standard JSON only).
+
+A bad value is refused by argparse with one line and exit 2, before anything is built; an
+output that cannot be written is refused before anything is computed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import sys
+from typing import Any
+
+SEED_MAX = 2**31 - 1  # seeds feed jax.random.PRNGKey and numpy's generators alike
+EPISODES_MAX = 1_000_000  # evaluation episodes per call (they run in fixed-size batches)
+ENV_STEPS_MAX = 2**31 - 2**20  # the env-step counter is int32, with room for the last iteration
+
+
+class CliError(Exception):
+    """A one-line reason why a command cannot run; the command exits with 2."""
+
+
+def bounded_int(low: int, high: int, what: str = "value") -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{what} must be in [{low}, {high}], got {value}")
+        return value
+    return parse
+
+
+def finite_float(low: float = 0.0, high: float = math.inf, what: str = "value") -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number in [{low}, {high}], got {text}")
+        return value
+    return parse
+
+
+seed = bounded_int(0, SEED_MAX, "the seed")
+episodes = bounded_int(1, EPISODES_MAX, "the episode count")
+noise = finite_float(0.0, 1.0, "the noise sigma")
+
+
+def plain(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as null, numpy scalars as Python numbers: standard JSON."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item) and getattr(obj, "ndim", 1) == 0:
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def print_json(obj: Any) -> None:
+    print(json.dumps(plain(obj), allow_nan=False), flush=True)
+
+
+def error(message: str) -> int:
+    """Print the one-line error on stderr; the exit code of a refused command."""
+    print(f"error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    return 2
+
+
+def check_output_file(path: pathlib.Path, what: str) -> None:
+    """``path`` can be written: its folder exists or can be made, and takes a new file."""
+    from mjx_grasp.rundir import check_writable
+
+    if path.is_dir():
+        raise CliError(f"{what} {path} is a folder, not a file")
+    check_writable(path.parent, f"the folder of {what}")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise CliError(f"{what} {path} exists and is not writable")
