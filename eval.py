@@ -28,32 +28,46 @@ def _load(source: pathlib.Path):
 
 def reach(args: argparse.Namespace) -> dict:
     from mjx_grasp.evaluation import ReachEvaluator
+    from mjx_grasp.reach import Spec
 
     cfg, actor = _load(args.policy)
-    res = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,))(actor, args.noise)[args.mode]
+    spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0)
+    res = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,), rule=args.rule)(actor, spec)[args.mode]
     if not args.json:
         steps = f"{res['mean_steps']:.1f}" if res["mean_steps"] is not None else "-"
         print(f"{args.mode}: success {res['success_rate']:.1%} (95% CI {res['ci95'][0]:.1%}-{res['ci95'][1]:.1%}), "
               f"mean steps {steps} over {args.episodes} episodes")
     return {"success_rate": res["success_rate"], "ci95": res["ci95"], "mean_steps": res["mean_steps"],
-            "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "seed": args.seed}
+            "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "obs_noise_m": args.obs_noise,
+            "delay": args.delay, "rule": args.rule, "seed": args.seed}
 
 
 def robustness(args: argparse.Namespace) -> dict:
     from mjx_grasp.evaluation import robustness as table
 
     cfg, actor = _load(args.policy)
-    rows = table(cfg, actor, args.episodes, args.seed, tuple(args.noises))
+    rules = ("hold", "count") if args.rule == "both" else (args.rule,)
+    rows = table(cfg, actor, args.episodes, args.seed, tuple(args.noises), rules=rules, target_noise=args.obs_noise,
+                 delay=args.delay, ceiling=not args.no_ceiling)
     if not args.json:
-        print(f"{'noise':>6} | {'single-arm success':>26} | {'steps':>6} | {'dual-arm success':>26} | {'steps':>6} | "
-              "paper (s/d)")
+        extra = (f", camera noise {1000 * args.obs_noise:g} mm" if args.obs_noise else "") + (
+            ", actions one step late" if args.delay else "")
+        print(f"Table 3: success [95 % Wilson interval] and mean completion steps, {args.episodes} episodes per mode"
+              f"{extra}; ceiling = the IK oracle under the same disturbances")
+        cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:5.1%}, {e['ci95'][1]:5.1%}] {_steps(e)}"
+        print(f"{'rule':>5} | {'noise':>5} | {'':>7} | {'single-arm':>29} | {'dual-arm':>29} | paper (s / d)")
         for r in rows:
-            s, d, paper = r["single"], r["dual"], r["paper_success_pct"]
-            cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:.1%}, {e['ci95'][1]:.1%}]"
-            steps = lambda e: f"{e['mean_steps']:6.1f}" if e["mean_steps"] is not None else "     -"
+            paper = r["paper_success_pct"]
             ref = f"{paper['single']:.2f} / {paper['dual']:.2f}" if paper else "-"
-            print(f"{r['noise']:>6} | {cell(s):>26} | {steps(s)} | {cell(d):>26} | {steps(d)} | {ref}")
+            print(f"{r['rule']:>5} | {r['noise']:>5} | {'ours':>7} | {cell(r['single']):>29} | {cell(r['dual']):>29} | {ref}")
+            if "ceiling" in r:
+                c = r["ceiling"]
+                print(f"{'':>5} | {'':>5} | {'ceiling':>7} | {cell(c['single']):>29} | {cell(c['dual']):>29} |")
     return {"episodes": args.episodes, "seed": args.seed, "table": rows}
+
+
+def _steps(e: dict) -> str:
+    return f"{e['mean_steps']:5.1f}" if e["mean_steps"] is not None else "    -"
 
 
 def experiments(args: argparse.Namespace) -> dict:
@@ -116,7 +130,9 @@ def replay(args: argparse.Namespace) -> dict:
                   f"reach {summary['reach_steps']:3d} steps  {summary['detail']}", flush=True)
 
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
-                          plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach)
+                          plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
+                          obs_noise=args.obs_noise, delay=args.delay)
+    result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed)
     if video is not None:
         try:
             written = video.close()
@@ -133,7 +149,15 @@ def replay(args: argparse.Namespace) -> dict:
 
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
+    from mjx_grasp.config import COMPLETION_RULES
     from mjx_grasp.evaluation import ROBUSTNESS_NOISES
+
+    def disturbances(sub: argparse.ArgumentParser, action: bool = True) -> None:
+        if action:
+            sub.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the actions")
+        sub.add_argument("--obs-noise", type=cli.finite_float(0.0, 0.1, "--obs-noise"), default=0.0, metavar="M",
+                         help="camera error: sigma (m) of Gaussian noise on each observed target")
+        sub.add_argument("--delay", action="store_true", help="execute every action one step late")
     from mjx_grasp.modes import MODE_LABELS, Mode
     from mjx_grasp.objects import FOREIGN_KINDS
 
@@ -144,8 +168,10 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("policy", type=pathlib.Path, help=policy_help)
     r.add_argument("--episodes", type=cli.episodes, default=50)
     r.add_argument("--mode", choices=MODE_LABELS, default=Mode.SINGLE.label)
-    r.add_argument("--noise", type=cli.noise, default=0.0)
     r.add_argument("--seed", type=cli.seed, default=0)
+    r.add_argument("--rule", choices=COMPLETION_RULES, default=None,
+                   help="completion rule: hold (50 steps in a row) or count (50 in the episode); default: the policy's")
+    disturbances(r)
     r.add_argument("--json", action="store_true", help="print only the JSON line")
     rp = sub.add_parser("replay", help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
     rp.add_argument("policy", type=pathlib.Path, nargs="?", help=policy_help)
@@ -155,6 +181,7 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", type=cli.bounded_int(1, 100_000, "the episode count"), default=50)
     rp.add_argument("--seed", type=cli.seed, default=0)
     rp.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the policy's actions")
+    disturbances(rp, action=False)
     rp.add_argument("--json", action="store_true", help="one JSON line per episode, then the summary")
     rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
@@ -165,6 +192,9 @@ def parser() -> argparse.ArgumentParser:
     rb.add_argument("--episodes", type=cli.episodes, default=50)
     rb.add_argument("--seed", type=cli.seed, default=0)
     rb.add_argument("--noises", type=cli.noise, nargs="+", default=list(ROBUSTNESS_NOISES))
+    rb.add_argument("--rule", choices=[*COMPLETION_RULES, "both"], default="hold")
+    rb.add_argument("--no-ceiling", action="store_true", help="leave out the oracle's ceiling rows")
+    disturbances(rb, action=False)
     rb.add_argument("--json", action="store_true", help="print only the JSON line")
     ex = sub.add_parser("experiments", help="train and test the comparison or the ablation over several seeds")
     ex.add_argument("--suite", choices=["compare", "ablation"], required=True)

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any
 
 from mjx_grasp import kinematics
+
+COMPLETION_RULES = ("hold", "count")
 
 
 class ConfigError(ValueError):
@@ -64,13 +67,37 @@ class RewardConfig:
     guidance_farther: float = -0.1  # the distance grew this step
     done_bonus: float = 10.0  # the step the hold completes
     done_radius: float = 0.01  # m: the TCP holds while strictly inside it
-    done_hold_steps: int = 50  # consecutive steps inside the radius that complete the task
+    done_hold_steps: int = 50  # steps inside the radius that complete the task (see completion_rule)
+    # "hold": done_hold_steps consecutive steps inside (the paper's text, the default);
+    # "count": done_hold_steps steps inside in the episode, not necessarily in a row (its Eq. 19)
+    completion_rule: str = "hold"
 
     def validate(self) -> None:
         _check(self.alpha >= 0, f"reward.alpha must be >= 0, got {self.alpha}")
         _check(len(self.add_thresholds) == len(self.add_values), "reward.add_thresholds and add_values differ in length")
         _check(self.done_radius > 0, f"reward.done_radius must be > 0, got {self.done_radius}")
         _check(self.done_hold_steps >= 1, f"reward.done_hold_steps must be >= 1, got {self.done_hold_steps}")
+        _check(self.completion_rule in COMPLETION_RULES,
+               f"reward.completion_rule must be one of {COMPLETION_RULES}, got {self.completion_rule!r}")
+
+
+# ---------------------------------------------------------------------------- disturbance ----
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Errors of a real cell, beyond the paper's action noise (its Sec. 5.2): each episode draws
+    its levels uniformly from these ranges, so (x, x) fixes a level and (0, 0) turns it off."""
+
+    action_noise: tuple[float, float] = (0.0, 0.0)  # sigma of Gaussian noise on the normalised executed action
+    target_noise: tuple[float, float] = (0.0, 0.0)  # m: sigma of each observation's target error (camera jitter)
+    target_bias: tuple[float, float] = (0.0, 0.0)  # m: sigma of an episode's fixed target offset (calibration)
+    delay_prob: float = 0.0  # probability that an episode executes each action one step late (latency)
+
+    def validate(self) -> None:
+        for name in ("action_noise", "target_noise", "target_bias"):
+            lo, hi = getattr(self, name)
+            _check(0.0 <= lo <= hi and math.isfinite(hi),
+                   f"env.disturbance.{name} must be a finite range 0 <= low <= high, got {(lo, hi)}")
+        _check(0.0 <= self.delay_prob <= 1.0, f"env.disturbance.delay_prob must be in [0, 1], got {self.delay_prob}")
 
 
 # ---------------------------------------------------------------------------------- env -----
@@ -91,11 +118,11 @@ class EnvConfig:
     action_low: float = -1.0  # actions are clipped to [action_low, action_high] (Eq. 5-6)
     action_high: float = 1.0
     step_size: float = 0.2  # rad per unit action per step; the trainer schedules it
-    action_noise: float = 0.0  # sigma of Gaussian noise on the executed action (robustness)
     home_pose: tuple[float, ...] = (0.0, -0.6, -1.6, 0.0, 0.0, 0.0)  # r3, r4 from the constraint
     physics: str = "kinematic"  # "kinematic" (set the joints; the default) or "dynamic" (servos)
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
     reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)  # noise and latency, per episode
 
     def validate(self) -> None:
         _check(self.episode_length >= 1, f"env.episode_length must be >= 1, got {self.episode_length}")
@@ -103,13 +130,13 @@ class EnvConfig:
         _check(0.0 <= self.p_dual <= 1.0, f"env.p_dual must be in [0, 1], got {self.p_dual}")
         _check(self.coal_margin >= 0, f"env.coal_margin must be >= 0, got {self.coal_margin}")
         _check(self.step_size > 0, f"env.step_size must be > 0, got {self.step_size}")
-        _check(self.action_noise >= 0, f"env.action_noise must be >= 0, got {self.action_noise}")
         _check(self.action_low < self.action_high, "env.action_low must be below env.action_high")
         _check(self.physics in ("kinematic", "dynamic"), f"env.physics must be 'kinematic' or 'dynamic', got {self.physics!r}")
         _check(1 <= self.n_coal[0] <= self.n_coal[1], f"env.n_coal must be an increasing range >= 1, got {self.n_coal}")
         _check(self.sample_candidates >= 1, "env.sample_candidates must be >= 1")
         _check(len(self.home_pose) == 6, "env.home_pose needs 6 angles")
         self.reward.validate()
+        self.disturbance.validate()
 
 
 # ----------------------------------------------------------------------------- sequence -----
@@ -254,17 +281,23 @@ class TrainConfig:
         return -(-self.total_env_steps // self.env_steps_per_iter)
 
 
+# Domain randomisation of the cpu preset: each training episode draws its action noise, camera
+# jitter and latency from these ranges, so one policy covers the cell's errors (docs/robustness.md).
+TRAINING_DISTURBANCE = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(0.0, 0.005), delay_prob=0.2)
+
+
 def preset(name: str) -> TrainConfig:
     """The named schedules (docs/measurements.md, "Presets", says how they were chosen).
 
     cpu: the default, the fastest route to a good policy on a laptop CPU: data is cheap and
     updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; the
-    finer step size from 30 % of training on.
+    finer step size from 30 % of training on; trained under randomised disturbances.
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
-        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3)
+        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3,
+                           env=EnvConfig(disturbance=TRAINING_DISTURBANCE))
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -348,3 +381,20 @@ def from_json(cls: type, text: str, where: str = "config") -> Any:
     except json.JSONDecodeError as e:
         raise ConfigError(f"{where} is not valid JSON ({e})") from None
     return from_dict(cls, data, where)
+
+
+def migrate(data: dict[str, Any]) -> dict[str, Any]:
+    """A TrainConfig dict written by an earlier mjx-grasp (a policy file's training_config),
+    in today's fields: fields added since then get the value that reproduces the old behaviour,
+    renamed ones move. Only policy files are migrated; a run's config.json must match exactly."""
+    d = json.loads(json.dumps(data))
+    env = d.get("env", {})
+    if isinstance(env, dict):
+        if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level
+            sigma = env.pop("action_noise")
+            env["disturbance"] = {"action_noise": [sigma, sigma], "target_noise": [0.0, 0.0],
+                                  "target_bias": [0.0, 0.0], "delay_prob": 0.0}
+        reward = env.get("reward", {})
+        if isinstance(reward, dict):
+            reward.setdefault("completion_rule", "hold")
+    return d

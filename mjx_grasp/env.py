@@ -31,6 +31,10 @@ from mjx_grasp.reach import State
 CARRIED_DATA_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart")
 
 
+# fold_in constants of the disturbance draws (off the episode's stream and the step's noise key)
+LEVELS_STREAM, OFFSET_STREAM, TARGET_STREAM = 1, 2, 1
+
+
 class StepKeys(NamedTuple):
     """The keys one step splits its state's key into; a reset at the step's end (the
     ``wrappers.AutoReset``) takes its keys from the same split."""
@@ -102,20 +106,28 @@ class ReachEnv:
         """A task of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None."""
         return tasks.sample_task(key, self.scene, self.cfg, mode)
 
-    def reset_to_task(self, task: tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None) -> State:
+    def reset_to_task(self, task: tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None,
+                      spec: reach.Spec | None = None) -> State:
         """An episode on ``task`` at the home pose (whose kinematics is precomputed); ``key``
-        becomes the episode's random stream."""
+        becomes the episode's random stream. Its disturbances are drawn from the config's
+        ranges, or fixed by ``spec``."""
         data = self._home_data.replace(mocap_pos=self._home_data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos),
                                        mocap_quat=self._home_data.mocap_quat.at[self.index.coal_mocap].set(task.coal_quat))
         step = self.cfg.step_size if step_size is None else step_size
+        # the disturbance draws use keys folded off the stream, which they leave as it was
+        u = jax.random.uniform(jax.random.fold_in(key, LEVELS_STREAM), (4,))
+        z = jax.random.normal(jax.random.fold_in(key, OFFSET_STREAM), (2, N_AGENTS, 3))
+        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec,
+                                   N_AGENTS, jnp)
         return reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
                                    jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),
-                                   jnp.asarray(self.cfg.action_noise, jnp.float32), key, self.term_names, jnp, data)
+                                   levels, z[1], key, self.term_names, jnp, data)
 
-    def reset(self, key: jax.Array, mode: jax.Array | int | None = None) -> State:
-        """A new episode of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None."""
+    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None) -> State:
+        """A new episode of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None;
+        ``spec`` fixes its disturbances (else drawn from the config's ranges)."""
         k_task, k_stream = jax.random.split(key)
-        return self.reset_to_task(self.sample_task(k_task, mode), k_stream)
+        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One step of the reaching MDP (no reset: see ``wrappers.AutoReset``)."""
@@ -124,8 +136,10 @@ class ReachEnv:
     def step_with_keys(self, state: State, action: jax.Array, keys: StepKeys) -> State:
         """``step`` with the keys of ``step_keys(state.rng)`` already split (a wrapper that
         also resets uses the same split)."""
-        noise = state.action_noise * jax.random.normal(keys.noise, action.shape)
-        q = reach.command(state.q, action, noise, ~state.done, state.step_size, self.cfg, jnp)
+        noise = state.levels.action_noise * jax.random.normal(keys.noise, action.shape)
+        z_target = jax.random.normal(jax.random.fold_in(keys.noise, TARGET_STREAM), (N_AGENTS, 3))
+        q, pending = reach.disturbed_command(state, action, noise, self.cfg, jnp)
         data = self.physics(state.data, q)
         anchors, tcp, collided = self._read(data)
-        return reach.advance(state, q, anchors, tcp, collided, self.cfg, jnp).replace(data=data, rng=keys.next)
+        return reach.advance(state, q, anchors, tcp, collided, z_target, self.cfg, jnp).replace(
+            data=data, rng=keys.next, pending=pending)

@@ -8,14 +8,17 @@ The classic-MuJoCo pick-and-place suite is ``pick_place.suite``; both report rat
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_grasp import kinematics
 from mjx_grasp.modes import Mode
 
 Z95 = 1.959964
@@ -70,30 +73,51 @@ def eval_episode_keys(modes: jax.Array, seed: int) -> jax.Array:
     return jax.vmap(lambda m, i: jax.random.fold_in(jax.random.fold_in(base, m), i))(modes, index - first_of_mode)
 
 
+def policy_act(agent: Any, actor: Any) -> Callable[[Any], jax.Array]:
+    """The deterministic actor as an act function of a batched state."""
+    return lambda s: agent.act(actor, s.obs)
+
+
+def oracle_act(env: Any) -> Callable[[Any], jax.Array]:
+    """The best any policy can do under the hold rule, for a ceiling to report beside it:
+    every step it commands the tool-down IK solution of the true target (camera errors do not
+    reach it), allowing for the action still pending in a delayed episode. The action noise of
+    the step it is in is what no policy can cancel."""
+    bases = jnp.asarray(env.scene.arm_bases, jnp.float32)
+
+    def act(s: Any) -> jax.Array:
+        goal, _ = kinematics.tool_down_ik(s.task.targets - bases, 0.0, jnp)  # (B, 2, 6)
+        step = s.step_size[:, None, None]
+        pending = jnp.clip(s.pending, env.cfg.action_low, env.cfg.action_high)
+        start = s.q + jnp.where(s.levels.delayed[:, None, None], step * pending, 0.0)
+        a = jnp.clip((goal - start) / step, -1.0, 1.0)
+        return a.at[..., 3:].set(0.0)  # the wrist joints follow the pose constraint; wrist3 leaves the TCP
+
+    return act
+
+
 def evaluate_actor(env: Any, agent: Any, actor: Any, modes: jax.Array, seed: int,
-                   step_size: jax.Array | float | None = None, action_noise: jax.Array | float = 0.0
-                   ) -> dict[str, jax.Array]:
+                   step_size: jax.Array | float | None = None, spec: Any = None) -> dict[str, jax.Array]:
     """Run one episode per entry of ``modes`` with the deterministic actor (SPEC 6), on the
     fixed keys of ``eval_episode_keys``. Modes must come grouped (all SINGLE first, then DUAL)
     for the keys to line up."""
-    return evaluate_episodes(env, agent, actor, eval_episode_keys(modes, seed), modes, step_size, action_noise)
+    return evaluate_episodes(env, policy_act(agent, actor), eval_episode_keys(modes, seed), modes, step_size, spec)
 
 
-def evaluate_episodes(env: Any, agent: Any, actor: Any, keys: jax.Array, modes: jax.Array,
-                      step_size: jax.Array | float | None = None, action_noise: jax.Array | float = 0.0
-                      ) -> dict[str, jax.Array]:
-    """One episode per (key, mode) with the deterministic actor: per-episode ``success``
-    (every targeted arm done) and ``steps`` (completion step). The env is not auto-reset:
-    an episode's outcome is read at its first end."""
+def evaluate_episodes(env: Any, act: Callable[[Any], jax.Array], keys: jax.Array, modes: jax.Array,
+                      step_size: jax.Array | float | None = None, spec: Any = None) -> dict[str, jax.Array]:
+    """One episode per (key, mode), ``act`` choosing the actions of the whole batch: per-episode
+    ``success`` (every targeted arm done) and ``steps`` (completion step). ``spec``
+    (``reach.Spec``) fixes the disturbances; the env is not auto-reset: an episode's outcome
+    is read at its first end."""
     n = modes.shape[0]
-    state = jax.vmap(env.reset)(keys, modes)
+    state = jax.vmap(lambda k, m: env.reset(k, m, spec))(keys, modes)
     size = env.cfg.step_size if step_size is None else step_size
-    state = state.replace(step_size=jnp.full_like(state.step_size, size),
-                          action_noise=jnp.full_like(state.action_noise, action_noise))
+    state = state.replace(step_size=jnp.full_like(state.step_size, size))
 
     def body(carry, _):
         s, finished, success, steps = carry
-        s = jax.vmap(env.step)(s, agent.act(actor, s.obs))
+        s = jax.vmap(env.step)(s, act(s))
         first = (s.terminated | s.truncated) & ~finished
         success = jnp.where(first, s.terminated, success)
         steps = jnp.where(first, s.step_count, steps)
@@ -104,37 +128,57 @@ def evaluate_episodes(env: Any, agent: Any, actor: Any, keys: jax.Array, modes: 
     return {"success": success, "steps": steps}
 
 
-class ReachEvaluator:
-    """Success and completion steps of an actor on a fixed, reproducible set of test episodes.
+def with_rule(cfg: Any, rule: str | None) -> Any:
+    """``cfg`` judged by completion rule ``rule`` (None keeps the config's)."""
+    if rule is None:
+        return cfg
+    reward = dataclasses.replace(cfg.env.reward, completion_rule=rule)
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
 
-    Compiled once per configuration, for batches of at most ``batch`` episodes (a larger test
-    set runs batch after batch, so memory stays flat); the action noise is an argument of the
-    compiled function, so a robustness table costs one compile. Episode i of a mode always
-    gets the same task for the same seed (``eval_episode_keys``)."""
+
+class ReachEvaluator:
+    """Success and completion steps of an actor (or of the oracle: ``oracle=True``) on a fixed,
+    reproducible set of test episodes.
+
+    Compiled once per configuration and completion rule, for batches of at most ``batch``
+    episodes (a larger test set runs batch after batch, so memory stays flat); the
+    disturbances are arguments of the compiled function, so a robustness table costs one
+    compile per rule. Episode i of a mode always gets the same task and the same random
+    numbers for the same seed (``eval_episode_keys``)."""
 
     def __init__(self, cfg: Any, episodes: int, seed: int, modes: tuple[str, ...] = ("single", "dual"),
-                 env: Any = None, batch: int = 1024) -> None:
+                 env: Any = None, batch: int = 1024, rule: str | None = None, oracle: bool = False) -> None:
         from mjx_grasp.agents import MultiAgentTD3
         from mjx_grasp.env import ReachEnv
 
         if episodes < 1:
             raise ValueError("episodes must be >= 1")
+        cfg = with_rule(cfg, rule)
         self.modes, self.episodes = modes, episodes
-        env = env if env is not None else ReachEnv(cfg.env)
+        env = env if env is not None and rule is None else ReachEnv(cfg.env)
         agent = MultiAgentTD3(cfg.agent)
         self.codes = jnp.concatenate([jnp.full(episodes, Mode.parse(m)) for m in modes])
         self.keys = jax.jit(eval_episode_keys, static_argnums=1)(self.codes, seed)
         self.batch = min(batch, len(self.codes))
         step = cfg.step_size_schedule[-1]  # the policy's final step size
-        self._run = jax.jit(lambda actor, keys, codes, noise: evaluate_episodes(env, agent, actor, keys, codes, step,
-                                                                                noise))
 
-    def __call__(self, actor: Any, noise: float) -> dict[str, dict[str, Any]]:
+        def run(actor: Any, keys: jax.Array, codes: jax.Array, spec: Any) -> dict[str, jax.Array]:
+            act = oracle_act(env) if oracle else policy_act(agent, actor)
+            return evaluate_episodes(env, act, keys, codes, step, spec)
+
+        self._run = jax.jit(run)
+
+    def __call__(self, actor: Any, disturbance: float | Any) -> dict[str, dict[str, Any]]:
+        """Results per mode; ``disturbance`` is an action-noise sigma or a ``reach.Spec``."""
+        from mjx_grasp.reach import Spec
+
+        spec = disturbance if isinstance(disturbance, Spec) else Spec(action_noise=disturbance)
+        spec = jax.tree_util.tree_map(np.float32, spec)
         n, b = len(self.codes), self.batch
         success, steps = np.zeros(n, bool), np.zeros(n, np.int32)
         for start in range(0, n, b):
             idx = np.minimum(np.arange(start, start + b), n - 1)  # the last batch repeats its last episode
-            out = jax.device_get(self._run(actor, self.keys[idx], self.codes[idx], np.float32(noise)))
+            out = jax.device_get(self._run(actor, self.keys[idx], self.codes[idx], spec))
             take = slice(0, min(b, n - start))
             success[start:start + b] = np.asarray(out["success"])[take]
             steps[start:start + b] = np.asarray(out["steps"])[take]
@@ -148,9 +192,26 @@ class ReachEvaluator:
         return res
 
 
-def robustness(cfg: Any, actor: Any, episodes: int, seed: int, noises: tuple[float, ...] = ROBUSTNESS_NOISES
-               ) -> list[dict[str, Any]]:
-    """The paper's Table 3 for one policy: success and steps per noise level and mode."""
-    ev = ReachEvaluator(cfg, episodes, seed)
-    return [{"noise": noise, **ev(actor, noise),
-             "paper_success_pct": PAPER_ROBUSTNESS.get(noise)} for noise in noises]
+def robustness(cfg: Any, actor: Any, episodes: int, seed: int, noises: tuple[float, ...] = ROBUSTNESS_NOISES,
+               rules: tuple[str, ...] = ("hold",), target_noise: float = 0.0, target_bias: float = 0.0,
+               delay: bool = False, ceiling: bool = True) -> list[dict[str, Any]]:
+    """The paper's Table 3 for one policy, under each completion rule: success and steps per
+    noise level and mode, beside the oracle's ceiling on the same episodes and disturbances,
+    and the paper's numbers. Camera errors and latency (``target_noise``, ``target_bias``,
+    ``delay``) are added to every row when given."""
+    from mjx_grasp.reach import Spec
+
+    rows = []
+    for rule in rules:
+        ours = ReachEvaluator(cfg, episodes, seed, rule=rule)
+        best = ReachEvaluator(cfg, episodes, seed, rule=rule, oracle=True) if ceiling else None
+        for noise in noises:
+            spec = Spec(action_noise=noise, target_noise=target_noise, target_bias=target_bias,
+                        delay_prob=1.0 if delay else 0.0)
+            row = {"rule": rule, "noise": noise, "target_noise_m": target_noise, "target_bias_m": target_bias,
+                   "delay": delay, **ours(actor, spec)}
+            if best is not None:
+                row["ceiling"] = best(None, spec)
+            row["paper_success_pct"] = PAPER_ROBUSTNESS.get(noise)
+            rows.append(row)
+    return rows

@@ -20,7 +20,7 @@ from mjx_grasp.env import ReachEnv
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_SIZE
-from mjx_grasp.reach import State
+from mjx_grasp.reach import Spec, State
 from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
 from mjx_grasp.wrappers import AutoReset
 
@@ -204,7 +204,8 @@ class Trainer:
         """Deterministic actor on the fixed test episodes of both modes, in one batch."""
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
-        out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size, self.cfg.eval_noise)
+        out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
+                             Spec(action_noise=self.cfg.eval_noise))
         res = {}
         for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
             succ, steps = out["success"][sl], out["steps"][sl]

@@ -20,6 +20,8 @@ from mjx_grasp.config import EnvConfig, SceneConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
 
+LEVELS_STREAM, STEP_STREAM = 1, 2  # the numpy generators' seeds: the episode's stream plus these
+
 
 class ClassicReachEnv:
     def __init__(self, env: EnvConfig = EnvConfig(), scene: SceneConfig = SceneConfig(),
@@ -63,25 +65,32 @@ class ClassicReachEnv:
         """The MJX environment's task for the same key and mode, as numpy arrays."""
         return tasks.to_numpy(self._sample_mix(key) if mode is None else self._sample(key, mode))
 
-    def reset_to_task(self, task: tasks.Task, key: jax.Array | np.ndarray, step_size: float | None = None) -> State:
-        """An episode on ``task`` (numpy arrays); ``key`` seeds the episode's action noise."""
+    def reset_to_task(self, task: tasks.Task, key: jax.Array | np.ndarray, step_size: float | None = None,
+                      spec: reach.Spec | None = None) -> State:
+        """An episode on ``task`` (numpy arrays); ``key`` seeds its disturbances, drawn from the
+        config's ranges or fixed by ``spec``."""
         task = tasks.to_numpy(task)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
         anchors, tcp, _ = self.physics(task, self.home_q)
         step = self.cfg.step_size if step_size is None else step_size
-        return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), float(self.cfg.action_noise),
-                                   np.asarray(jax.random.key_data(key), np.uint32), self.term_names, np)
+        stream = np.asarray(jax.random.key_data(key), np.uint32)
+        draw = np.random.default_rng([*stream.tolist(), LEVELS_STREAM])
+        u, z = draw.uniform(size=4), draw.standard_normal((2, N_AGENTS, 3))
+        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec,
+                                   N_AGENTS, np)
+        return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
+                                   self.term_names, np)
 
-    def reset(self, key: jax.Array, mode: int | None = None) -> State:
-        """The MJX environment's first state for the same key and mode, in numpy."""
+    def reset(self, key: jax.Array, mode: int | None = None, spec: reach.Spec | None = None) -> State:
+        """The MJX environment's first task for the same key and mode, in numpy."""
         k_task, k_stream = jax.random.split(key)
-        return self.reset_to_task(self.sample_task(k_task, mode), k_stream)
+        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec)
 
     def step(self, state: State, action: np.ndarray) -> State:
-        noise = None
-        if state.action_noise > 0:  # the episode's stream and the step number fix the draw
-            z = np.random.default_rng([*state.rng.tolist(), int(state.step_count)]).standard_normal(action.shape)
-            noise = state.action_noise * z
-        q = reach.command(state.q, np.asarray(action, float), noise, ~state.done, state.step_size, self.cfg, np)
+        """One step; the episode's stream and the step number fix its random numbers."""
+        draw = np.random.default_rng([*state.rng.tolist(), int(state.step_count), STEP_STREAM])
+        z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
+        noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
+        q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
         anchors, tcp, collided = self.physics(state.task, q)
-        return reach.advance(state, q, anchors, tcp, collided, self.cfg, np)
+        return reach.advance(state, q, anchors, tcp, collided, z_target, self.cfg, np).replace(pending=pending)

@@ -55,7 +55,7 @@ class AutoReset:
                    "running_collisions": jnp.where(ended, 0, cols)}
         stepped = stepped.replace(metrics=metrics)
         fresh = self.env.reset_to_task(self.env.sample_task(keys.reset_task), keys.reset_stream, state.step_size)
-        fresh = fresh.replace(action_noise=state.action_noise, final_obs=stepped.obs, reward=stepped.reward,
+        fresh = fresh.replace(final_obs=stepped.obs, reward=stepped.reward,
                               terms=stepped.terms, was_active=stepped.was_active, terminated=stepped.terminated,
                               truncated=stepped.truncated, collided=stepped.collided, metrics=metrics)
         pick = lambda f, s: jnp.where(ended, f, s)

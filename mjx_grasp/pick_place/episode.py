@@ -76,9 +76,12 @@ class Episode:
     """Runs one task in the replay world: the policy's reach, then the plan, under the fence."""
 
     def __init__(self, world: ReplayWorld, policy, seq: SequenceConfig = SequenceConfig(),
-                 noise: float = 0.0, rng: np.random.Generator | None = None, frame_callback=None) -> None:
+                 noise: float = 0.0, rng: np.random.Generator | None = None, frame_callback=None,
+                 obs_noise: float = 0.0, delay: bool = False) -> None:
+        """``noise``: sigma on the policy's normalised actions; ``obs_noise``: m, sigma of the
+        camera's error on each observed pre-grasp point; ``delay``: actions one step late."""
         self.world, self.policy, self.seq = world, policy, seq
-        self.noise = noise
+        self.noise, self.obs_noise, self.delay = noise, obs_noise, delay
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.frame_callback = frame_callback
         self.log = EpisodeLog()
@@ -161,8 +164,11 @@ class Episode:
         goal = tasks.Task(targets=targets, has_target=has_target, mode=np.int32(w.task.mode), coal_pos=np.zeros((0, 3)),
                           coal_quat=np.zeros((0, 4)), coal_lo=np.zeros((0, 3)), coal_hi=np.zeros((0, 3)),
                           valid=np.array(True))  # the coal lies in the replay world
+        levels = reach_core.Levels(action_noise=self.noise, target_noise=self.obs_noise,
+                                   target_offset=np.zeros((N_AGENTS, 3)), delayed=np.array(self.delay))
         state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
-                                         self.policy.step_size, self.noise, None, reward_lib.term_names(env.reward), np)
+                                         self.policy.step_size, levels, self._target_draw(),
+                                         None, reward_lib.term_names(env.reward), np)
         no_contact = np.zeros(N_AGENTS, bool)
         for k in range(env.episode_length):
             active = ~state.done
@@ -172,13 +178,19 @@ class Episode:
                 actions[a] = self.policy.act(a, state.obs[a])
                 if noise is not None:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
-            q = reach_core.command(self.q_cmd, actions, noise, active, state.step_size, env, np)
+            q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
             self.control(q, self.finger_cmd, "reach")
             state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
-                                       d.site_xpos[w.index.tcp_site].copy(), no_contact, env, np)
+                                       d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
+                                       np).replace(pending=pending)
             if state.terminated:
                 return True, k + 1
         return False, env.episode_length
+
+    def _target_draw(self) -> np.ndarray:
+        """Standard normals of the camera's error on the next observation (none drawn without it,
+        so episodes without camera noise keep their random numbers)."""
+        return self.rng.standard_normal((N_AGENTS, 3)) if self.obs_noise > 0 else np.zeros((N_AGENTS, 3))
 
     # -- the whole episode ----------------------------------------------------------------
     def reach_by_ik(self) -> tuple[bool, int]:
@@ -276,10 +288,11 @@ class Episode:
 def run_episode(policy, kind: str, rng: np.random.Generator,
                 seq: SequenceConfig = SequenceConfig(),
                 scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig(),
-                noise: float = 0.0, frame_callback=None, reach: str = "policy") -> EpisodeResult:
+                noise: float = 0.0, frame_callback=None, reach: str = "policy", obs_noise: float = 0.0,
+                delay: bool = False) -> EpisodeResult:
     """Draw a task of ``kind``, build its world and run the whole sequence."""
     if reach not in ("policy", "ik"):
         raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
     task, _ = sample_replay_task(rng, kind, scene, env, seq)
     world = ReplayWorld(task, scene, env)
-    return Episode(world, policy, seq, noise, rng, frame_callback).run(reach)
+    return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)
