@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import ConfigError, TrainConfig, from_json, to_json
+from mjx_grasp.config import ConfigError, TrainConfig, from_dict, from_json, migrate, to_json
 from mjx_grasp.files import atomic_path, atomic_write
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
@@ -319,4 +319,4 @@ def load_trained(source: str | pathlib.Path) -> tuple[Any, TrainConfig]:
     cfg = policy.meta.get("training_config")
     if cfg is None:
         raise RunDirError(f"{path} holds no training config: it was not written by train.py")
-    return policy, from_json(TrainConfig, json.dumps(cfg), where=f"{path}: training_config")
+    return policy, from_dict(TrainConfig, migrate(cfg), where=f"{path}: training_config")
