@@ -30,6 +30,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--algo", choices=["matd3", "maddpg"], default=None)
     p.add_argument("--per", action=argparse.BooleanOptionalAction, default=None, help="prioritized replay")
     p.add_argument("--guidance", action=argparse.BooleanOptionalAction, default=None, help="guidance reward term")
+    p.add_argument("--disturbance", action=argparse.BooleanOptionalAction, default=None,
+                   help="train under the preset's randomised noise and latency (--no-disturbance: exact actuators)")
     p.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None)
     p.add_argument("--resume", type=pathlib.Path, default=None, metavar="RUN_DIR")
     p.add_argument("--no-progress", action="store_true")
@@ -78,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             run_dir, resume = args.resume, True
         else:
             cfg = with_variant(preset(args.preset), algo=args.algo, per=args.per, guidance=args.guidance,
-                               seed=args.seed, total_env_steps=args.total_env_steps)
+                               seed=args.seed, total_env_steps=args.total_env_steps, disturbance=args.disturbance)
             cfg = dataclasses.replace(cfg, num_devices=args.devices if args.devices is not None else jax.device_count())
             cfg.validate()
             run_dir = args.run_dir or pathlib.Path("runs") / f"{args.preset}-{cfg.agent.algo}-s{cfg.seed}"

@@ -237,6 +237,7 @@ class TrainConfig:
     explore_noise: tuple[float, float] = (0.5, 0.2)  # exploration sigma, linear decay over training
     step_size_schedule: tuple[float, float] = (0.2, 0.1)  # rad per unit action, before and after the switch
     step_size_switch: float = 0.5  # fraction of training (the paper: episode 300 of 600)
+    disturbance_start: float = 0.0  # fraction of training after which episodes draw env.disturbance
     eval_every_env_steps: int = 50_000  # training-time evaluation interval
     eval_episodes: int = 50  # per mode
     eval_noise: float = 0.01  # action noise of the training-time evaluation
@@ -261,6 +262,7 @@ class TrainConfig:
                f"train.replay_capacity ({self.replay_capacity}) must hold one iteration's "
                f"{self.num_envs * self.steps_per_iter} transitions")
         _check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
+        _check(0 <= self.disturbance_start <= 1, "train.disturbance_start must be in [0, 1]")
         _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
         _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
         _check(self.num_devices >= 1, f"train.num_devices must be >= 1, got {self.num_devices}")
@@ -312,13 +314,17 @@ def preset(name: str) -> TrainConfig:
 
 
 def with_variant(cfg: TrainConfig, algo: str | None = None, per: bool | None = None, guidance: bool | None = None,
-                 seed: int | None = None, total_env_steps: int | None = None) -> TrainConfig:
+                 seed: int | None = None, total_env_steps: int | None = None,
+                 disturbance: bool | None = None) -> TrainConfig:
     """``cfg`` with the flags that tell the paper's variants apart (None keeps a value), validated:
     the one place train.py's flags and the experiment suites' variants are applied."""
     agent = dataclasses.replace(cfg.agent, **{k: v for k, v in (("algo", algo), ("per", per)) if v is not None})
     reward = cfg.env.reward if guidance is None else dataclasses.replace(cfg.env.reward, use_guidance=guidance)
     top = {k: v for k, v in (("seed", seed), ("total_env_steps", total_env_steps)) if v is not None}
-    out = dataclasses.replace(cfg, agent=agent, env=dataclasses.replace(cfg.env, reward=reward), **top)
+    env = dataclasses.replace(cfg.env, reward=reward)
+    if disturbance is False:  # the paper's idealised cell: exact actuators and targets
+        env = dataclasses.replace(env, disturbance=DisturbanceConfig())
+    out = dataclasses.replace(cfg, agent=agent, env=env, **top)
     out.validate()
     return out
 

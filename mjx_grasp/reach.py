@@ -78,6 +78,7 @@ class State:
     step_count: Any  # () steps taken in this episode
     step_size: Any  # () rad per unit action (the trainer's schedule sets it)
     levels: Levels  # this episode's disturbances
+    disturbed: Any  # () bool: new episodes draw disturbances (the trainer's curriculum turns it on)
     pending: Any  # (2, 6) the action received last step (executed now if the episode is delayed)
     collided: Any  # (2,) collision in the last step
     rng: Any  # this episode's random stream
@@ -101,6 +102,12 @@ def draw_levels(noise: Noise, cfg: DisturbanceConfig, spec: Spec | None, n_agent
                   target_offset=bias * noise.offset, delayed=noise.delay < delay_prob)
 
 
+def gate(levels: Levels, on: Any, xp: Any) -> Levels:
+    """``levels`` where ``on``, no disturbance at all where not."""
+    return Levels(action_noise=xp.where(on, levels.action_noise, 0.0), target_noise=xp.where(on, levels.target_noise, 0.0),
+                  target_offset=xp.where(on, levels.target_offset, 0.0), delayed=levels.delayed & on)
+
+
 def observed_targets(targets: Any, levels: Levels, z_target: Any) -> Any:
     """The targets as the camera reports them: this episode's offset plus this frame's error."""
     return targets + levels.target_offset + levels.target_noise * z_target
@@ -117,7 +124,7 @@ def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, lev
     return State(q=q, obs=obs, final_obs=obs, reward=zeros, terms={k: zeros for k in term_names}, done=done,
                  was_active=xp.zeros(n, bool), terminated=xp.array(False), truncated=xp.array(False),
                  task=task, hold=xp.zeros(n, xp.int32), dist=xp.linalg.norm(task.targets - tcp, axis=-1),
-                 step_count=xp.array(0, xp.int32), step_size=step_size, levels=levels,
+                 step_count=xp.array(0, xp.int32), step_size=step_size, levels=levels, disturbed=xp.array(True),
                  pending=xp.zeros(q.shape, xp.float32), collided=xp.zeros(n, bool), rng=rng, metrics={}, data=data)
 
 

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mjx_grasp import reach
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place
@@ -112,6 +113,9 @@ class Trainer:
     def init(self) -> TrainState:
         k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
         env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
+        on = self.cfg.disturbance_start <= 0.0
+        env_state = env_state.replace(levels=reach.gate(env_state.levels, on, jnp),
+                                      disturbed=jnp.full_like(env_state.disturbed, on))
         z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
@@ -131,6 +135,10 @@ class Trainer:
         s0, s1 = self.cfg.step_size_schedule
         return n0 + frac * (n1 - n0), jnp.where(frac < self.cfg.step_size_switch, s0, s1)
 
+    def disturbed(self, env_steps: jax.Array) -> jax.Array:
+        """Whether new episodes draw disturbances yet (the curriculum: the task first, then its errors)."""
+        return env_steps.astype(jnp.float32) >= self.cfg.disturbance_start * self.cfg.total_env_steps
+
     # -------------------------------------------------------------------- iteration ----
     def _iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """One iteration; under shard_map, one device's share of it (its envs, its replay)."""
@@ -140,7 +148,8 @@ class Trainer:
         total = self.agent._across  # sums over the devices (identity on one)
         sigma, step_size = self.schedules(ts.env_steps)
         k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
-        env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size))
+        env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size),
+                                   disturbed=jnp.full_like(ts.env.disturbed, self.disturbed(ts.env_steps)))
         warm = ts.env_steps < cfg.warmup_env_steps
 
         def env_step(s: State, key: jax.Array):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mjx_grasp import reach
 from mjx_grasp.env import CARRIED_DATA_FIELDS, ReachEnv
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
@@ -55,7 +56,8 @@ class AutoReset:
                    "running_collisions": jnp.where(ended, 0, cols)}
         stepped = stepped.replace(metrics=metrics)
         fresh = self.env.reset_to_task(self.env.sample_task(keys.reset_task), keys.reset_stream, state.step_size)
-        fresh = fresh.replace(final_obs=stepped.obs, reward=stepped.reward,
+        fresh = fresh.replace(levels=reach.gate(fresh.levels, state.disturbed, jnp), disturbed=state.disturbed,
+                              final_obs=stepped.obs, reward=stepped.reward,
                               terms=stepped.terms, was_active=stepped.was_active, terminated=stepped.terminated,
                               truncated=stepped.truncated, collided=stepped.collided, metrics=metrics)
         pick = lambda f, s: jnp.where(ended, f, s)

@@ -260,3 +260,29 @@ def test_replay_refuses_a_bad_policy(tmp_path, capsys):
     assert eval_cli.main(["replay", str(bad), "--episodes", "1"]) == 2
     assert "error:" in capsys.readouterr().err
     assert eval_cli.main(["replay", "--episodes", "1"]) == 2
+
+
+class _Recorder:
+    """A policy that holds still and keeps what it was shown."""
+
+    step_size = 0.1
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[int, np.ndarray]] = []
+
+    def act(self, agent: int, obs: np.ndarray) -> np.ndarray:
+        self.seen.append((agent, np.array(obs)))
+        return np.zeros(6, np.float32)
+
+
+def test_the_replay_reach_observes_the_target_through_the_camera_error():
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
+    world = pick_place.ReplayWorld(task)
+    tcp = world.data.site_xpos[world.index.tcp_site].copy()  # the arms hold their home pose throughout
+    policy = _Recorder()
+    reached, _ = pick_place.Episode(world, policy, SEQ, rng=np.random.default_rng(1), obs_noise=0.01).reach()
+    assert not reached
+    arm = task.arms[0]
+    err = np.array([o[18:21] for a, o in policy.seen if a == arm]) - (task.pregrasp[arm] - tcp[arm])
+    assert len(err) == ENV.episode_length
+    assert abs(err.std() - 0.01) < 0.001 and np.abs(err.mean(0)).max() < 0.002
