@@ -161,7 +161,8 @@ def parser() -> argparse.ArgumentParser:
     from mjx_grasp.modes import MODE_LABELS, Mode
     from mjx_grasp.objects import FOREIGN_KINDS
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, epilog=cli.COMPILE_CACHE_HELP,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     policy_help = "a run directory or an exported policy file (.npz)"
     r = sub.add_parser("reach", help="success rate and completion steps of the reaching policy")
@@ -215,7 +216,9 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from mjx_grasp.cli import CliError, error, print_json
+    from mjx_grasp.cli import CliError, error, print_json, use_compile_cache
+
+    use_compile_cache()
     from mjx_grasp.config import ConfigError
     from mjx_grasp.export import ExportError
     from mjx_grasp.media import MediaError

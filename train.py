@@ -22,7 +22,8 @@ import sys
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     from mjx_grasp import cli
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, epilog=cli.COMPILE_CACHE_HELP,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=["cpu", "paper", "smoke"], default="cpu")
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/<preset>-<algo>-s<seed>")
     p.add_argument("--overwrite", action="store_true", help="delete the run already in --run-dir and start over")
@@ -60,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
             initialize(args.coordinator, args.num_processes, args.process_id)
     except (ValueError, RuntimeError) as e:
         return error(str(e))
+    from mjx_grasp.cli import use_compile_cache
+
+    use_compile_cache()
     import jax
 
     from mjx_grasp.config import ConfigError, preset, with_variant

@@ -3,7 +3,10 @@ evaluation (50 single-arm + 50 dual-arm episodes, action noise 0.01) first reach
 own success at that noise, 85.12 % single-arm and 95.17 % dual-arm (``evaluation.SUCCESS_BAR``).
 Runs the preset, or reads a finished run's metrics with --from-run. Last line: JSON.
 
-    python bench/time_to_success.py [--run-dir runs/tts] [--from-run RUN_DIR]
+    python bench/time_to_success.py [--run-dir runs/tts] [--seeds 3] [--from-run RUN_DIR ...]
+
+With several seeds (or runs) the last line adds the median and the worst minutes (None when a
+run never reached the bar).
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+
+import numpy as np
 
 from mjx_grasp.evaluation import evaluation_rows, first_at_bar
 
@@ -36,17 +41,32 @@ def analyse(run_dir: pathlib.Path) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--run-dir", type=pathlib.Path, default=pathlib.Path("runs/time_to_success"))
-    p.add_argument("--from-run", type=pathlib.Path, default=None)
+    p.add_argument("--run-dir", type=pathlib.Path, default=pathlib.Path("runs/time_to_success"),
+                   help="runs go to RUN_DIR/s<seed> (replaced: this benchmark owns the folder)")
+    p.add_argument("--seeds", type=int, default=1, help="train seeds 0..N-1 one after another")
+    p.add_argument("--from-run", type=pathlib.Path, nargs="+", default=None, help="read finished runs instead")
     args = p.parse_args()
-    run_dir = args.from_run
-    if run_dir is None:
-        from mjx_grasp.config import preset
+    runs = args.from_run
+    if runs is None:
+        from mjx_grasp.config import preset, with_variant
         from mjx_grasp.training import train
 
-        run_dir = args.run_dir
-        train(preset("cpu"), run_dir, progress=True)
-    print(json.dumps(analyse(run_dir)))
+        runs = []
+        for seed in range(args.seeds):
+            run_dir = args.run_dir / f"s{seed}"
+            train(with_variant(preset("cpu"), seed=seed), run_dir, progress=True, overwrite=True)
+            runs.append(run_dir)
+    results = [analyse(r) for r in runs]
+    for r in results[:-1]:
+        print(json.dumps(r))
+    last = dict(results[-1])
+    minutes = [r["minutes_to_success"] for r in results]
+    if len(results) > 1:
+        reached = sorted(m for m in minutes if m is not None)
+        last["median_minutes"] = float(np.median(reached)) if len(reached) == len(minutes) else None
+        last["worst_minutes"] = max(reached) if len(reached) == len(minutes) else None
+        last["runs"] = len(results)
+    print(json.dumps(last))
 
 
 if __name__ == "__main__":

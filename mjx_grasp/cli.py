@@ -85,3 +85,36 @@ def check_output_file(path: pathlib.Path, what: str) -> None:
     check_writable(path.parent, f"the folder of {what}")
     if path.exists() and not os.access(path, os.W_OK):
         raise CliError(f"{what} {path} exists and is not writable")
+
+
+def compile_cache_dir() -> pathlib.Path | None:
+    """Where JAX keeps compiled programs between runs: $JAX_COMPILATION_CACHE_DIR if set, else
+    $MJX_GRASP_COMPILE_CACHE ("off" turns it off), else ~/.cache/mjx-grasp/jax."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return pathlib.Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    chosen = os.environ.get("MJX_GRASP_COMPILE_CACHE", "")
+    if chosen.lower() == "off":
+        return None
+    if chosen:
+        return pathlib.Path(chosen)
+    base = os.environ.get("XDG_CACHE_HOME") or str(pathlib.Path.home() / ".cache")
+    return pathlib.Path(base) / "mjx-grasp" / "jax"
+
+
+def use_compile_cache() -> None:
+    """Turn on JAX's persistent compilation cache, so a second run on this machine does not
+    compile again; an unusable folder only leaves it off."""
+    folder = compile_cache_dir()
+    if folder is None:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+
+
+COMPILE_CACHE_HELP = ("Compiled programs are cached in $JAX_COMPILATION_CACHE_DIR, else $MJX_GRASP_COMPILE_CACHE "
+                      "(off to disable), else ~/.cache/mjx-grasp/jax: a second run does not compile again.")

@@ -107,10 +107,10 @@ class ReachEnv:
         return tasks.sample_task(key, self.scene, self.cfg, mode)
 
     def reset_to_task(self, task: tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None,
-                      spec: reach.Spec | None = None) -> State:
+                      spec: reach.Spec | None = None, disturbed: jax.Array | bool = True) -> State:
         """An episode on ``task`` at the home pose (whose kinematics is precomputed); ``key``
         becomes the episode's random stream. Its disturbances are drawn from the config's
-        ranges, or fixed by ``spec``."""
+        ranges, or fixed by ``spec``; none at all where ``disturbed`` is False."""
         data = self._home_data.replace(mocap_pos=self._home_data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos),
                                        mocap_quat=self._home_data.mocap_quat.at[self.index.coal_mocap].set(task.coal_quat))
         step = self.cfg.step_size if step_size is None else step_size
@@ -119,15 +119,18 @@ class ReachEnv:
         z = jax.random.normal(jax.random.fold_in(key, OFFSET_STREAM), (2, N_AGENTS, 3))
         levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec,
                                    N_AGENTS, jnp)
-        return reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
-                                   jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),
-                                   levels, z[1], key, self.term_names, jnp, data)
+        levels = reach.gate(levels, disturbed, jnp)  # before the first observation, which carries them
+        state = reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
+                                    jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),
+                                    levels, z[1], key, self.term_names, jnp, data)
+        return state.replace(disturbed=jnp.asarray(disturbed))
 
-    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None) -> State:
+    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None,
+              disturbed: jax.Array | bool = True) -> State:
         """A new episode of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None;
-        ``spec`` fixes its disturbances (else drawn from the config's ranges)."""
+        ``spec`` fixes its disturbances (else drawn from the config's ranges; none if not ``disturbed``)."""
         k_task, k_stream = jax.random.split(key)
-        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec)
+        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec, disturbed=disturbed)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One step of the reaching MDP (no reset: see ``wrappers.AutoReset``)."""

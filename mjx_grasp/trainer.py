@@ -13,7 +13,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_grasp import reach
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place
@@ -112,10 +111,8 @@ class Trainer:
     # ------------------------------------------------------------------------ state ----
     def init(self) -> TrainState:
         k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
-        env_state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.cfg.num_envs))
-        on = self.cfg.disturbance_start <= 0.0
-        env_state = env_state.replace(levels=reach.gate(env_state.levels, on, jnp),
-                                      disturbed=jnp.full_like(env_state.disturbed, on))
+        on = self.cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
+        env_state = jax.vmap(lambda k: self.env.reset(k, disturbed=on))(jax.random.split(k_env, self.cfg.num_envs))
         z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))

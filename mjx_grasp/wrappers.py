@@ -11,7 +11,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_grasp import reach
 from mjx_grasp.env import CARRIED_DATA_FIELDS, ReachEnv
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
@@ -35,8 +34,8 @@ class AutoReset:
                 "episode_collisions": jnp.zeros(N_AGENTS, jnp.int32),
                 "running_collisions": jnp.zeros(N_AGENTS, jnp.int32)}
 
-    def reset(self, key: jax.Array, mode: jax.Array | int | None = None) -> State:
-        return self.env.reset(key, mode).replace(metrics=self.empty_metrics())
+    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, disturbed: jax.Array | bool = True) -> State:
+        return self.env.reset(key, mode, disturbed=disturbed).replace(metrics=self.empty_metrics())
 
     def step(self, state: State, action: jax.Array) -> State:
         keys = self.env.step_keys(state.rng)
@@ -55,9 +54,9 @@ class AutoReset:
                    "episode_collisions": keep(cols, m["episode_collisions"]),
                    "running_collisions": jnp.where(ended, 0, cols)}
         stepped = stepped.replace(metrics=metrics)
-        fresh = self.env.reset_to_task(self.env.sample_task(keys.reset_task), keys.reset_stream, state.step_size)
-        fresh = fresh.replace(levels=reach.gate(fresh.levels, state.disturbed, jnp), disturbed=state.disturbed,
-                              final_obs=stepped.obs, reward=stepped.reward,
+        fresh = self.env.reset_to_task(self.env.sample_task(keys.reset_task), keys.reset_stream, state.step_size,
+                                       disturbed=state.disturbed)
+        fresh = fresh.replace(final_obs=stepped.obs, reward=stepped.reward,
                               terms=stepped.terms, was_active=stepped.was_active, terminated=stepped.terminated,
                               truncated=stepped.truncated, collided=stepped.collided, metrics=metrics)
         pick = lambda f, s: jnp.where(ended, f, s)

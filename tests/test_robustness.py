@@ -168,3 +168,25 @@ def test_the_disturbance_config_is_checked():
         DisturbanceConfig(delay_prob=1.5).validate()
     with pytest.raises(ConfigError, match="completion_rule"):
         dataclasses.replace(RewardConfig(), completion_rule="sometimes").validate()
+
+
+def test_before_the_curriculum_starts_a_disturbed_env_is_exactly_an_undisturbed_one():
+    """AutoReset with the training ranges but ``disturbed`` False (the curriculum's first part)
+    steps bitwise like an env without disturbances, resets included."""
+    from mjx_grasp.wrappers import AutoReset
+
+    plain, dr = AutoReset(ReachEnv()), AutoReset(ReachEnv(EnvConfig(disturbance=DR)))
+    keys = jax.random.split(jax.random.PRNGKey(8), 8)
+    acts = jax.random.uniform(jax.random.PRNGKey(9), (30, 8, 2, 6), minval=-1, maxval=1)
+
+    def rollout(env, disturbed):
+        s = jax.vmap(lambda k: env.reset(k, disturbed=disturbed))(keys)
+        s = s.replace(step_count=jnp.full_like(s.step_count, env.cfg.episode_length - 10))  # resets inside the run
+
+        def body(c, a):
+            c = jax.vmap(env.step)(c, a)
+            return c, (c.obs, c.q)
+        return jax.jit(lambda s, a: jax.lax.scan(body, s, a)[1])(s, acts)
+
+    for x, y in zip(rollout(plain, True), rollout(dr, False)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
