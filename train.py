@@ -32,7 +32,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--per", action=argparse.BooleanOptionalAction, default=None, help="prioritized replay")
     p.add_argument("--guidance", action=argparse.BooleanOptionalAction, default=None, help="guidance reward term")
     p.add_argument("--disturbance", action=argparse.BooleanOptionalAction, default=None,
-                   help="train under the preset's randomised noise and latency (--no-disturbance: exact actuators)")
+                   help="train under randomised action noise, camera jitter and latency (config.TRAINING_DISTURBANCE); "
+                        "default: the preset's (none)")
     p.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None)
     p.add_argument("--resume", type=pathlib.Path, default=None, metavar="RUN_DIR")
     p.add_argument("--no-progress", action="store_true")

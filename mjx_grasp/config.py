@@ -283,8 +283,8 @@ class TrainConfig:
         return -(-self.total_env_steps // self.env_steps_per_iter)
 
 
-# Domain randomisation of the cpu preset: each training episode draws its action noise, camera
-# jitter and latency from these ranges, so one policy covers the cell's errors (docs/robustness.md).
+# Domain randomisation for ``train.py --disturbance``: each training episode draws its action
+# noise, camera jitter and latency from these ranges (measured not to pay yet: docs/robustness.md).
 TRAINING_DISTURBANCE = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(0.0, 0.005), delay_prob=0.2)
 
 
@@ -293,13 +293,12 @@ def preset(name: str) -> TrainConfig:
 
     cpu: the default, the fastest route to a good policy on a laptop CPU: data is cheap and
     updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; the
-    finer step size from 30 % of training on; trained under randomised disturbances.
+    finer step size from 30 % of training on.
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
-        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3,
-                           env=EnvConfig(disturbance=TRAINING_DISTURBANCE))
+        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3)
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -322,8 +321,8 @@ def with_variant(cfg: TrainConfig, algo: str | None = None, per: bool | None = N
     reward = cfg.env.reward if guidance is None else dataclasses.replace(cfg.env.reward, use_guidance=guidance)
     top = {k: v for k, v in (("seed", seed), ("total_env_steps", total_env_steps)) if v is not None}
     env = dataclasses.replace(cfg.env, reward=reward)
-    if disturbance is False:  # the paper's idealised cell: exact actuators and targets
-        env = dataclasses.replace(env, disturbance=DisturbanceConfig())
+    if disturbance is not None:  # True: the training ranges; False: exact actuators and targets
+        env = dataclasses.replace(env, disturbance=TRAINING_DISTURBANCE if disturbance else DisturbanceConfig())
     out = dataclasses.replace(cfg, agent=agent, env=env, **top)
     out.validate()
     return out
@@ -394,7 +393,9 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
     in today's fields: fields added since then get the value that reproduces the old behaviour,
     renamed ones move. Only policy files are migrated; a run's config.json must match exactly."""
     d = json.loads(json.dumps(data))
-    env = d.get("env", {})
+    if isinstance(d, dict):
+        d.setdefault("disturbance_start", 0.0)
+    env = d.get("env", {}) if isinstance(d, dict) else {}
     if isinstance(env, dict):
         if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level
             sigma = env.pop("action_noise")
