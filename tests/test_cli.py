@@ -156,3 +156,16 @@ def test_json_stdout_is_one_standard_json_line(policy_file):
     result = json.loads(lines[0], parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     assert result["episodes"] == 2 and result["mean_steps"] is None  # no success: null, not NaN
     assert "warp" not in out.stdout
+
+
+def test_an_interrupted_training_exits_130_with_the_resume_command(tmp_path, capsys, monkeypatch):
+    from mjx_grasp import training
+
+    def stopped(cfg, run_dir, **kwargs):
+        raise training.Interrupted(run_dir, 7, 1792)
+
+    monkeypatch.setattr(training, "train", stopped)
+    assert train_cli.main(["--preset", "smoke", "--run-dir", str(tmp_path / "run"), "--no-progress"]) == 130
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1
+    assert f"python train.py --resume {tmp_path / 'run'}" in err and "iteration 7" in err
