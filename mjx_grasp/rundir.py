@@ -82,8 +82,7 @@ def check_writable(folder: pathlib.Path, what: str) -> None:
     """``folder`` exists (created if needed) and takes a new file; a RunDirError otherwise."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=folder):
-            pass
+        tempfile.TemporaryFile(dir=folder).close()  # a new file can be created there
     except OSError as e:
         raise RunDirError(f"{what} {folder} is not writable ({e.strerror or e})") from None
 
