@@ -88,9 +88,11 @@ class ClassicReachEnv:
 
     def step(self, state: State, action: np.ndarray) -> State:
         """One step; the episode's stream and the step number fix its random numbers."""
-        draw = np.random.default_rng([*state.rng.tolist(), int(state.step_count), STEP_STREAM])
-        z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
-        noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
+        noise, z_target = None, np.zeros((N_AGENTS, 3))
+        if state.levels.action_noise > 0 or state.levels.target_noise > 0:  # seeding a generator costs time
+            draw = np.random.default_rng([*state.rng.tolist(), int(state.step_count), STEP_STREAM])
+            z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
+            noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
         q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
         anchors, tcp, collided = self.physics(state.task, q)
         return reach.advance(state, q, anchors, tcp, collided, z_target, self.cfg, np).replace(pending=pending)
