@@ -117,8 +117,7 @@ class ReachEnv:
         # the disturbance draws use keys folded off the stream, which they leave as it was
         u = jax.random.uniform(jax.random.fold_in(key, LEVELS_STREAM), (4,))
         z = jax.random.normal(jax.random.fold_in(key, OFFSET_STREAM), (2, N_AGENTS, 3))
-        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec,
-                                   N_AGENTS, jnp)
+        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, jnp)
         levels = reach.gate(levels, disturbed, jnp)  # before the first observation, which carries them
         state = reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
                                     jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),

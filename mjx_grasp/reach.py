@@ -86,7 +86,7 @@ class State:
     data: Any = None  # the MJX backend's mjx.Data
 
 
-def draw_levels(noise: Noise, cfg: DisturbanceConfig, spec: Spec | None, n_agents: int, xp: Any) -> Levels:
+def draw_levels(noise: Noise, cfg: DisturbanceConfig, spec: Spec | None, xp: Any) -> Levels:
     """An episode's disturbances: each level uniform in its configured range (or fixed by
     ``spec``), the target offset a Gaussian of the bias level, latency with its probability."""
     if spec is None:

@@ -76,8 +76,7 @@ class ClassicReachEnv:
         stream = np.asarray(jax.random.key_data(key), np.uint32)
         draw = np.random.default_rng([*stream.tolist(), LEVELS_STREAM])
         u, z = draw.uniform(size=4), draw.standard_normal((2, N_AGENTS, 3))
-        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec,
-                                   N_AGENTS, np)
+        levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, np)
         return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
                                    self.term_names, np)
 
