@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, TrainingError, RunDirError) as e:
         return error(str(e))
     print_json({"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
-                "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "devices": cfg.num_devices,
+                "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "timing_s": summary["timing_s"],
+                "devices": cfg.num_devices,
                 "process": jax.process_index(), "params_sha256": state_checksum(summary["state"].agent)})
     return 0
 

@@ -17,6 +17,7 @@ from typing import Any
 from mjx_grasp import kinematics
 
 COMPLETION_RULES = ("hold", "count")
+EVAL_ACTORS = ("online", "target")
 
 
 class ConfigError(ValueError):
@@ -242,6 +243,10 @@ class TrainConfig:
     eval_episodes: int = 50  # per mode
     eval_noise: float = 0.01  # action noise of the training-time evaluation
     eval_seed: int = 12345  # the training-time evaluation's fixed episodes (picks the best policy)
+    # The actor that the evaluation tests and the best policy keeps: "online" (the paper's), or
+    # "target", its Polyak average (agent.tau) over the recent actor updates, which swings less
+    # from one evaluation to the next (docs/measurements.md).
+    eval_actor: str = "online"
     checkpoint_every_iters: int = 200  # iterations between checkpoints
     seed: int = 0  # the run's random seed
     # Data-parallel devices (Trainer): num_envs, replay_capacity and batch_size are totals,
@@ -265,6 +270,7 @@ class TrainConfig:
         _check(0 <= self.disturbance_start <= 1, "train.disturbance_start must be in [0, 1]")
         _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
         _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
+        _check(self.eval_actor in EVAL_ACTORS, f"train.eval_actor must be one of {EVAL_ACTORS}, got {self.eval_actor!r}")
         _check(self.num_devices >= 1, f"train.num_devices must be >= 1, got {self.num_devices}")
         for name in ("num_envs", "replay_capacity"):
             _check(getattr(self, name) % self.num_devices == 0,
@@ -292,13 +298,17 @@ def preset(name: str) -> TrainConfig:
     """The named schedules (docs/measurements.md, "Presets", says how they were chosen).
 
     cpu: the default, the fastest route to a good policy on a laptop CPU: data is cheap and
-    updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; the
-    finer step size from 30 % of training on.
+    updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; faster
+    targets (tau 5e-3) and learning rates (1e-3), less exploration noise, the finer step size
+    from 10 % of training on, and the Polyak-averaged actor as the tested and kept policy,
+    evaluated every 12,800 env steps (about 7 s).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
-        return TrainConfig(total_env_steps=1_200_000, replay_capacity=200_000, step_size_switch=0.3)
+        return TrainConfig(total_env_steps=400_000, replay_capacity=200_000, explore_noise=(0.3, 0.1),
+                           step_size_switch=0.1, eval_every_env_steps=12_800, eval_actor="target",
+                           agent=AgentConfig(tau=0.005, actor_lr=1e-3, critic_lr=1e-3))
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -391,10 +401,11 @@ def from_json(cls: type, text: str, where: str = "config") -> Any:
 def migrate(data: dict[str, Any]) -> dict[str, Any]:
     """A TrainConfig dict written by an earlier mjx-grasp (a policy file's training_config),
     in today's fields: fields added since then get the value that reproduces the old behaviour,
-    renamed ones move. Only policy files are migrated; a run's config.json must match exactly."""
+    renamed ones move. Policy files and run directories (resume) are read through it."""
     d = json.loads(json.dumps(data))
     if isinstance(d, dict):
         d.setdefault("disturbance_start", 0.0)
+        d.setdefault("eval_actor", "online")
     env = d.get("env", {}) if isinstance(d, dict) else {}
     if isinstance(env, dict):
         if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level

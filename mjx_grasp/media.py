@@ -197,6 +197,10 @@ def plot_learning_curve(metrics_csv: pathlib.Path, out: pathlib.Path) -> pathlib
         a2.plot(xs, [float(r[arm]) for r in rows if float(r["episodes"]) > 0], lw=0.8, label=arm.replace("_", " "))
     a2.set(xlabel="env steps", ylabel="episode return (training)", title="Reward per arm")
     a2.legend()
+    from matplotlib.ticker import EngFormatter
+
+    for ax in (a1, a2):  # 100k, 1.2M: long step counts would run into each other
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     fig.tight_layout()
     save_figure(fig, out)
     plt.close(fig)

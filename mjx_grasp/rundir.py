@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import ConfigError, TrainConfig, from_dict, from_json, migrate, to_json
+from mjx_grasp.config import ConfigError, TrainConfig, from_dict, migrate, to_json
 from mjx_grasp.files import atomic_path, atomic_write
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
@@ -128,14 +128,20 @@ def write_config(run: RunDir, cfg: TrainConfig) -> None:
 
 
 def read_config(run: RunDir) -> TrainConfig:
-    """The run's config, checked like one built in code (every field, its type and range)."""
+    """The run's config, checked like one built in code (every field, its type and range);
+    a run of an earlier version reads with the fields added since at their old behaviour."""
     if not run.config.is_file():
         raise RunDirError(f"{run.config} not found")
     try:
         text = run.config.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise RunDirError(f"{run.config} is unreadable ({e})") from None
-    cfg = from_json(TrainConfig, text, where=str(run.config))
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{run.config} is not valid JSON ({e})") from None
+    # fields added since the run began get the value that reproduces how it was trained
+    cfg = from_dict(TrainConfig, migrate(data), where=str(run.config))
     try:
         cfg.validate()
     except ConfigError as e:

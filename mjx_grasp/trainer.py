@@ -6,6 +6,7 @@ With ``num_devices`` > 1 the same iteration runs data parallel under ``jax.shard
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import jax
@@ -82,6 +83,19 @@ class Trainer:
             self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
                                    out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
         self.evaluate = jax.jit(self._evaluate)
+        self._compiled: dict[Any, Any] = {}
+        self._compile_lock = threading.Lock()
+
+    def compiled_evaluate(self, actor: Any, step_size: Any) -> Any:
+        """``evaluate`` compiled ahead of time for arguments shaped like these (arrays or
+        ``jax.ShapeDtypeStruct``), once per trainer; callable from any thread."""
+        leaves = jax.tree_util.tree_leaves((actor, step_size))
+        key = (jax.tree_util.tree_structure((actor, step_size)),
+               tuple((x.shape, str(x.dtype), x.sharding) for x in leaves))
+        with self._compile_lock:
+            if key not in self._compiled:
+                self._compiled[key] = self.evaluate.lower(actor, step_size).compile()
+            return self._compiled[key]
 
     def partition_specs(self) -> TrainState:
         """How each part of the state lies on the mesh: parameters and counters replicated,
@@ -112,7 +126,10 @@ class Trainer:
     def init(self) -> TrainState:
         k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
         on = self.cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
-        env_state = jax.vmap(lambda k: self.env.reset(k, disturbed=on))(jax.random.split(k_env, self.cfg.num_envs))
+        # reset and agent init jitted: run eagerly, each of their primitives compiles on its own
+        # (19 s of a 54 s start, measured: docs/measurements.md)
+        reset = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on)))
+        env_state = reset(jax.random.split(k_env, self.cfg.num_envs))
         z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
@@ -120,7 +137,7 @@ class Trainer:
         if self.n_dev > 1:  # one replay slice and one random stream per device
             replay = jax.tree_util.tree_map(lambda x: jnp.stack([x] * self.n_dev), replay)
             k_rng = jax.random.split(k_rng, self.n_dev)
-        ts = TrainState(agent=self.agent.init(k_agent), replay=replay, env=env_state,
+        ts = TrainState(agent=jax.jit(self.agent.init)(k_agent), replay=replay, env=env_state,
                         rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
                         frames_sampled=jnp.zeros((), jnp.float32))
         return self.put(jax.device_get(ts))

@@ -6,6 +6,7 @@ Every process of a multi-host run executes this loop; process 0 alone writes fil
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import pathlib
 import signal
@@ -91,6 +92,43 @@ class StopRequest:
         return any_process(self.requested)
 
 
+class PhaseClock:
+    """Wall seconds per phase of a run (where the minutes go): ``with clock("evaluate"): ...``
+    adds to that phase; the first call of the compiled iteration and evaluation is kept apart,
+    so that its excess over a typical call estimates the compile time."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = {}
+        self.calls: dict[str, list[float]] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str, keep_calls: bool = False):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - t
+            self.total[phase] = self.total.get(phase, 0.0) + dt
+            if keep_calls:
+                self.calls.setdefault(phase, []).append(dt)
+
+    def report(self, wall_s: float) -> dict[str, float]:
+        """Seconds per phase, the compile estimates, and what no phase accounts for."""
+        out = {k: round(v, 3) for k, v in self.total.items()}
+        for phase, calls in self.calls.items():
+            if len(calls) > 1:  # first call minus a typical one: the compile (and cache load) time
+                out[f"{phase}_compile_estimate"] = round(max(0.0, calls[0] - float(np.median(calls[1:]))), 3)
+            out[f"{phase}_calls"] = len(calls)
+        out["other"] = round(wall_s - sum(self.total.values()), 3)
+        out["wall"] = round(wall_s, 3)
+        return out
+
+
+def tested_actor(cfg: TrainConfig, ts: Any) -> Any:
+    """The actor parameters that the training-time evaluation tests and the best policy keeps."""
+    return ts.agent.target_actor if cfg.eval_actor == "target" else ts.agent.actor
+
+
 def _warn(message: str | None) -> None:
     if message:
         print(f"warning: {message}", file=sys.stderr, flush=True)
@@ -158,6 +196,14 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
         bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
     last_eval: dict[str, float] = {}
+    # the evaluation compiles in a thread while the first iteration compiles and runs (XLA
+    # compiles outside the GIL, on the other core): 6-8 s off the start, measured
+    step_size0 = trainer.schedules(ts.env_steps)[1]
+    shapes = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.weak_type),
+        (tested_actor(cfg, ts), step_size0))
+    compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile-evaluate")
+    evaluate_compiled = compiler.submit(trainer.compiled_evaluate, *shapes)
     iterate = trainer.iterate
     if jax.process_count() > 1:  # every host compiles first, then all start the collectives together
         iterate = trainer.iterate.lower(ts).compile()
@@ -169,12 +215,15 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
         if writes:
             save_checkpoint(run, host, {"best": best})
 
+    clock = PhaseClock()
+    clock.total["setup"] = time.perf_counter() - t0  # config, trainer, initial state, files
     try:
         with StopRequest() as stop:
             for it in range(start_iter, n_iters):
                 t_it = time.perf_counter()
-                ts, stats = iterate(ts)
-                stats = to_host(stats)
+                with clock("iterate", keep_calls=True):
+                    ts, stats = iterate(ts)
+                    stats = to_host(stats)
                 dt = time.perf_counter() - t_it
                 for name in ("critic_loss", "actor_loss"):
                     if not np.isfinite(stats[name]):
@@ -186,40 +235,47 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                        "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
                        **{k: float(stats[k]) for k in logged}}
                 if (it + 1) % evals_every == 0 or it + 1 == n_iters:
-                    _, step_size = trainer.schedules(ts.env_steps)
-                    ev = to_host(trainer.evaluate(ts.agent.actor, step_size))
+                    with clock("evaluate", keep_calls=True):
+                        _, step_size = trainer.schedules(ts.env_steps)
+                        ev = to_host(evaluate_compiled.result()(tested_actor(cfg, ts), step_size))
                     last_eval = {k: float(v) for k, v in ev.items()}
                     row.update(last_eval)
                     score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
                     if score > best["score"]:
                         best = {"score": score, "eval": dict(last_eval), "env_steps": env_steps}
-                        actor = to_host(ts.agent.actor)
-                        if writes:
-                            write_policy(run.best_policy, actor, to_dict(cfg), best)
-                if writes:
-                    append_metrics(run, fields, row)
-                    for k, v in row.items():
-                        if k not in ("iteration", "env_steps") and v != "":
-                            writer.add_scalar(k, v, row["env_steps"])
+                        with clock("best_policy"):
+                            actor = to_host(tested_actor(cfg, ts))
+                            if writes:
+                                write_policy(run.best_policy, actor, to_dict(cfg), best)
+                with clock("logging"):
+                    if writes:
+                        append_metrics(run, fields, row)
+                        for k, v in row.items():
+                            if k not in ("iteration", "env_steps") and v != "":
+                                writer.add_scalar(k, v, row["env_steps"])
+                    if bar is not None:
+                        bar.update(cfg.env_steps_per_iter)
+                        bar.set_postfix(upd_s=row["updates_per_s"],
+                                        succ_single=last_eval.get("eval_single_success", float("nan")),
+                                        succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
                 stopping = stop.agreed()
                 if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters or stopping:
-                    checkpoint()
-                if bar is not None:
-                    bar.update(cfg.env_steps_per_iter)
-                    bar.set_postfix(upd_s=row["updates_per_s"],
-                                    succ_single=last_eval.get("eval_single_success", float("nan")),
-                                    succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
+                    with clock("checkpoint"):
+                        checkpoint()
                 if stopping:
                     raise Interrupted(run.path, it + 1, env_steps)
                 if stop_after_iters is not None and it + 1 - start_iter >= stop_after_iters:
                     break
     finally:
+        compiler.shutdown(wait=False, cancel_futures=True)
         if bar is not None:
             bar.close()
         if writes:
-            writer.close()
-            from mjx_grasp.media import plot_learning_curve
+            with clock("plot"):
+                writer.close()
+                from mjx_grasp.media import plot_learning_curve
 
-            plot_learning_curve(run.metrics, run.learning_curve)
+                plot_learning_curve(run.metrics, run.learning_curve)
+    wall_s = time.perf_counter() - t0
     return {"env_steps": int(to_host(ts.env_steps)), "updates": int(to_host(ts.agent.updates)), "best": best,
-            "last_eval": last_eval, "wall_s": time.perf_counter() - t0, "state": ts}
+            "last_eval": last_eval, "wall_s": wall_s, "timing_s": clock.report(wall_s), "state": ts}

@@ -2,6 +2,7 @@
 
 import csv
 import dataclasses
+import json
 import os
 import pathlib
 import shutil
@@ -13,7 +14,7 @@ import pytest
 
 import train as train_cli
 from mjx_grasp import rundir, training
-from mjx_grasp.config import preset, to_json
+from mjx_grasp.config import ConfigError, migrate, preset, to_json
 from mjx_grasp.rundir import RunDir, RunDirError, load_checkpoint, read_config
 from mjx_grasp.trainer import Trainer, TrainingError
 
@@ -63,6 +64,48 @@ def test_run_directory_holds_every_artifact(full_run, cfg):
     header = rows[0].split(",")
     for term in ("distance", "add_0.01", "collision", "guidance", "done"):  # every reward term, per arm
         assert f"reward_{term}_arm1" in header and f"reward_{term}_arm2" in header
+
+
+def test_the_run_accounts_for_its_wall_time(full_run, cfg):
+    _, summary = full_run
+    t = summary["timing_s"]
+    assert t["iterate_calls"] == cfg.iterations
+    assert t["evaluate_calls"] == cfg.iterations * cfg.env_steps_per_iter // cfg.eval_every_env_steps
+    phases = sum(v for k, v in t.items() if k not in ("wall", "other") and not k.endswith(("_calls", "_estimate")))
+    assert phases + t["other"] == pytest.approx(t["wall"], abs=1e-2)
+    assert 0.0 <= t["other"] < 0.5 * t["wall"]  # the phases hold nearly all of the run
+
+
+def test_phase_clock_estimates_compile_as_first_call_over_a_typical_one():
+    clock = training.PhaseClock()
+    for dt in (0.3, 0.01, 0.012, 0.011):
+        with clock("iterate", keep_calls=True):
+            pass
+        clock.calls["iterate"][-1] = dt  # stand-in durations (the clock itself measured ~0 s)
+    report = clock.report(wall_s=1.0)
+    assert report["iterate_calls"] == 4
+    assert report["iterate_compile_estimate"] == pytest.approx(0.3 - 0.011)
+
+
+def test_the_tested_actor_is_the_configured_one(cfg, trainer):
+    ts = trainer.init()
+    ts = ts.replace(agent=ts.agent.replace(target_actor=jax.tree_util.tree_map(lambda x: x + 1.0, ts.agent.target_actor)))
+    online = training.tested_actor(cfg, ts)
+    target = training.tested_actor(dataclasses.replace(cfg, eval_actor="target"), ts)
+    assert all(np.array_equal(a, b) for a, b in zip(_leaves(online), _leaves(ts.agent.actor)))
+    assert all(np.array_equal(a, b) for a, b in zip(_leaves(target), _leaves(ts.agent.target_actor)))
+    with pytest.raises(ConfigError, match="eval_actor"):
+        dataclasses.replace(cfg, eval_actor="average").validate()
+    older = {k: v for k, v in json.loads(to_json(cfg)).items() if k != "eval_actor"}  # a file of before
+    assert migrate(older)["eval_actor"] == "online"  # what those runs tested and kept
+
+
+def test_a_run_of_an_earlier_version_reads_at_its_old_behaviour(cfg, tmp_path):
+    run = RunDir(tmp_path)
+    older = json.loads(to_json(dataclasses.replace(cfg, eval_actor="online")))
+    del older["eval_actor"]  # written before the field existed
+    run.config.write_text(json.dumps(older))
+    assert read_config(run) == dataclasses.replace(cfg, eval_actor="online")
 
 
 def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer, tmp_path):
