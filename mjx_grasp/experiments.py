@@ -17,6 +17,12 @@ Besides the test, each run reports how fast it learned: the env steps at which i
 training-time evaluation first reached the paper's own success at noise 0.01 in both modes
 (``evaluation.SUCCESS_BAR``), the sample-efficiency that PER and the guidance reward are for.
 
+And the measures fixed before the 5-seed suites (README, "History"), where the variants can
+still differ when the test at noise 0.01 saturates: the test under action noise 0.05
+(``ROBUST_NOISE``), the training-time evaluation at a quarter of the budget, the area under the
+evaluation curve, and env steps to the bar counting a run that never got there at its budget;
+each gain with a 95 % bootstrap interval and the verdict the README fixed.
+
 Outputs: ``results.csv`` (one row per run), ``results.json`` (runs, per-variant means with 95 %
 intervals over seeds, improvements), ``reward_curves.png``, ``success_steps.png`` and
 ``report.md`` (our table beside the paper's numbers).
@@ -35,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import AgentConfig, EnvConfig, RewardConfig, TrainConfig, preset, to_dict, to_json, with_variant
-from mjx_grasp.evaluation import SUCCESS_BAR, first_at_bar
+from mjx_grasp.evaluation import SUCCESS_BAR, evaluation_rows, first_at_bar
 from mjx_grasp.export import actor_params
 from mjx_grasp.files import atomic_path, atomic_write
 from mjx_grasp.media import save_figure
@@ -44,6 +50,9 @@ from mjx_grasp.rundir import RunDir, load_trained, read_config
 TEST_SEED = 2025  # the test episodes; training evaluates (and picks its best policy) on cfg.eval_seed
 TEST_EPISODES = 50
 TEST_NOISE = 0.01
+# The measures fixed before the 5-seed suites (README, "History"): where the variants can differ.
+ROBUST_NOISE = 0.05  # robust success: the test episodes under this action noise, the run's own rule
+EARLY_FRACTION = 0.25  # early success: the training-time evaluation at this fraction of the budget
 
 
 @dataclass(frozen=True)
@@ -110,10 +119,13 @@ def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progres
     trainer = Trainer(cfg)
     summary = train(cfg, run_dir, resume=resume, progress=progress, trainer=trainer)
     policy, _ = load_trained(run_dir)
-    test = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)(actor_params(policy), TEST_NOISE)
+    evaluator = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)
+    test = evaluator(actor_params(policy), TEST_NOISE)
+    robust = evaluator(actor_params(policy), ROBUST_NOISE)
     result = {"run_dir": str(run_dir), "config": to_dict(cfg), "env_steps": summary["env_steps"],
               "train_wall_s": round(summary["wall_s"], 1), "best_at_env_steps": summary["best"].get("env_steps"),
-              "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE}
+              "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE,
+              "robust_test": robust, "robust_noise": ROBUST_NOISE}
     _write_json(result_path, result)
     return result
 
@@ -142,7 +154,8 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
     for v, seed in jobs:
         cfg = variant_config(base, v, seed, total_env_steps)
         res = run_one(cfg, runs_dir / run_name(cfg), test_episodes)
-        runs.append({"variant": v.name, "seed": seed, **res, "env_steps_to_bar": env_steps_to_bar(res["run_dir"])})
+        runs.append({"variant": v.name, "seed": seed, **res, "env_steps_to_bar": env_steps_to_bar(res["run_dir"]),
+                     **curve_measures(res["run_dir"], cfg.total_env_steps)})
         write_results(suite, runs, out)  # incremental: a cut suite still leaves its tables
         if bar is not None:
             bar.update(1)
@@ -195,6 +208,9 @@ def aggregate(suite: str, runs: list[dict]) -> dict[str, Any]:
         reached = [r.get("env_steps_to_bar") for r in rs if r.get("env_steps_to_bar") is not None]
         per[name]["reached_bar"] = len(reached)
         per[name]["env_steps_to_bar"] = mean_ci(reached, (0.0, math.inf))
+        for key, values in _measures(rs).items():
+            bounds = (0.0, math.inf) if key == "env_steps_to_bar_or_budget" else (0.0, 100.0)
+            per[name][key] = mean_ci(values, bounds)
     ours = names[0] if names else None  # the proposed method comes first in each suite
     gains = {}
     for name in names[1:]:
@@ -210,12 +226,39 @@ def aggregate(suite: str, runs: list[dict]) -> dict[str, Any]:
             g[f"{mode}_steps_pct"] = ({"value": float(100 * (np.mean(sb) - np.mean(sa)) / np.mean(sb)),
                                        "ci95": _bootstrap_diff(sa, sb, lambda x, y: 100 * (y - x) / y)}
                                       if sa and sb else {"value": None, "ci95": None})
+        mine, theirs = _measures([r for r in runs if r["variant"] == ours]), _measures([r for r in runs if r["variant"] == name])
+        for key in mine:
+            a, b = [x for x in mine[key] if x is not None], [x for x in theirs[key] if x is not None]
+            if key == "env_steps_to_bar_or_budget":  # the paper's way: fewer, in % of the baseline
+                value = float(100 * (np.mean(b) - np.mean(a)) / np.mean(b)) if a and b else None
+                ci = _bootstrap_diff(a, b, lambda x, y: 100 * (y - x) / y)
+                g["env_steps_to_bar_pct_fewer"] = {"value": value, "ci95": ci, "verdict": verdict(ci)}
+            else:
+                ci = _bootstrap_diff(a, b, lambda x, y: x - y)
+                g[f"{key}_points"] = {"value": float(np.mean(a) - np.mean(b)) if a and b else None, "ci95": ci,
+                                      "verdict": verdict(ci)}
         gains[name] = g
     return {"suite": suite, "variants": per, "reference": ours, "gains_over": gains}
 
 
+MEASURES = ("robust_single_pct", "robust_dual_pct", "early_single_pct", "early_dual_pct", "auc_pct",
+            "env_steps_to_bar_or_budget")
+
+
+def _measures(runs: list[dict]) -> dict[str, list[float | None]]:
+    """The pre-registered measures of each run (README, "History"), success in %."""
+    pct = lambda x: None if x is None else 100 * x
+    robust = lambda r, m: pct(r["robust_test"][m]["success_rate"]) if "robust_test" in r else None
+    return {"robust_single_pct": [robust(r, "single") for r in runs], "robust_dual_pct": [robust(r, "dual") for r in runs],
+            "early_single_pct": [pct(r.get("early_single")) for r in runs],
+            "early_dual_pct": [pct(r.get("early_dual")) for r in runs],
+            "auc_pct": [pct(r.get("eval_auc")) for r in runs],
+            "env_steps_to_bar_or_budget": [r.get("env_steps_to_bar_or_budget") for r in runs]}
+
+
 RUN_FIELDS = ("variant", "seed", "env_steps", "train_wall_s", "best_at_env_steps", "env_steps_to_bar", "single_success",
               "single_ci_lo", "single_ci_hi", "single_steps", "dual_success", "dual_ci_lo", "dual_ci_hi", "dual_steps",
+              "robust_single", "robust_dual", "early_single", "early_dual", "eval_auc", "env_steps_to_bar_or_budget",
               "run_dir")
 
 
@@ -223,6 +266,28 @@ def env_steps_to_bar(run_dir: str) -> int | None:
     """Env steps at the run's first training-time evaluation at ``evaluation.SUCCESS_BAR``."""
     row = first_at_bar(pathlib.Path(run_dir))
     return int(row["env_steps"]) if row is not None else None
+
+
+def curve_measures(run_dir: str, budget: int) -> dict[str, Any]:
+    """The pre-registered measures read off a run's training-time evaluations: success at
+    ``EARLY_FRACTION`` of the budget (the last evaluation at or before it), the area under the
+    evaluation curve (mean over evaluations of the mean of both modes' success), and the env
+    steps to the bar counting a run that never reached it at its budget."""
+    rows = evaluation_rows(pathlib.Path(run_dir))
+    early = [r for r in rows if int(r["env_steps"]) <= EARLY_FRACTION * budget]
+    at_bar = env_steps_to_bar(run_dir)
+    both = [0.5 * (float(r["eval_single_success"]) + float(r["eval_dual_success"])) for r in rows]
+    return {"early_single": float(early[-1]["eval_single_success"]) if early else None,
+            "early_dual": float(early[-1]["eval_dual_success"]) if early else None,
+            "eval_auc": float(np.mean(both)) if both else None,
+            "env_steps_to_bar_or_budget": at_bar if at_bar is not None else budget}
+
+
+def verdict(ci: list[float] | None) -> str:
+    """The pre-registered reading of a gain's 95 % interval."""
+    if not ci:
+        return "not shown"
+    return "holds" if ci[0] > 0 else "contradicted" if ci[1] < 0 else "not shown"
 
 
 def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool = False) -> dict[str, Any]:
@@ -235,6 +300,9 @@ def write_results(suite: str, runs: list[dict], out: pathlib.Path, final: bool =
                      **{f"{m}_{k}": v for m in ("single", "dual") for k, v in
                         (("success", t[m]["success_rate"]), ("ci_lo", t[m]["ci95"][0]), ("ci_hi", t[m]["ci95"][1]),
                          ("steps", t[m]["mean_steps"]))},
+                     **{f"robust_{m}": r["robust_test"][m]["success_rate"] if "robust_test" in r else None
+                        for m in ("single", "dual")},
+                     **{k: r.get(k) for k in ("early_single", "early_dual", "eval_auc", "env_steps_to_bar_or_budget")},
                      "run_dir": r["run_dir"]})
     with atomic_path(out / "results.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=RUN_FIELDS)
@@ -369,6 +437,40 @@ def _fmt_gain(g: dict | None) -> str:
     return _fmt(None if g is None else g.get("value"), None if g is None else g.get("ci95"), "+.2f")
 
 
+MEASURE_COLUMNS = ("Algorithm", "Seeds", f"Single, noise {ROBUST_NOISE} (%)", f"Dual, noise {ROBUST_NOISE} (%)",
+                   f"Single at {EARLY_FRACTION:.0%} (%)", f"Dual at {EARLY_FRACTION:.0%} (%)", "Curve area (%)",
+                   "Env steps to the bar (thousands)")
+MEASURE_GAINS = (("robust_single_pct_points", "single, noise 0.05 (pts)"), ("robust_dual_pct_points", "dual, noise 0.05 (pts)"),
+                 ("early_single_pct_points", "single early (pts)"), ("early_dual_pct_points", "dual early (pts)"),
+                 ("auc_pct_points", "curve area (pts)"), ("env_steps_to_bar_pct_fewer", "env steps to the bar (% fewer)"))
+
+
+def _measures_markdown(result: dict) -> list[str]:
+    """The pre-registered measures (README, "History"): per variant, then the reference's gain
+    over each baseline with its verdict."""
+    agg = result["summary"]
+    lines = ["", "## The pre-registered measures", "",
+             f"Fixed before the 5-seed runs (README, \"History\"): test success under the run's completion rule at "
+             f"action noise {ROBUST_NOISE} (same test episodes), the training-time evaluation at "
+             f"{EARLY_FRACTION:.0%} of the budget, the area under the evaluation curve (mean success of both modes "
+             "over all evaluations), and env steps to the paper's bar (a run that never reached it counts at its "
+             "budget). Means over seeds, 95 % intervals.", "", *_table_head(MEASURE_COLUMNS)]
+    for name, v in agg["variants"].items():
+        steps = v.get("env_steps_to_bar_or_budget") or {}
+        cell = "-" if steps.get("mean") is None else _fmt(steps["mean"] / 1e3, [c / 1e3 for c in steps["ci95"]]
+                                                           if steps.get("ci95") else None, ".0f")
+        lines.append("| " + " | ".join([name, str(v["seeds"]), *(_fmt_mean(v.get(k)) for k in MEASURES[:5]), cell]) + " |")
+    if agg["gains_over"]:
+        lines += ["", f"{agg['reference']} against each baseline on these measures (95 % bootstrap intervals; "
+                      "a claim holds when the interval lies above 0, is contradicted below 0, is not shown otherwise):",
+                  "", *_table_head(("Baseline", "Measure", "Gain", "Verdict"))]
+        for name, g in agg["gains_over"].items():
+            for key, label in MEASURE_GAINS:
+                if key in g:
+                    lines.append(f"| {name} | {label} | {_fmt_gain(g[key])} | {g[key]['verdict']} |")
+    return lines
+
+
 def report_markdown(result: dict) -> str:
     agg, suite = result["summary"], result["suite"]
     test = result["test"]
@@ -408,6 +510,7 @@ def report_markdown(result: dict) -> str:
         s = v["env_steps_to_bar"]
         cell = "-" if s["mean"] is None else _fmt(s["mean"] / 1e3, [c / 1e3 for c in s["ci95"]] if s["ci95"] else None, ".0f")
         lines.append(f"| {name} | {v['reached_bar']} / {v['seeds']} | {cell} |")
+    lines += _measures_markdown(result)
     if suite == "ablation":
         lines += ["", "The paper reports the ablation as reward curves only (its Fig. 11); see reward_curves.png."]
     lines += ["", "![reward curves](reward_curves.png)", "", "![success and steps](success_steps.png)", ""]

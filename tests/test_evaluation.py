@@ -57,6 +57,40 @@ def test_learning_speed_is_the_first_evaluation_at_the_papers_bar(tmp_path):
     assert len(evaluation.evaluation_rows(tmp_path)) == 4
 
 
+def test_the_preregistered_curve_measures_against_a_hand_count(tmp_path):
+    rows = [(1000, "0.0", "0.1"), (2000, "0.5", "0.7"), (3000, "0.8", "0.9"), (4000, "0.84", "1.0")]
+    with open(tmp_path / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "eval_single_success", "eval_dual_success"])
+        w.writerow([500, "", ""])
+        w.writerows(rows)
+    got = experiments.curve_measures(str(tmp_path), budget=10_000)
+    assert (got["early_single"], got["early_dual"]) == (0.5, 0.7)  # the last evaluation at <= 2,500 env steps
+    assert got["eval_auc"] == pytest.approx(np.mean([0.05, 0.6, 0.85, 0.92]))
+    assert got["env_steps_to_bar_or_budget"] == 10_000  # 0.84 single-arm never passes 85.12 %
+
+
+def test_verdicts_and_gains_on_the_preregistered_measures():
+    assert experiments.verdict([0.5, 3.0]) == "holds"
+    assert experiments.verdict([-3.0, -0.5]) == "contradicted"
+    assert experiments.verdict([-1.0, 2.0]) == experiments.verdict(None) == "not shown"
+    runs = []
+    for variant, robust, bar in (("P-MATD3", (0.9, 0.92, 0.88), (100, 110, 90)), ("MATD3", (0.5, 0.52, 0.48), (200, 220, 180))):
+        for seed in range(3):
+            mode = {"success_rate": 1.0, "mean_steps": 55.0, "ci95": [0, 1], "episodes": 50}
+            rmode = {"success_rate": robust[seed], "mean_steps": 60.0, "ci95": [0, 1], "episodes": 50}
+            runs.append({"variant": variant, "seed": seed, "test": {"single": mode, "dual": mode},
+                         "robust_test": {"single": rmode, "dual": rmode}, "early_single": 0.5, "early_dual": 0.5,
+                         "eval_auc": 0.6, "env_steps_to_bar_or_budget": 1000 * bar[seed]})
+    agg = experiments.aggregate("compare", runs)
+    g = agg["gains_over"]["MATD3"]
+    assert g["robust_single_pct_points"]["value"] == pytest.approx(40.0)
+    assert g["robust_single_pct_points"]["verdict"] == "holds"
+    assert g["env_steps_to_bar_pct_fewer"]["value"] == pytest.approx(50.0)
+    assert g["early_single_pct_points"]["verdict"] == "not shown"  # equal everywhere: the interval is [0, 0]
+    assert agg["variants"]["MATD3"]["robust_dual_pct"]["mean"] == pytest.approx(50.0)
+
+
 def test_reward_curves_skip_iterations_in_which_no_episode_ended(tmp_path):
     with open(tmp_path / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -128,6 +162,8 @@ def test_quick_suite_writes_every_file(quick_suite):
         run = pathlib.Path(r["run_dir"])
         assert (run / "result.json").is_file() and (run / "best_policy.npz").is_file()
     assert json.loads((out / "results.json").read_text())["summary"]["reference"] == "P-MATD3"
+    assert all(r["robust_single"] != "" and r["eval_auc"] != "" for r in rows)  # the pre-registered measures
+    assert "## The pre-registered measures" in (out / "report.md").read_text()
 
 
 @pytest.mark.long
