@@ -1,7 +1,8 @@
 """Jitted MATD3 updates/s at batch 256 (both agents, full-size networks) beside a plain PyTorch
-eager implementation of the same networks and update (optional: torch 2.13.0 CPU), and the
-shape-aware matmul ceiling: the time of just the update's matrix products, jitted. One run,
-medians of repeats, compile apart. Last line: JSON."""
+eager implementation of the same networks and update (``torch_matd3.py``; optional: torch 2.13.0 CPU), and the
+shape-aware matmul ceiling: the time of just the update's matrix products, jitted; and the
+account of the rest (``account_ms``: matmuls, the optimizer and target updates alone, and what
+is left). One run, medians of repeats, compile apart. Last line: JSON."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import optax
 
 from mjx_grasp.agents import MultiAgentTD3, Transition
 from mjx_grasp.config import AgentConfig
@@ -78,68 +80,55 @@ def ceiling_rate(cfg: AgentConfig) -> float:
     return statistics.median(rates)
 
 
-def torch_rate(cfg: AgentConfig) -> float | None:
-    try:
-        import torch
-    except ImportError:
-        return None
-    torch.set_num_threads(2)
+def optimizer_rate(cfg: AgentConfig) -> float:
+    """The update's parameter work alone, in updates/s: Adam on both agents' critics every
+    update, and every ``policy_delay`` updates Adam on the actors and the soft target update,
+    on the real parameter shapes (gradients stand in as a scaled copy of the parameters)."""
+    ag = MultiAgentTD3(cfg)
+    st = ag.init(jax.random.PRNGKey(0))
+    scale = lambda tree: jax.tree_util.tree_map(lambda x: 1e-3 * x, tree)
 
-    def mlp(sizes, tanh):
-        layers = []
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-            layers.append(torch.nn.Linear(a, b))
-            if i < len(sizes) - 2:
-                layers.append(torch.nn.ReLU())
-        if tanh:
-            layers.append(torch.nn.Tanh())
-        return torch.nn.Sequential(*layers)
+    def one(s, i):
+        upd, c_opt = ag.critic_tx.update(scale(s.critic), s.critic_opt, s.critic)
+        s = s.replace(critic=optax.apply_updates(s.critic, upd), critic_opt=c_opt)
 
-    actors = [mlp([OBS_SIZE, *cfg.actor_hidden, ACT_SIZE], True) for _ in range(N_AGENTS)]
-    critics = [[mlp([N_AGENTS * (OBS_SIZE + ACT_SIZE), *cfg.critic_hidden, 1], False) for _ in range(2)] for _ in range(N_AGENTS)]
-    import copy
+        def actor_and_targets(s):
+            upd, a_opt = ag.actor_tx.update(scale(s.actor), s.actor_opt, s.actor)
+            actor = optax.apply_updates(s.actor, upd)
+            soft = lambda t, x: (1.0 - cfg.tau) * t + cfg.tau * x
+            return s.replace(actor=actor, actor_opt=a_opt,
+                             target_actor=jax.tree_util.tree_map(soft, s.target_actor, actor),
+                             target_critic=jax.tree_util.tree_map(soft, s.target_critic, s.critic))
 
-    t_actors, t_critics = copy.deepcopy(actors), copy.deepcopy(critics)
-    a_opt = [torch.optim.Adam(a.parameters(), lr=cfg.actor_lr) for a in actors]
-    c_opt = [torch.optim.Adam([p for c in cs for p in c.parameters()], lr=cfg.critic_lr) for cs in critics]
-    obs, nobs = torch.randn(B, N_AGENTS, OBS_SIZE), torch.randn(B, N_AGENTS, OBS_SIZE)
-    act, rew = torch.rand(B, N_AGENTS, ACT_SIZE) * 2 - 1, torch.randn(B, N_AGENTS)
+        return jax.lax.cond(i % cfg.policy_delay == 0, actor_and_targets, lambda s: s, s), None
 
-    def update(step):
-        with torch.no_grad():
-            na = torch.stack([t_actors[j](nobs[:, j]) for j in range(N_AGENTS)], 1)
-            na = (na + (0.2 * torch.randn_like(na)).clamp(-0.5, 0.5)).clamp(-1, 1)
-            x_next = torch.cat([nobs.reshape(B, -1), na.reshape(B, -1)], -1)
-        x = torch.cat([obs.reshape(B, -1), act.reshape(B, -1)], -1)
-        for j in range(N_AGENTS):
-            with torch.no_grad():
-                y = rew[:, j] + cfg.gamma * torch.min(t_critics[j][0](x_next), t_critics[j][1](x_next))[:, 0]
-            loss = sum(((c(x)[:, 0] - y) ** 2).mean() for c in critics[j])
-            c_opt[j].zero_grad()
-            loss.backward()
-            c_opt[j].step()
-        if step % 2 == 0:
-            for j in range(N_AGENTS):
-                a = act.clone()
-                a[:, j] = actors[j](obs[:, j])
-                q = critics[j][0](torch.cat([obs.reshape(B, -1), a.reshape(B, -1)], -1))
-                loss = -q.mean()
-                a_opt[j].zero_grad()
-                loss.backward()
-                a_opt[j].step()
-            with torch.no_grad():
-                for net, tgt in [(actors[j], t_actors[j]) for j in range(N_AGENTS)] + [
-                        (critics[j][k], t_critics[j][k]) for j in range(N_AGENTS) for k in range(2)]:
-                    for p, tp in zip(net.parameters(), tgt.parameters()):
-                        tp.mul_(1 - cfg.tau).add_(cfg.tau * p)
-
-    for s in range(5):
-        update(s)
+    f = jax.jit(lambda s: jax.lax.scan(one, s, jnp.arange(CALLS))[0], donate_argnums=0)
+    st = jax.block_until_ready(f(st))
     rates = []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        for s in range(CALLS):
-            update(s)
+        st = jax.block_until_ready(f(st))
+        rates.append(CALLS / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def torch_rate(cfg: AgentConfig) -> float | None:
+    try:
+        import torch
+        from torch_matd3 import TorchMATD3  # bench/torch_matd3.py, beside this script
+    except ImportError:
+        return None
+    torch.set_num_threads(2)
+    agent = TorchMATD3(cfg)
+    obs, nobs = torch.randn(B, N_AGENTS, OBS_SIZE), torch.randn(B, N_AGENTS, OBS_SIZE)
+    act, rew, done = torch.rand(B, N_AGENTS, ACT_SIZE) * 2 - 1, torch.randn(B, N_AGENTS), torch.zeros(B, N_AGENTS)
+    for _ in range(5):
+        agent.update(obs, act, rew, nobs, done)
+    rates = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        for _ in range(CALLS):
+            agent.update(obs, act, rew, nobs, done)
         rates.append(CALLS / (time.perf_counter() - t0))
     return statistics.median(rates)
 
@@ -150,10 +139,19 @@ def main() -> None:
     print(f"jax: {jx:.1f} updates/s (compile {compile_s:.1f} s)", flush=True)
     ceil = ceiling_rate(cfg)
     print(f"matmul ceiling: {ceil:.1f} updates/s", flush=True)
+    opt = optimizer_rate(cfg)
+    print(f"optimizer and targets alone: {opt:.1f} updates/s", flush=True)
     th = torch_rate(cfg)
     print(f"torch eager: {th}", flush=True)
     print(json.dumps({"jax_updates_per_s": round(jx, 1), "torch_updates_per_s": None if th is None else round(th, 1),
                       "ceiling_updates_per_s": round(ceil, 1), "jax_compile_s": round(compile_s, 1),
+                      "fraction_of_ceiling": round(jx / ceil, 3),
+                      # where one update's milliseconds go: its matrix products, the parameter
+                      # work (Adam, soft targets), and the rest (activations, losses, the
+                      # concatenations, random numbers, the loop)
+                      "account_ms": {"update": round(1e3 / jx, 3), "matmuls": round(1e3 / ceil, 3),
+                                     "optimizer_and_targets": round(1e3 / opt, 3),
+                                     "rest": round(1e3 / jx - 1e3 / ceil - 1e3 / opt, 3)},
                       "jax_over_torch": None if th is None else round(jx / th, 2)}))
 
 
