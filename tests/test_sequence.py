@@ -99,6 +99,16 @@ def test_a_block_is_picked_and_placed_by_one_arm(wood_run):
     assert world.inside_placement(world.data)
 
 
+def test_the_phases_account_for_the_simulated_time(wood_run, rod_run):
+    for result, world in (wood_run, rod_run):
+        assert set(result.phase_time) == set(pick_place.PHASES)  # a successful pick goes through every phase
+        assert sum(result.phase_time.values()) == pytest.approx(world.data.time, abs=1e-9)
+        assert sum(result.phase_time.values()) == pytest.approx(result.sim_time, abs=1e-9)
+        after = sum(result.phase_time[p] for p in ("retreat", "settle"))
+        assert result.cycle_time == pytest.approx(result.sim_time - after)  # reach to release
+        assert result.summary()["cycle_time_s"] == pytest.approx(result.cycle_time, abs=0.005)
+
+
 def test_the_lift_keeps_x_and_y_fixed(wood_run):
     result, world = wood_run
     log = result.log.arrays()

@@ -225,6 +225,7 @@ def test_a_second_trainer_is_refused_and_a_stale_lock_is_taken_over(cfg, trainer
 def test_sigint_stops_at_an_iteration_boundary_with_a_checkpoint(cfg, trainer, full_run, tmp_path, monkeypatch):
     _, uninterrupted = full_run
     real = trainer.iterate
+    handler_before = signal.getsignal(signal.SIGINT)  # default, or SIG_IGN under nohup
 
     def interrupted_at_3(ts):
         out = real(ts)
@@ -239,7 +240,7 @@ def test_sigint_stops_at_an_iteration_boundary_with_a_checkpoint(cfg, trainer, f
     ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
     assert int(ckpt.iteration) == 3  # not a multiple of checkpoint_every_iters: written for the stop
     monkeypatch.setattr(trainer, "iterate", real)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    assert signal.getsignal(signal.SIGINT) == handler_before  # the handler is put back
     resumed = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
     for a, b in zip(_leaves(uninterrupted["state"]), _leaves(resumed["state"])):
         np.testing.assert_array_equal(a, b)

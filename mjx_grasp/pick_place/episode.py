@@ -56,7 +56,16 @@ class EpisodeResult:
     redraws: int = 0
     max_slip: float = 0.0  # m the object moved in the gripper while carried
     sim_time: float = 0.0  # simulated seconds
+    phase_time: dict[str, float] = field(default_factory=dict)  # simulated seconds per phase
     log: EpisodeLog | None = None
+
+    @property
+    def cycle_time(self) -> float | None:
+        """Simulated seconds of one pick, from the start of the reach to the end of the release
+        (None unless the release was reached)."""
+        if "release" not in self.phase_time:
+            return None
+        return sum(self.phase_time.get(p, 0.0) for p in PHASES[: PHASES.index("release") + 1])
 
     @property
     def success(self) -> bool:
@@ -65,7 +74,9 @@ class EpisodeResult:
     def summary(self) -> dict:
         return {"kind": self.kind, "grasp": self.grasp, "outcome": self.outcome, "success": self.success,
                 "reach_steps": self.reach_steps, "total_steps": self.total_steps, "detail": self.detail,
-                "redraws": self.redraws, "max_slip_mm": round(1000 * self.max_slip, 1), "sim_time_s": round(self.sim_time, 2)}
+                "redraws": self.redraws, "max_slip_mm": round(1000 * self.max_slip, 1), "sim_time_s": round(self.sim_time, 2),
+                "phase_time_s": {p: round(t, 3) for p, t in self.phase_time.items()},
+                "cycle_time_s": None if self.cycle_time is None else round(self.cycle_time, 2)}
 
 
 class FenceStop(Exception):
@@ -90,6 +101,7 @@ class Episode:
         self.max_slip = 0.0  # how far the object moved in the gripper while carried
         self.integral = np.zeros_like(self.q_cmd)
         self.sim_time = 0.0
+        self.phase_time: dict[str, float] = {}
         self.finger_cmd = np.full(N_AGENTS, FINGERS_OPEN)
 
     # -- one control step -----------------------------------------------------------------
@@ -123,6 +135,7 @@ class Episode:
             ramp = math.ceil(slowdown * max(ramp, seconds / w.model.opt.timestep))
         # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
         velocity = ((q_cmd - q_from) / (ramp * w.model.opt.timestep)).ravel()
+        t_start = d.time
         for n in range(1, (self.seq.max_substeps if settle else ramp) + 1):
             moving = n < ramp
             d.ctrl[arm_act] = (q_from + (q_cmd - q_from) * min(1.0, n / ramp)).ravel() + (
@@ -132,6 +145,7 @@ class Episode:
                     and np.max(np.abs(d.qpos[arm_qpos] - self.q_cmd.ravel())) < self.seq.settle_tolerance):
                 break
         self.sim_time = d.time
+        self.phase_time[phase] = self.phase_time.get(phase, 0.0) + d.time - t_start
         # integral action of the joint controller: the set-point drifts to cancel steady errors
         # under load (a held object's weight, two arms sharing a rod), as an industrial
         # controller's payload compensation does
@@ -218,7 +232,8 @@ class Episode:
         def result(outcome: str, reach_steps: int, detail: str = "") -> EpisodeResult:
             return EpisodeResult(kind=kind, grasp=grasp, outcome=outcome, reach_steps=reach_steps,
                                  total_steps=len(self.log.phase), detail=detail, redraws=task.redraws,
-                                 max_slip=self.max_slip, sim_time=self.sim_time, log=self.log)
+                                 max_slip=self.max_slip, sim_time=self.sim_time, phase_time=dict(self.phase_time),
+                                 log=self.log)
 
         try:
             reached, reach_steps = self.reach() if reach == "policy" else self.reach_by_ik()

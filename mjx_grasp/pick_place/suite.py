@@ -84,6 +84,11 @@ def summarize_replay(results: list) -> dict[str, Any]:
             entry = rate(sum(r.success for r in rs), len(rs))
             done = [r.reach_steps for r in rs if r.outcome != "reach_timeout"]
             entry["mean_reach_steps"] = round(float(np.mean(done)), 2) if done else None
+            # where a successful pick's simulated seconds go, phase by phase (mean over them)
+            won = [r for r in rs if r.success]
+            entry["mean_cycle_time_s"] = round(float(np.mean([r.cycle_time for r in won])), 2) if won else None
+            entry["mean_phase_time_s"] = ({p: round(float(np.mean([r.phase_time.get(p, 0.0) for r in won])), 3)
+                                           for p in PHASES} if won else None)
             out[name] = entry
         return out
 
