@@ -117,9 +117,9 @@ def main() -> None:
                                      "single": float(best["eval_single_success"]),
                                      "dual": float(best["eval_dual_success"]),
                                      "reached_bar": False}
-    minutes = [first_at_bar(r) for r in args.ours]
-    if minutes and all(m is not None for m in minutes):
-        out["ours_minutes_to_bar"] = round(float(np.median([float(m["wall_s"]) / 60 for m in minutes])), 2)
+    hits = [first_at_bar(r) for r in args.ours]
+    if hits and all(h is not None for h in hits):
+        out["ours_minutes_to_bar"] = round(float(np.median([float(h["wall_s"]) / 60 for h in hits])), 2)
         if out["paper_style_minutes_to_bar"] is not None:
             out["speedup_to_bar"] = round(out["paper_style_minutes_to_bar"] / out["ours_minutes_to_bar"], 1)
     print(json.dumps(out))

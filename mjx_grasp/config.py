@@ -389,13 +389,14 @@ def from_dict(cls: type, data: Any, where: str = "config") -> Any:
     return cls(**{n: _coerce(data[n], hints[n], f"{where}.{n}") for n in names})
 
 
-def from_json(cls: type, text: str, where: str = "config") -> Any:
-    """``from_dict`` of a JSON text; invalid JSON is a ConfigError too."""
+def from_json(cls: type, text: str, where: str = "config", upgrade: Any = None) -> Any:
+    """``from_dict`` of a JSON text, after ``upgrade(data)`` if given (``migrate``); invalid
+    JSON is a ConfigError too."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:
         raise ConfigError(f"{where} is not valid JSON ({e})") from None
-    return from_dict(cls, data, where)
+    return from_dict(cls, data if upgrade is None else upgrade(data), where)
 
 
 def migrate(data: dict[str, Any]) -> dict[str, Any]:

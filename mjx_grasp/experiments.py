@@ -119,9 +119,8 @@ def run_one(cfg: TrainConfig, run_dir: pathlib.Path, test_episodes: int, progres
     trainer = Trainer(cfg)
     summary = train(cfg, run_dir, resume=resume, progress=progress, trainer=trainer)
     policy, _ = load_trained(run_dir)
-    evaluator = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env)
-    test = evaluator(actor_params(policy), TEST_NOISE)
-    robust = evaluator(actor_params(policy), ROBUST_NOISE)
+    evaluator, actor = ReachEvaluator(cfg, test_episodes, TEST_SEED, env=trainer.reach_env), actor_params(policy)
+    test, robust = evaluator(actor, TEST_NOISE), evaluator(actor, ROBUST_NOISE)
     result = {"run_dir": str(run_dir), "config": to_dict(cfg), "env_steps": summary["env_steps"],
               "train_wall_s": round(summary["wall_s"], 1), "best_at_env_steps": summary["best"].get("env_steps"),
               "test": test, "test_seed": TEST_SEED, "test_noise": TEST_NOISE,

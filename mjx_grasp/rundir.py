@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import ConfigError, TrainConfig, from_dict, migrate, to_json
+from mjx_grasp.config import ConfigError, TrainConfig, from_dict, from_json, migrate, to_json
 from mjx_grasp.files import atomic_path, atomic_write
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
@@ -136,12 +136,8 @@ def read_config(run: RunDir) -> TrainConfig:
         text = run.config.read_text()
     except (OSError, UnicodeDecodeError) as e:
         raise RunDirError(f"{run.config} is unreadable ({e})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{run.config} is not valid JSON ({e})") from None
     # fields added since the run began get the value that reproduces how it was trained
-    cfg = from_dict(TrainConfig, migrate(data), where=str(run.config))
+    cfg = from_json(TrainConfig, text, where=str(run.config), upgrade=migrate)
     try:
         cfg.validate()
     except ConfigError as e:

@@ -83,6 +83,11 @@ class Trainer:
             self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
                                    out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
         self.evaluate = jax.jit(self._evaluate)
+        # the initial state's parts, jitted: run eagerly, each of their primitives compiles on its
+        # own (19 s of a 54 s start, measured: docs/measurements.md)
+        on = cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
+        self._reset_all = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on)))
+        self._init_agent = jax.jit(self.agent.init)
         self._compiled: dict[Any, Any] = {}
         self._compile_lock = threading.Lock()
 
@@ -125,11 +130,7 @@ class Trainer:
     # ------------------------------------------------------------------------ state ----
     def init(self) -> TrainState:
         k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
-        on = self.cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
-        # reset and agent init jitted: run eagerly, each of their primitives compiles on its own
-        # (19 s of a 54 s start, measured: docs/measurements.md)
-        reset = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on)))
-        env_state = reset(jax.random.split(k_env, self.cfg.num_envs))
+        env_state = self._reset_all(jax.random.split(k_env, self.cfg.num_envs))
         z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
@@ -137,7 +138,7 @@ class Trainer:
         if self.n_dev > 1:  # one replay slice and one random stream per device
             replay = jax.tree_util.tree_map(lambda x: jnp.stack([x] * self.n_dev), replay)
             k_rng = jax.random.split(k_rng, self.n_dev)
-        ts = TrainState(agent=jax.jit(self.agent.init)(k_agent), replay=replay, env=env_state,
+        ts = TrainState(agent=self._init_agent(k_agent), replay=replay, env=env_state,
                         rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
                         frames_sampled=jnp.zeros((), jnp.float32))
         return self.put(jax.device_get(ts))

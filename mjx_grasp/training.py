@@ -107,10 +107,12 @@ class PhaseClock:
         try:
             yield
         finally:
-            dt = time.perf_counter() - t
-            self.total[phase] = self.total.get(phase, 0.0) + dt
-            if keep_calls:
-                self.calls.setdefault(phase, []).append(dt)
+            self.add(phase, time.perf_counter() - t, keep_calls)
+
+    def add(self, phase: str, seconds: float, keep_calls: bool = False) -> None:
+        self.total[phase] = self.total.get(phase, 0.0) + seconds
+        if keep_calls:
+            self.calls.setdefault(phase, []).append(seconds)
 
     def report(self, wall_s: float) -> dict[str, float]:
         """Seconds per phase, the compile estimates, and what no phase accounts for."""
@@ -197,7 +199,8 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
     last_eval: dict[str, float] = {}
     # the evaluation compiles in a thread while the first iteration compiles and runs (XLA
-    # compiles outside the GIL, on the other core): 6-8 s off the start, measured
+    # compiles outside the GIL, on the other core): the first evaluation then finds it ready
+    # (measured: its ~8 s of lowering and compile no longer show in its first call)
     step_size0 = trainer.schedules(ts.env_steps)[1]
     shapes = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.weak_type),
@@ -216,7 +219,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
             save_checkpoint(run, host, {"best": best})
 
     clock = PhaseClock()
-    clock.total["setup"] = time.perf_counter() - t0  # config, trainer, initial state, files
+    clock.add("setup", time.perf_counter() - t0)  # config, trainer, initial state, files
     try:
         with StopRequest() as stop:
             for it in range(start_iter, n_iters):

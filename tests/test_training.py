@@ -79,9 +79,7 @@ def test_the_run_accounts_for_its_wall_time(full_run, cfg):
 def test_phase_clock_estimates_compile_as_first_call_over_a_typical_one():
     clock = training.PhaseClock()
     for dt in (0.3, 0.01, 0.012, 0.011):
-        with clock("iterate", keep_calls=True):
-            pass
-        clock.calls["iterate"][-1] = dt  # stand-in durations (the clock itself measured ~0 s)
+        clock.add("iterate", dt, keep_calls=True)
     report = clock.report(wall_s=1.0)
     assert report["iterate_calls"] == 4
     assert report["iterate_compile_estimate"] == pytest.approx(0.3 - 0.011)
