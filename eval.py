@@ -13,6 +13,7 @@ checked in full before use. Pickles (.pkl, from older versions) are refused, nev
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 
@@ -27,11 +28,19 @@ def _load(source: pathlib.Path):
 
 
 def reach(args: argparse.Namespace) -> dict:
+    from mjx_grasp import reach as reach_lib
+    from mjx_grasp.cli import CliError
     from mjx_grasp.evaluation import ReachEvaluator
     from mjx_grasp.reach import Spec
 
     cfg, actor = _load(args.policy)
-    spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0)
+    if args.belt_speed > 0 and not cfg.env.observe_belt:
+        raise CliError(f"{args.policy} was trained on a stopped belt (it cannot see the belt's speed); "
+                       "--belt-speed needs a policy of the conveyor preset")
+    if args.belt_speed > 0 and not reach_lib.belt_moves(cfg.env):  # a stopped-belt config: let this one move
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, belt_speed=(0.0, args.belt_speed)))
+    spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0,
+                belt_speed=args.belt_speed)
     res = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,), rule=args.rule)(actor, spec)[args.mode]
     if not args.json:
         steps = f"{res['mean_steps']:.1f}" if res["mean_steps"] is not None else "-"
@@ -39,7 +48,7 @@ def reach(args: argparse.Namespace) -> dict:
               f"mean steps {steps} over {args.episodes} episodes")
     return {"success_rate": res["success_rate"], "ci95": res["ci95"], "mean_steps": res["mean_steps"],
             "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "obs_noise_m": args.obs_noise,
-            "delay": args.delay, "rule": args.rule, "seed": args.seed}
+            "delay": args.delay, "rule": args.rule, "seed": args.seed, "belt_speed": args.belt_speed}
 
 
 def robustness(args: argparse.Namespace) -> dict:
@@ -108,13 +117,14 @@ def replay(args: argparse.Namespace) -> dict:
     if args.video is not None:
         os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
     from mjx_grasp.cli import CliError, check_output_file, print_json
+    from mjx_grasp.config import EnvConfig
     from mjx_grasp.media import MediaError, VideoRecorder, check_video_output
     from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.rundir import check_writable, load_trained
 
     if args.policy is None and args.reach == "policy":
         raise CliError("give a POLICY file or run directory (or --reach ik for the scripted diagnostic)")
-    policy = load_trained(args.policy)[0] if args.policy is not None else None
+    policy, trained = load_trained(args.policy) if args.policy is not None else (None, None)
     if args.plots is not None:
         check_writable(args.plots, "--plots")
     if args.video is not None:
@@ -131,7 +141,8 @@ def replay(args: argparse.Namespace) -> dict:
 
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                           plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
-                          obs_noise=args.obs_noise, delay=args.delay)
+                          obs_noise=args.obs_noise, delay=args.delay,
+                          env=trained.env if trained is not None else EnvConfig())  # the policy's own reach rules
     result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed)
     if video is not None:
         try:
@@ -173,6 +184,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--rule", choices=COMPLETION_RULES, default=None,
                    help="completion rule: hold (50 steps in a row) or count (50 in the episode); default: the policy's")
     disturbances(r)
+    r.add_argument("--belt-speed", type=cli.belt_speed, default=0.0,
+                   help="m/s: the belt carries the targets at this speed (a conveyor-preset policy)")
     r.add_argument("--json", action="store_true", help="print only the JSON line")
     rp = sub.add_parser("replay", help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
     rp.add_argument("policy", type=pathlib.Path, nargs="?", help=policy_help)

@@ -1,6 +1,7 @@
 """Train both CR5 arms to reach their pre-grasp points with MATD3 / MADDPG.
 
-    python train.py                                   # the cpu preset (about 15 minutes)
+    python train.py                                   # the cpu preset (about 4 minutes on 2 cores)
+    python train.py --preset conveyor                 # the same on a moving belt (0 to 0.2 m/s)
     python train.py --preset smoke --run-dir runs/smoke
     python train.py --resume runs/cpu                 # continue a run (also after Ctrl-C or a kill)
     python train.py --run-dir runs/cpu --overwrite    # delete the run there and start over
@@ -21,10 +22,11 @@ import sys
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     from mjx_grasp import cli
+    from mjx_grasp.config import PRESETS
 
     p = argparse.ArgumentParser(description=__doc__, epilog=cli.COMPILE_CACHE_HELP,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", choices=["cpu", "paper", "smoke"], default="cpu")
+    p.add_argument("--preset", choices=PRESETS, default="cpu")
     p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/<preset>-<algo>-s<seed>")
     p.add_argument("--overwrite", action="store_true", help="delete the run already in --run-dir and start over")
     p.add_argument("--seed", type=cli.seed, default=None)

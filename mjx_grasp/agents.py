@@ -50,10 +50,12 @@ class MultiAgentTD3:
     every device applies the gradient of the whole minibatch and the parameters stay identical.
     With one device (None) nothing changes."""
 
-    def __init__(self, cfg: AgentConfig, axis_name: str | None = None) -> None:
+    def __init__(self, cfg: AgentConfig, axis_name: str | None = None, obs_size: int = OBS_SIZE) -> None:
+        """``obs_size``: floats per agent observation (``observation.obs_size``; the paper's 22)."""
         cfg.validate()
         self.cfg = cfg
         self.axis_name = axis_name
+        self.obs_size = obs_size
         self.twins = 2 if cfg.algo == "matd3" else 1
         self.delay = cfg.policy_delay if cfg.algo == "matd3" else 1
         self.smoothing = cfg.algo == "matd3"
@@ -65,9 +67,9 @@ class MultiAgentTD3:
     # ------------------------------------------------------------------ parameters ----
     def init(self, key: jax.Array) -> AgentState:
         ka, kc = jax.random.split(key)
-        actor = jax.vmap(lambda k: self.actor_net.init(k, jnp.zeros(OBS_SIZE)))(jax.random.split(ka, N_AGENTS))
+        actor = jax.vmap(lambda k: self.actor_net.init(k, jnp.zeros(self.obs_size)))(jax.random.split(ka, N_AGENTS))
         ck = jax.random.split(kc, N_AGENTS * self.twins).reshape(N_AGENTS, self.twins, -1)
-        state0, actions0 = jnp.zeros(N_AGENTS * OBS_SIZE), jnp.zeros(N_AGENTS * ACT_SIZE)
+        state0, actions0 = jnp.zeros(N_AGENTS * self.obs_size), jnp.zeros(N_AGENTS * ACT_SIZE)
         critic = jax.vmap(jax.vmap(lambda k: self.critic_net.init(k, state0, actions0)))(ck)
         copy = lambda tree: jax.tree_util.tree_map(jnp.copy, tree)
         return AgentState(actor=actor, critic=critic, target_actor=copy(actor), target_critic=copy(critic),
@@ -78,7 +80,7 @@ class MultiAgentTD3:
     def act(self, actor_params: Any, obs: jax.Array) -> jax.Array:
         """Deterministic actions (..., 2, 6) from per-agent observations (..., 2, 22)."""
         lead = obs.shape[:-2]
-        o = jnp.moveaxis(obs.reshape(-1, N_AGENTS, OBS_SIZE), 1, 0)  # (2, B, 22)
+        o = jnp.moveaxis(obs.reshape(-1, N_AGENTS, self.obs_size), 1, 0)  # (2, B, obs)
         a = jax.vmap(self.actor_net.apply)(actor_params, o)
         return jnp.moveaxis(a, 0, 1).reshape(*lead, N_AGENTS, ACT_SIZE)
 

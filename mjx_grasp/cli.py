@@ -51,6 +51,7 @@ def finite_float(low: float = 0.0, high: float = math.inf, what: str = "value") 
 seed = bounded_int(0, SEED_MAX, "the seed")
 episodes = bounded_int(1, EPISODES_MAX, "the episode count")
 noise = finite_float(0.0, 1.0, "the noise sigma")
+belt_speed = finite_float(0.0, 5.0, "the belt speed (m/s)")
 
 
 def plain(obj: Any) -> Any:

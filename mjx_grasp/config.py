@@ -17,6 +17,7 @@ from typing import Any
 from mjx_grasp import kinematics
 
 COMPLETION_RULES = ("hold", "count")
+SERVO_CYCLE = 0.006  # s: the controller's shortest joint move (3 physics steps of the replay)
 EVAL_ACTORS = ("online", "target")
 
 
@@ -67,6 +68,9 @@ class RewardConfig:
     guidance_closer: float = 0.05  # the distance shrank this step
     guidance_farther: float = -0.1  # the distance grew this step
     done_bonus: float = 10.0  # the step the hold completes
+    # the step a target leaves its arm's reachable area (moving belt); 0 leaves the term out,
+    # as on the stopped belt, where no target moves
+    missed_penalty: float = 0.0
     done_radius: float = 0.01  # m: the TCP holds while strictly inside it
     done_hold_steps: int = 50  # steps inside the radius that complete the task (see completion_rule)
     # "hold": done_hold_steps consecutive steps inside (the paper's text, the default);
@@ -78,6 +82,7 @@ class RewardConfig:
         _check(len(self.add_thresholds) == len(self.add_values), "reward.add_thresholds and add_values differ in length")
         _check(self.done_radius > 0, f"reward.done_radius must be > 0, got {self.done_radius}")
         _check(self.done_hold_steps >= 1, f"reward.done_hold_steps must be >= 1, got {self.done_hold_steps}")
+        _check(self.missed_penalty >= 0, f"reward.missed_penalty must be >= 0, got {self.missed_penalty}")
         _check(self.completion_rule in COMPLETION_RULES,
                f"reward.completion_rule must be one of {COMPLETION_RULES}, got {self.completion_rule!r}")
 
@@ -121,6 +126,15 @@ class EnvConfig:
     step_size: float = 0.2  # rad per unit action per step; the trainer schedules it
     home_pose: tuple[float, ...] = (0.0, -0.6, -1.6, 0.0, 0.0, 0.0)  # r3, r4 from the constraint
     physics: str = "kinematic"  # "kinematic" (set the joints; the default) or "dynamic" (servos)
+    # The moving belt (off by default: the paper's stopped belt). Each episode's belt runs at a
+    # speed drawn uniformly from ``belt_speed`` (m/s, along +y); targets and coal ride it, moving
+    # belt speed x the step's duration, the time the CR5 needs for the step's joint move at its
+    # speed limit, at least ``min_step_time`` (``reach.step_time``). A target that leaves its arm's
+    # reachable area ends that arm's task as a miss. ``observe_belt`` appends the target's
+    # velocity (3 floats, m/s) to the observation, so the policy can anticipate.
+    belt_speed: tuple[float, float] = (0.0, 0.0)
+    observe_belt: bool = False
+    min_step_time: float = SERVO_CYCLE  # s: the shortest env step (a servo cycle)
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
     reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)  # noise and latency, per episode
@@ -136,6 +150,11 @@ class EnvConfig:
         _check(1 <= self.n_coal[0] <= self.n_coal[1], f"env.n_coal must be an increasing range >= 1, got {self.n_coal}")
         _check(self.sample_candidates >= 1, "env.sample_candidates must be >= 1")
         _check(len(self.home_pose) == 6, "env.home_pose needs 6 angles")
+        lo, hi = self.belt_speed
+        _check(0.0 <= lo <= hi and math.isfinite(hi), f"env.belt_speed must be a finite range 0 <= low <= high, got {(lo, hi)}")
+        _check(hi == 0.0 or self.observe_belt,
+               "env.belt_speed > 0 needs env.observe_belt: a policy that cannot see the belt cannot anticipate it")
+        _check(self.min_step_time > 0, f"env.min_step_time must be > 0, got {self.min_step_time}")
         self.reward.validate()
         self.disturbance.validate()
 
@@ -145,20 +164,31 @@ class EnvConfig:
 class SequenceConfig:
     """The scripted grasp, lift, transfer and place of the classic-MuJoCo replay (SPEC 5)."""
 
-    # A control step is a blocking joint move, like the CR5 controller's own MovJ: the servos get
-    # the new set-point and physics runs (2 ms steps) until every arm joint is within
-    # ``settle_tolerance`` of it, for at least ``control_substeps`` and at most ``max_substeps``
-    # physics steps. Why these values: docs/replay_physics.md, "Settling".
-    control_substeps: int = 20  # 40 ms: keeps the policy's 0.1 rad steps below the CR5's pi rad/s
+    # A policy step of the reach is a blocking joint move, like the CR5 controller's own MovJ:
+    # the set-point ramps over the env's step time (``reach.step_time``: the move at pi rad/s,
+    # at least a servo cycle), then physics runs (2 ms steps) until every arm joint is within
+    # ``settle_tolerance`` of it, for at most ``max_substeps`` physics steps in all. Why these
+    # values: docs/replay_physics.md, "Settling".
     max_substeps: int = 200  # a policy step gives up settling after this many physics steps
     settle_tolerance: float = 5e-4  # rad: well inside the 1 cm hold radius at full stretch
-    script_joint_speed: float = 0.5  # rad/s: the scripted phases move no joint faster, without stopping
-    integral_gain: float = 0.5  # per control step: the joint controller's integral action
+    # The scripted phases: each segment follows a trapezoidal velocity profile at the CR5's limits
+    # (pi rad/s on every joint) and starts and ends at rest (docs/replay_physics.md, "Cycle time").
+    script_joint_speed: float = kinematics.MAX_JOINT_SPEED  # rad/s (the CR5's pi): no joint moves faster
+    script_joint_accel: float = 8.0  # rad/s^2 along the path, up and down
+    script_min_step: float = SERVO_CYCLE  # s: the shortest scripted step (2 physics steps let the TCP wander 2 mm)
+    finger_speed: float = 0.2  # m/s of each finger (0.07 m stroke in 0.35 s)
+    carry_speed: float = 1.2  # m/s: the TCPs at most this fast with the object in the fingers
+    # Two arms holding one rigid rod form a closed chain: stiff servos would fight over every
+    # millimetre of tracking error and squeeze the rod out of the fingers. From the grip to the
+    # release of a dual-arm pick the servos run at this fraction of their stiffness.
+    shared_carry_stiffness: float = 0.35
+    carry_accel: float = 2.5  # m/s^2 along the carried path: what the grip holds (docs/replay_physics.md)
+    integral_rate: float = 12.5  # 1/s: the joint controller's integral action (0.5 per 40 ms step)
     interp_steps: int = 100  # N of the paper's Eq. 27-41 (lift, transfer, place)
     align_steps: int = 25  # joint-space move from the reached pose to the grasp yaw
     descend_steps: int = 50  # straight down from the pre-grasp point to the grasp height
-    grip_max_steps: int = 50  # close until both fingers hold, at most this long
-    grip_settle_steps: int = 5  # steps both fingers must keep contact before lifting
+    grip_timeout: float = 2.0  # s: close until both fingers hold, at most this long
+    grip_settle_time: float = 0.2  # s both fingers must keep contact before lifting
     open_steps: int = 25  # opening the fingers at the placement
     retreat_steps: int = 50  # straight up after the release
     settle_steps: int = 50  # after retreating: the object must come to rest
@@ -171,17 +201,21 @@ class SequenceConfig:
     rod_end_margin: float = 0.06  # m: dual grasp points at least this far in from the ends
     rod_separations: tuple[float, ...] = (0.7, 0.6, 0.5, 0.4)  # m: grasp separations tried, widest first
     fence_margin: float = 0.03  # m: the virtual fence's least distance between the two arms' links
-    # Dropped = the fingers lost the object for ``lost_contact_steps`` control steps, or it moved
+    # Dropped = the fingers lost the object for ``lost_contact_time`` seconds, or it moved
     # ``drop_distance`` in the gripper frame; smaller shifts are slip (reported as max_slip_mm).
-    lost_contact_steps: int = 5
+    lost_contact_time: float = 0.2  # s
     drop_distance: float = 0.05  # m
     rest_speed: float = 0.02  # m/s: the object is at rest below this speed
     plan_tries: int = 50  # object poses drawn before a task is declared infeasible
 
     def validate(self) -> None:
-        for name in ("control_substeps", "interp_steps", "align_steps", "descend_steps", "grip_max_steps",
+        for name in ("interp_steps", "align_steps", "descend_steps",
                      "open_steps", "retreat_steps", "settle_steps", "plan_tries"):
             _check(getattr(self, name) >= 1, f"sequence.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("script_joint_speed", "script_joint_accel", "script_min_step", "finger_speed", "grip_timeout",
+                     "grip_settle_time", "lost_contact_time", "carry_speed",
+                     "carry_accel", "shared_carry_stiffness"):
+            _check(getattr(self, name) > 0, f"sequence.{name} must be > 0, got {getattr(self, name)}")
         _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
         _check(self.fence_margin >= 0, f"sequence.fence_margin must be >= 0, got {self.fence_margin}")
         _check(len(self.rod_separations) >= 1 and all(s > 0 for s in self.rod_separations),
@@ -294,6 +328,10 @@ class TrainConfig:
 TRAINING_DISTURBANCE = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(0.0, 0.005), delay_prob=0.2)
 
 
+PRESETS = ("cpu", "conveyor", "paper", "smoke")
+CONVEYOR_MAX_SPEED = 0.2  # m/s: the conveyor preset's fastest belt
+
+
 def preset(name: str) -> TrainConfig:
     """The named schedules (docs/measurements.md, "Presets", says how they were chosen).
 
@@ -302,6 +340,9 @@ def preset(name: str) -> TrainConfig:
     targets (tau 5e-3) and learning rates (1e-3), less exploration noise, the finer step size
     from 10 % of training on, and the Polyak-averaged actor as the tested and kept policy,
     evaluated every 12,800 env steps (about 7 s).
+    conveyor: the cpu schedule on a moving belt: each episode's belt runs at a speed drawn from
+    [0, CONVEYOR_MAX_SPEED], the policy sees the target's velocity, and a target carried out of
+    reach costs what holding one pays (docs/conveyor.md says how the top speed was found).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
@@ -309,6 +350,11 @@ def preset(name: str) -> TrainConfig:
         return TrainConfig(total_env_steps=400_000, replay_capacity=200_000, explore_noise=(0.3, 0.1),
                            step_size_switch=0.1, eval_every_env_steps=12_800, eval_actor="target",
                            agent=AgentConfig(tau=0.005, actor_lr=1e-3, critic_lr=1e-3))
+    if name == "conveyor":
+        cpu = preset("cpu")
+        moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True,
+                                     reward=dataclasses.replace(cpu.env.reward, missed_penalty=cpu.env.reward.done_bonus))
+        return dataclasses.replace(cpu, env=moving)
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -319,7 +365,7 @@ def preset(name: str) -> TrainConfig:
                            eval_episodes=16, checkpoint_every_iters=64, step_size_switch=0.3,
                            env=EnvConfig(reward=easy),
                            agent=AgentConfig(batch_size=128, actor_hidden=(64, 64), critic_hidden=(64, 64)))
-    raise ConfigError(f"unknown preset {name!r}; choose cpu, paper or smoke")
+    raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
 
 
 def with_variant(cfg: TrainConfig, algo: str | None = None, per: bool | None = None, guidance: bool | None = None,
@@ -413,7 +459,11 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
             sigma = env.pop("action_noise")
             env["disturbance"] = {"action_noise": [sigma, sigma], "target_noise": [0.0, 0.0],
                                   "target_bias": [0.0, 0.0], "delay_prob": 0.0}
+        env.setdefault("belt_speed", [0.0, 0.0])  # before the moving belt: a stopped one
+        env.setdefault("observe_belt", False)
+        env.setdefault("min_step_time", SERVO_CYCLE)
         reward = env.get("reward", {})
         if isinstance(reward, dict):
             reward.setdefault("completion_rule", "hold")
+            reward.setdefault("missed_penalty", 0.0)
     return d

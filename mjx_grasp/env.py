@@ -32,7 +32,7 @@ CARRIED_DATA_FIELDS = ("time", "qpos", "qvel", "act", "ctrl", "mocap_pos", "moca
 
 
 # fold_in constants of the disturbance draws (off the episode's stream and the step's noise key)
-LEVELS_STREAM, OFFSET_STREAM, TARGET_STREAM = 1, 2, 1
+LEVELS_STREAM, OFFSET_STREAM, BELT_STREAM, TARGET_STREAM = 1, 2, 3, 1
 
 
 class StepKeys(NamedTuple):
@@ -119,9 +119,12 @@ class ReachEnv:
         z = jax.random.normal(jax.random.fold_in(key, OFFSET_STREAM), (2, N_AGENTS, 3))
         levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, jnp)
         levels = reach.gate(levels, disturbed, jnp)  # before the first observation, which carries them
+        belt = None
+        if reach.belt_moves(self.cfg):  # a stopped belt draws nothing, so its streams stay as they were
+            belt = reach.draw_belt(jax.random.uniform(jax.random.fold_in(key, BELT_STREAM)), self.cfg, spec, jnp)
         state = reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
                                     jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),
-                                    levels, z[1], key, self.term_names, jnp, data)
+                                    levels, z[1], key, self.term_names, jnp, data, belt, self.cfg)
         return state.replace(disturbed=jnp.asarray(disturbed))
 
     def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None,
@@ -141,7 +144,11 @@ class ReachEnv:
         noise = state.levels.action_noise * jax.random.normal(keys.noise, action.shape)
         z_target = jax.random.normal(jax.random.fold_in(keys.noise, TARGET_STREAM), (N_AGENTS, 3))
         q, pending = reach.disturbed_command(state, action, noise, self.cfg, jnp)
-        data = self.physics(state.data, q)
+        task, out_of_area = reach.belt_step(state, q, self.cfg, self.scene, jnp)
+        data = state.data
+        if out_of_area is not None:  # the coal rode the belt too
+            data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
+        data = self.physics(data, q)
         anchors, tcp, collided = self._read(data)
-        return reach.advance(state, q, anchors, tcp, collided, z_target, self.cfg, jnp).replace(
-            data=data, rng=keys.next, pending=pending)
+        return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, jnp,
+                             out_of_area).replace(data=data, rng=keys.next, pending=pending)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import kinematics
+from mjx_grasp import kinematics, reach
 from mjx_grasp.modes import Mode
 
 Z95 = 1.959964
@@ -119,7 +119,7 @@ def evaluate_episodes(env: Any, act: Callable[[Any], jax.Array], keys: jax.Array
         s, finished, success, steps = carry
         s = jax.vmap(env.step)(s, act(s))
         first = (s.terminated | s.truncated) & ~finished
-        success = jnp.where(first, s.terminated, success)
+        success = jnp.where(first, reach.succeeded(s, jnp), success)
         steps = jnp.where(first, s.step_count, steps)
         return (s, finished | first, success, steps), None
 
@@ -150,13 +150,15 @@ class ReachEvaluator:
                  env: Any = None, batch: int = 1024, rule: str | None = None, oracle: bool = False) -> None:
         from mjx_grasp.agents import MultiAgentTD3
         from mjx_grasp.env import ReachEnv
+        from mjx_grasp.observation import obs_size
 
         if episodes < 1:
             raise ValueError("episodes must be >= 1")
         cfg = with_rule(cfg, rule)
         self.modes, self.episodes = modes, episodes
+        self.belt_speed = cfg.env.belt_speed[1]
         env = env if env is not None and rule is None else ReachEnv(cfg.env)
-        agent = MultiAgentTD3(cfg.agent)
+        agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(cfg.env.observe_belt))
         self.codes = jnp.concatenate([jnp.full(episodes, Mode.parse(m)) for m in modes])
         self.keys = jax.jit(eval_episode_keys, static_argnums=1)(self.codes, seed)
         self.batch = min(batch, len(self.codes))
@@ -168,11 +170,13 @@ class ReachEvaluator:
 
         self._run = jax.jit(run)
 
-    def __call__(self, actor: Any, disturbance: float | Any) -> dict[str, dict[str, Any]]:
-        """Results per mode; ``disturbance`` is an action-noise sigma or a ``reach.Spec``."""
+    def __call__(self, actor: Any, disturbance: float | Any, belt_speed: float | None = None) -> dict[str, dict[str, Any]]:
+        """Results per mode; ``disturbance`` is an action-noise sigma or a ``reach.Spec``. A sigma
+        runs the belt at ``belt_speed`` (None: the fastest the config trains on; 0 if it stops)."""
         from mjx_grasp.reach import Spec
 
-        spec = disturbance if isinstance(disturbance, Spec) else Spec(action_noise=disturbance)
+        belt = self.belt_speed if belt_speed is None else belt_speed
+        spec = disturbance if isinstance(disturbance, Spec) else Spec(action_noise=disturbance, belt_speed=belt)
         spec = jax.tree_util.tree_map(np.float32, spec)
         n, b = len(self.codes), self.batch
         success, steps = np.zeros(n, bool), np.zeros(n, np.int32)

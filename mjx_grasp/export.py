@@ -11,7 +11,7 @@ import numpy as np
 
 from mjx_grasp import kinematics
 from mjx_grasp.files import atomic_path, atomic_write
-from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_NAMES, OBS_SIZE
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, obs_names, obs_size
 from mjx_grasp.policy import FORMAT, FORMAT_VERSION, Policy, layer_key, meta_checksum, params_checksum
 
 JOINT_NAMES = tuple(f"arm{a + 1}_joint{k + 1}" for a in range(N_AGENTS) for k in range(6))
@@ -32,13 +32,15 @@ def actor_layers(actor_params: dict) -> list[list[tuple[np.ndarray, np.ndarray]]
 def build_meta(layers, config: dict, info: dict, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     sizes = [layers[0][0][0].shape[0]] + [w.shape[1] for w, _ in layers[0]]
     env = config["env"]
+    belt = bool(env.get("observe_belt", False))
     return {
         "format": FORMAT, "format_version": FORMAT_VERSION,
         "network": {"type": "mlp", "agents": N_AGENTS, "sizes": sizes, "hidden_activation": "relu",
                     "output_activation": "tanh", "dtype": "float32",
                     "forward": "x = relu(x @ kernel + bias) for each hidden layer; a = tanh(x @ kernel + bias)"},
-        "observation": {"size": OBS_SIZE, "names": list(OBS_NAMES), "units": "metres, world frame",
-                        "description": "world positions of the arm's 6 joint anchors, target minus TCP, done flag (0/1)"},
+        "observation": {"size": obs_size(belt), "names": list(obs_names(belt)), "units": "metres (m/s), world frame",
+                        "description": "world positions of the arm's 6 joint anchors, target minus TCP, done flag (0/1)"
+                                       + (", then the target's velocity on the moving belt" if belt else "")},
         "action": {"size": ACT_SIZE, "low": env["action_low"], "high": env["action_high"],
                    "step_size": config["step_size_schedule"][-1],
                    "meaning": "joint increments: q_next = clip(q + step_size * clip(a, low, high), joint limits), "
@@ -87,8 +89,8 @@ def actor_params(policy: Policy) -> dict:
 
 
 def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.Path:
-    """One ONNX model with both actors: inputs obs_arm1 / obs_arm2 (batch, 22), outputs
-    action_arm1 / action_arm2 (batch, 6)."""
+    """One ONNX model with both actors: inputs obs_arm1 / obs_arm2 (batch, the policy's
+    observation size: 22, or 25 on a moving belt), outputs action_arm1 / action_arm2 (batch, 6)."""
     from onnx import TensorProto, helper, numpy_helper
 
     from mjx_grasp.rundir import load_trained
@@ -97,7 +99,7 @@ def export_onnx(source: str | pathlib.Path, out: str | pathlib.Path) -> pathlib.
     nodes, inits, inputs, outputs = [], [], [], []
     for j, agent in enumerate(layers):
         x = f"obs_arm{j + 1}"
-        inputs.append(helper.make_tensor_value_info(x, TensorProto.FLOAT, ["batch", OBS_SIZE]))
+        inputs.append(helper.make_tensor_value_info(x, TensorProto.FLOAT, ["batch", agent[0][0].shape[0]]))
         for i, (w, b) in enumerate(agent):
             wn, bn, y = f"a{j}_w{i}", f"a{j}_b{i}", f"a{j}_h{i}"
             inits += [numpy_helper.from_array(w, wn), numpy_helper.from_array(b, bn)]

@@ -6,9 +6,12 @@ Three backends run it: the MJX environment (``env.ReachEnv``), the classic twin
 
   command   the action, late by a step if the episode has latency, clipped and disturbed by
             noise, moves the joint command (limits, tool-down; done arms hold still) ``command``
+  belt      the step lasts as long as the CR5 needs for that joint move; a moving belt
+            carries the targets and the coal that far, and a target it carries out of its
+            arm's reachable area is missed                                        ``ride_belt``
   physics   the backend moves the arms and reports joint anchors, TCPs and collisions
-  judge     distances, the completion rule, done flags, reward terms, episode end, and the
-            observation, whose target carries the camera's error                ``advance``
+  judge     distances, the completion rule, done and missed flags, reward terms, episode end,
+            and the observation, whose target carries the camera's error       ``advance``
 
 These functions are the only definitions of those rules and of the disturbance model
 (``Levels``), so a rule changed here changes in every backend. Random numbers come in as
@@ -22,9 +25,9 @@ from typing import Any
 
 from flax import struct
 
-from mjx_grasp import kinematics
+from mjx_grasp import kinematics, tasks
 from mjx_grasp import reward as reward_lib
-from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig
+from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.observation import observe
 
 
@@ -46,6 +49,7 @@ class Spec:
     target_noise: Any = 0.0
     target_bias: Any = 0.0
     delay_prob: Any = 0.0
+    belt_speed: Any = 0.0  # m/s: the belt's speed (a stopped belt unless set)
 
 
 @struct.dataclass
@@ -55,6 +59,7 @@ class Noise:
     levels: Any  # (3,) uniforms: the episode's action noise, target noise and bias levels
     offset: Any  # (2, 3) normals: the direction of the target offset
     delay: Any  # () uniform: the latency coin
+    belt: Any = 0.0  # () uniform: the episode's belt speed in its range
     action: Any = None  # (2, 6) normals of a step's action noise
     target: Any = None  # (2, 3) normals of an observation's target error
 
@@ -68,7 +73,8 @@ class State:
     final_obs: Any  # (2, 22) observation the last step reached, before any auto-reset
     reward: Any  # (2,) reward of the last step
     terms: dict[str, Any]  # (2,) each reward term of the last step (reward.term_names)
-    done: Any  # (2,) agent done (target held): terminal for that agent
+    done: Any  # (2,) agent done (target held, or missed): terminal for that agent
+    failed: Any  # (2,) the agent's target left its reachable area before it was held
     was_active: Any  # (2,) the agent had a live target during the last step
     terminated: Any  # () every targeted agent is done
     truncated: Any  # () the step limit ended the episode
@@ -78,6 +84,7 @@ class State:
     step_count: Any  # () steps taken in this episode
     step_size: Any  # () rad per unit action (the trainer's schedule sets it)
     levels: Levels  # this episode's disturbances
+    belt: Any  # (3,) m/s: the belt's velocity (zero on a stopped belt), which targets and coal ride
     disturbed: Any  # () bool: new episodes draw disturbances (the trainer's curriculum turns it on)
     pending: Any  # (2, 6) the action received last step (executed now if the episode is delayed)
     collided: Any  # (2,) collision in the last step
@@ -113,19 +120,66 @@ def observed_targets(targets: Any, levels: Levels, z_target: Any) -> Any:
     return targets + levels.target_offset + levels.target_noise * z_target
 
 
+def draw_belt(u: Any, cfg: EnvConfig, spec: Spec | None, xp: Any) -> Any:
+    """The episode's belt velocity (3,): along +y at a speed uniform in ``cfg.belt_speed``
+    (``u`` a uniform draw), or ``spec.belt_speed``."""
+    lo, hi = cfg.belt_speed
+    speed = lo + u * (hi - lo) if spec is None else spec.belt_speed
+    return xp.asarray([0.0, 1.0, 0.0], xp.float32) * xp.asarray(speed, xp.float32)
+
+
+def belt_moves(cfg: EnvConfig) -> bool:
+    """Whether any episode of ``cfg`` can have a moving belt (a static choice: a stopped belt
+    runs none of the belt's code, so it stays bit for bit the paper's environment)."""
+    return cfg.belt_speed[1] > 0
+
+
+def target_velocity(belt: Any, cfg: EnvConfig) -> Any:
+    """What the observation shows of the belt: the targets' velocity, if the layout has it."""
+    return belt if cfg.observe_belt else None
+
+
 def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, levels: Levels, z_target: Any,
-                  rng: Any, term_names: tuple[str, ...], xp: Any, data: Any = None) -> State:
+                  rng: Any, term_names: tuple[str, ...], xp: Any, data: Any = None, belt: Any = None,
+                  cfg: EnvConfig | None = None) -> State:
     """The first state of an episode on ``task`` with the arms at ``q`` (reached joint
-    ``anchors`` and ``tcp``); an arm without a target is done from the start."""
+    ``anchors`` and ``tcp``); an arm without a target is done from the start. ``belt`` (3,)
+    is the belt's velocity (None: stopped); ``cfg`` picks the observation layout."""
     done = ~task.has_target
     n = done.shape[0]
     zeros = xp.zeros(n)
-    obs = observe(anchors, tcp, observed_targets(task.targets, levels, z_target), done, xp)
+    belt = xp.zeros(3, xp.float32) if belt is None else belt
+    velocity = None if cfg is None else target_velocity(belt, cfg)
+    obs = observe(anchors, tcp, observed_targets(task.targets, levels, z_target), done, xp, velocity)
     return State(q=q, obs=obs, final_obs=obs, reward=zeros, terms={k: zeros for k in term_names}, done=done,
-                 was_active=xp.zeros(n, bool), terminated=xp.array(False), truncated=xp.array(False),
-                 task=task, hold=xp.zeros(n, xp.int32), dist=xp.linalg.norm(task.targets - tcp, axis=-1),
-                 step_count=xp.array(0, xp.int32), step_size=step_size, levels=levels, disturbed=xp.array(True),
+                 failed=xp.zeros(n, bool), was_active=xp.zeros(n, bool), terminated=xp.array(False),
+                 truncated=xp.array(False), task=task, hold=xp.zeros(n, xp.int32),
+                 dist=xp.linalg.norm(task.targets - tcp, axis=-1), step_count=xp.array(0, xp.int32),
+                 step_size=step_size, levels=levels, belt=belt, disturbed=xp.array(True),
                  pending=xp.zeros(q.shape, xp.float32), collided=xp.zeros(n, bool), rng=rng, metrics={}, data=data)
+
+
+def step_time(q_from: Any, q_to: Any, cfg: EnvConfig, xp: Any) -> Any:
+    """Seconds of a step from joint angles ``q_from`` to ``q_to`` (2, 6): the largest move of
+    the joints that place the TCP (1 to 5; wrist 3 only turns the gripper about its axis) at
+    the CR5's speed limit, and at least ``cfg.min_step_time``. Both arms move at once."""
+    move = xp.max(xp.abs(q_to[:, :5] - q_from[:, :5]))
+    return xp.maximum(cfg.min_step_time, move / kinematics.MAX_JOINT_SPEED)
+
+
+def in_reach_area(targets: Any, scene: SceneConfig, xp: Any) -> Any:
+    """(2,) whether each arm's target lies over the belt and within that arm's tool-down reach."""
+    x, y = targets[:, 0], targets[:, 1]
+    on_belt = (x >= scene.belt_x[0]) & (x <= scene.belt_x[1]) & (y >= scene.belt_y[0]) & (y <= scene.belt_y[1])
+    bases = xp.asarray(scene.arm_bases, targets.dtype)
+    return on_belt & tasks.reachable(targets, bases, scene, xp)
+
+
+def ride_belt(task: Any, belt: Any, seconds: Any, xp: Any) -> Any:
+    """``task`` after the belt ran ``seconds`` at velocity ``belt`` (3,): targets and coal moved."""
+    shift = belt * seconds
+    return task.replace(targets=task.targets + shift, coal_pos=task.coal_pos + shift,
+                        coal_lo=task.coal_lo + shift, coal_hi=task.coal_hi + shift)
 
 
 def command(q: Any, action: Any, noise: Any | None, active: Any, step_size: Any, cfg: EnvConfig, xp: Any) -> Any:
@@ -158,26 +212,46 @@ def update_hold(hold: Any, dist: Any, cfg: RewardConfig, xp: Any) -> Any:
 
 
 def judge(hold: Any, done: Any, dist: Any, prev_dist: Any, collided: Any, active: Any, cfg: RewardConfig,
-          xp: Any) -> tuple[Any, Any, dict[str, Any], Any]:
-    """The completion rule, done flags and reward of one step: (hold, done, terms, reward)."""
+          xp: Any, out_of_area: Any = None) -> tuple[Any, Any, Any, dict[str, Any], Any]:
+    """The completion rule, done flags and reward of one step: (hold, done, missed, terms,
+    reward). An active agent whose target is ``out_of_area`` (None: every target stays) misses
+    it, unless the hold completed in the same step."""
     hold = update_hold(hold, dist, cfg, xp)
     newly_done = active & (hold >= cfg.done_hold_steps)
-    terms = reward_lib.reward_terms(dist, prev_dist, collided, newly_done, active, cfg, xp)
-    return hold, done | newly_done, terms, reward_lib.total_reward(terms, cfg, xp)
+    missed = xp.zeros_like(newly_done) if out_of_area is None else active & out_of_area & ~newly_done
+    terms = reward_lib.reward_terms(dist, prev_dist, collided, newly_done, active, cfg, xp, missed)
+    return hold, done | newly_done | missed, missed, terms, reward_lib.total_reward(terms, cfg, xp)
 
 
 def advance(state: State, q: Any, anchors: Any, tcp: Any, collided: Any, z_target: Any, cfg: EnvConfig,
-            xp: Any) -> State:
+            xp: Any, out_of_area: Any = None) -> State:
     """The state after a step: ``q`` was commanded and the physics reached joint ``anchors``
     (2, 6, 3), ``tcp`` (2, 3) and ``collided`` (2,); ``z_target`` (2, 3) draws the camera's
-    error of the next observation."""
+    error of the next observation; ``out_of_area`` (2,) flags targets the belt carried out of
+    reach (``ride_belt``; None on a stopped belt)."""
     active = ~state.done
     dist = xp.linalg.norm(state.task.targets - tcp, axis=-1)
-    hold, done, terms, r = judge(state.hold, state.done, dist, state.dist, collided, active, cfg.reward, xp)
-    obs = observe(anchors, tcp, observed_targets(state.task.targets, state.levels, z_target), done, xp)
+    hold, done, missed, terms, r = judge(state.hold, state.done, dist, state.dist, collided, active, cfg.reward, xp,
+                                         out_of_area)
+    obs = observe(anchors, tcp, observed_targets(state.task.targets, state.levels, z_target), done, xp,
+                  target_velocity(state.belt, cfg))
     steps = state.step_count + 1
     terminated = xp.all(done)
     truncated = (steps >= cfg.episode_length) & ~terminated
-    return state.replace(q=q, obs=obs, final_obs=obs, reward=r, terms=terms, done=done, was_active=active,
-                         terminated=terminated, truncated=truncated, hold=hold, dist=dist, step_count=steps,
-                         collided=collided)
+    return state.replace(q=q, obs=obs, final_obs=obs, reward=r, terms=terms, done=done, failed=state.failed | missed,
+                         was_active=active, terminated=terminated, truncated=truncated, hold=hold, dist=dist,
+                         step_count=steps, collided=collided)
+
+
+def succeeded(state: State, xp: Any) -> Any:
+    """The episode ended with every targeted arm holding its target (none missed)."""
+    return state.terminated & ~xp.any(state.failed, axis=-1)
+
+
+def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
+    """The belt's part of a step to joint command ``q``: the task moved over the step's
+    duration, and which targets are now out of their arm's area (None on a stopped belt)."""
+    if not belt_moves(cfg):
+        return state.task, None
+    task = ride_belt(state.task, state.belt, step_time(state.q, q, cfg, xp), xp)
+    return task, ~in_reach_area(task.targets, scene, xp)

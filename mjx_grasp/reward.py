@@ -19,8 +19,9 @@ def add_term_names(cfg: RewardConfig) -> tuple[str, ...]:
 
 
 def term_names(cfg: RewardConfig) -> tuple[str, ...]:
-    """The terms in the order ``total_reward`` adds them."""
-    return ("distance", *add_term_names(cfg), "collision", "guidance", "done")
+    """The terms in the order ``total_reward`` adds them (``missed`` only where it can pay)."""
+    return ("distance", *add_term_names(cfg), "collision", "guidance", "done") + (
+        ("missed",) if cfg.missed_penalty > 0 else ())
 
 
 def distance_term(dist: Any, cfg: RewardConfig, xp: Any) -> Any:
@@ -37,9 +38,9 @@ def guidance_term(dist: Any, prev_dist: Any, cfg: RewardConfig, xp: Any) -> Any:
 
 
 def reward_terms(dist: Any, prev_dist: Any, collided: Any, newly_done: Any, active: Any, cfg: RewardConfig,
-                 xp: Any) -> dict[str, Any]:
+                 xp: Any, missed: Any = None) -> dict[str, Any]:
     """Every term per agent, zero for agents without a live target (``active`` False) and for
-    terms the config switches off."""
+    terms the config switches off; ``missed`` (2,) flags targets that left the reachable area."""
     zero = xp.zeros_like(dist)
     terms = {"distance": -cfg.alpha * dist if cfg.use_distance else zero}
     for name, threshold, value in zip(add_term_names(cfg), cfg.add_thresholds, cfg.add_values):
@@ -47,6 +48,8 @@ def reward_terms(dist: Any, prev_dist: Any, collided: Any, newly_done: Any, acti
     terms["collision"] = -(cfg.collision_penalty * collided) if cfg.use_collision else zero
     terms["guidance"] = guidance_term(dist, prev_dist, cfg, xp) if cfg.use_guidance else zero
     terms["done"] = cfg.done_bonus * newly_done if cfg.use_done else zero
+    if cfg.missed_penalty > 0:
+        terms["missed"] = -(cfg.missed_penalty * missed) if missed is not None else zero
     return {k: xp.where(active, v, 0.0) for k, v in terms.items()}
 
 
@@ -54,7 +57,7 @@ def total_reward(terms: dict[str, Any], cfg: RewardConfig, xp: Any) -> Any:
     """The reward: the switched-on terms added in ``term_names`` order (one fixed order, so
     every backend gets the same floats)."""
     on = {"distance": cfg.use_distance, "collision": cfg.use_collision, "guidance": cfg.use_guidance,
-          "done": cfg.use_done}
+          "done": cfg.use_done, "missed": True}
     r = xp.zeros_like(terms["distance"])
     for name in term_names(cfg):
         if on.get(name, cfg.use_distance):  # the add_* terms go with the distance term

@@ -60,23 +60,23 @@ def draws_per_task(scene: SceneConfig, env: EnvConfig) -> int:
     return (1 + 4 * k) + 2 + (1 + 3 * m) + 5 * m
 
 
-def reachable(p: jax.Array, base: jax.Array, scene: SceneConfig) -> jax.Array:
+def reachable(p: jax.Array, base: jax.Array, scene: SceneConfig, xp: Any = jnp) -> jax.Array:
     """Where ``kinematics.tool_down_ik`` would succeed and the reach bound holds, with no trig.
 
     The IK's elbow angle is r2 = -arccos(c), so its limit check is a bound on c itself:
     r2 >= lower <=> c >= cos(-lower) (arccos falls on [-1, 1]); r2 <= upper always holds for
-    upper >= 0. tests/test_env.py holds this equal to the IK's own ``ok``."""
+    upper >= 0. tests/test_env.py holds this equal to the IK's own ``ok``. numpy or jax.numpy (``xp``)."""
     rel = p - base
     x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]
     u2 = x * x + y * y - kinematics.D4 ** 2
-    uw = jnp.sqrt(jnp.maximum(u2, 0.0)) - kinematics.TCP_FORWARD_OF_WRIST
+    uw = xp.sqrt(xp.maximum(u2, 0.0)) - kinematics.TCP_FORWARD_OF_WRIST
     zw = z + kinematics.TCP_BELOW_WRIST - kinematics.D1
     l2, l3 = -kinematics.A2, -kinematics.A3
     c = (uw * uw + zw * zw - l2 * l2 - l3 * l3) / (2 * l2 * l3)
     lower, upper = kinematics.JOINT_LIMITS[2]
     assert upper >= 0 and -lower <= np.pi, "the elbow limits no longer fit this closed form"
     c_min = max(-1.0, float(np.cos(-lower)))
-    return (u2 > 0) & (c <= 1.0) & (c >= c_min) & (jnp.sum(rel * rel, axis=-1) <= scene.max_reach ** 2)
+    return (u2 > 0) & (c <= 1.0) & (c >= c_min) & (xp.sum(rel * rel, axis=-1) <= scene.max_reach ** 2)
 
 
 def outside_coal(p: jax.Array, lo: jax.Array, hi: jax.Array, margin: float) -> jax.Array:

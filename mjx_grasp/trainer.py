@@ -20,7 +20,7 @@ from mjx_grasp.distributed import DATA_AXIS, commit, place
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
-from mjx_grasp.observation import ACT_SIZE, N_AGENTS, OBS_SIZE
+from mjx_grasp.observation import ACT_SIZE, N_AGENTS, obs_size
 from mjx_grasp.reach import Spec, State
 from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
 from mjx_grasp.wrappers import AutoReset
@@ -61,7 +61,7 @@ class Trainer:
         self.local_batch = cfg.agent.batch_size // self.n_dev
         if self.n_dev == 1:
             self.mesh = None
-            self.agent = MultiAgentTD3(cfg.agent)
+            self.agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(cfg.env.observe_belt))
             self.iterate = jax.jit(self._iterate, donate_argnums=0)
         else:
             from jax.sharding import Mesh, NamedSharding
@@ -71,7 +71,7 @@ class Trainer:
             if len(devices) < self.n_dev:
                 raise TrainingError(f"--devices {self.n_dev} asked, but JAX sees {len(devices)} device(s)")
             self.mesh = Mesh(np.array(devices[: self.n_dev]), (DATA_AXIS,))
-            self.agent = MultiAgentTD3(cfg.agent, axis_name=DATA_AXIS)
+            self.agent = MultiAgentTD3(cfg.agent, axis_name=DATA_AXIS, obs_size=obs_size(cfg.env.observe_belt))
             specs = self.partition_specs()
             # check_vma off: the replay size and the learn/skip branch are the same on every
             # device (equal adds), which the type system cannot know
@@ -131,7 +131,7 @@ class Trainer:
     def init(self) -> TrainState:
         k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
         env_state = self._reset_all(jax.random.split(k_env, self.cfg.num_envs))
-        z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, OBS_SIZE)), jnp.zeros((N_AGENTS, ACT_SIZE))
+        z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, self.agent.obs_size)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
         replay = self.replay.init(example)

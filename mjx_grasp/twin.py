@@ -20,7 +20,7 @@ from mjx_grasp.config import EnvConfig, SceneConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
 
-LEVELS_STREAM, STEP_STREAM = 1, 2  # the numpy generators' seeds: the episode's stream plus these
+LEVELS_STREAM, STEP_STREAM, BELT_STREAM = 1, 2, 3  # the numpy generators' seeds: the episode's stream plus these
 
 
 class ClassicReachEnv:
@@ -77,8 +77,11 @@ class ClassicReachEnv:
         draw = np.random.default_rng([*stream.tolist(), LEVELS_STREAM])
         u, z = draw.uniform(size=4), draw.standard_normal((2, N_AGENTS, 3))
         levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, np)
+        belt = None
+        if reach.belt_moves(self.cfg):
+            belt = reach.draw_belt(np.random.default_rng([*stream.tolist(), BELT_STREAM]).uniform(), self.cfg, spec, np)
         return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
-                                   self.term_names, np)
+                                   self.term_names, np, belt=belt, cfg=self.cfg)
 
     def reset(self, key: jax.Array, mode: int | None = None, spec: reach.Spec | None = None) -> State:
         """The MJX environment's first task for the same key and mode, in numpy."""
@@ -93,5 +96,7 @@ class ClassicReachEnv:
             z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
             noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
         q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
-        anchors, tcp, collided = self.physics(state.task, q)
-        return reach.advance(state, q, anchors, tcp, collided, z_target, self.cfg, np).replace(pending=pending)
+        task, out_of_area = reach.belt_step(state, q, self.cfg, self.scene, np)
+        anchors, tcp, collided = self.physics(task, q)
+        return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, np,
+                             out_of_area).replace(pending=pending)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mjx_grasp import reach
 from mjx_grasp.env import CARRIED_DATA_FIELDS, ReachEnv
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.reach import State
@@ -49,7 +50,7 @@ class AutoReset:
         metrics = {"episode_return": keep(ret, m["episode_return"]), "running_return": jnp.where(ended, 0.0, ret),
                    "episode_terms": {k: keep(v, m["episode_terms"][k]) for k, v in terms.items()},
                    "running_terms": {k: jnp.where(ended, 0.0, v) for k, v in terms.items()},
-                   "episode_done": ended, "episode_success": stepped.terminated,
+                   "episode_done": ended, "episode_success": reach.succeeded(stepped, jnp),
                    "episode_steps": stepped.step_count, "episode_mode": state.task.mode,
                    "episode_collisions": keep(cols, m["episode_collisions"]),
                    "running_collisions": jnp.where(ended, 0, cols)}

@@ -26,7 +26,7 @@
   <default>
     <default class="cr5">
       <joint axis="0 0 1" armature="0.1" damping="2" range="-6.28319 6.28319"/>
-      <position kp="4000" dampratio="1" forcerange="-150 150"/>
+      <position kp="16000" dampratio="1" forcerange="-150 150"/>
       <geom type="capsule" contype="0" conaffinity="0" density="0" rgba="0.85 0.85 0.88 1"/>
       <default class="visual">
         <geom contype="0" conaffinity="0" group="1" rgba="0.2 0.2 0.22 1"/>
@@ -115,9 +115,9 @@
     <position name="joint1" class="cr5" joint="joint1" ctrlrange="-6.28319 6.28319"/>
     <position name="joint2" class="cr5" joint="joint2" ctrlrange="-6.28319 6.28319"/>
     <position name="joint3" class="cr5" joint="joint3" ctrlrange="-2.79 2.79"/>
-    <position name="joint4" class="cr5" joint="joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
-    <position name="joint5" class="cr5" joint="joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
-    <position name="joint6" class="cr5" joint="joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="1500"/>
+    <position name="joint4" class="cr5" joint="joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="6000"/>
+    <position name="joint5" class="cr5" joint="joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="6000"/>
+    <position name="joint6" class="cr5" joint="joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" kp="6000"/>
     <position name="finger_left" class="finger" joint="finger_left"/>
     <position name="finger_right" class="finger" joint="finger_right"/>
   </actuator>

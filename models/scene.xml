@@ -19,7 +19,7 @@
       <default class="arm1_cr5">
         <joint range="-6.28319 6.28319" armature="0.1" damping="2"/>
         <geom type="capsule" contype="0" conaffinity="0" rgba="0.85 0.85 0.88 1" density="0"/>
-        <general forcerange="-150 150" input="pos" biastype="affine" gainprm="4000" biasprm="0 -4000 1"/>
+        <general forcerange="-150 150" input="pos" biastype="affine" gainprm="16000" biasprm="0 -16000 1"/>
         <default class="arm1_visual">
           <geom group="1" rgba="0.2 0.2 0.22 1"/>
         </default>
@@ -40,7 +40,7 @@
       <default class="arm2_cr5">
         <joint range="-6.28319 6.28319" armature="0.1" damping="2"/>
         <geom type="capsule" contype="0" conaffinity="0" rgba="0.85 0.85 0.88 1" density="0"/>
-        <general forcerange="-150 150" input="pos" biastype="affine" gainprm="4000" biasprm="0 -4000 1"/>
+        <general forcerange="-150 150" input="pos" biastype="affine" gainprm="16000" biasprm="0 -16000 1"/>
         <default class="arm2_visual">
           <geom group="1" rgba="0.2 0.2 0.22 1"/>
         </default>
@@ -217,20 +217,20 @@
   </equality>
 
   <actuator>
-    <general name="arm1_joint1" class="arm1_cr5" joint="arm1_joint1" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -69.8149"/>
-    <general name="arm1_joint2" class="arm1_cr5" joint="arm1_joint2" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -137.548"/>
-    <general name="arm1_joint3" class="arm1_cr5" joint="arm1_joint3" ctrlrange="-2.79 2.79" biasprm="0 -4000 -63.4497"/>
-    <general name="arm1_joint4" class="arm1_cr5" joint="arm1_joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -26.3214"/>
-    <general name="arm1_joint5" class="arm1_cr5" joint="arm1_joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -26.8548"/>
-    <general name="arm1_joint6" class="arm1_cr5" joint="arm1_joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -24.5719"/>
+    <general name="arm1_joint1" class="arm1_cr5" joint="arm1_joint1" ctrlrange="-6.28319 6.28319" biasprm="0 -16000 -139.63"/>
+    <general name="arm1_joint2" class="arm1_cr5" joint="arm1_joint2" ctrlrange="-6.28319 6.28319" biasprm="0 -16000 -275.095"/>
+    <general name="arm1_joint3" class="arm1_cr5" joint="arm1_joint3" ctrlrange="-2.79 2.79" biasprm="0 -16000 -126.899"/>
+    <general name="arm1_joint4" class="arm1_cr5" joint="arm1_joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -52.6427"/>
+    <general name="arm1_joint5" class="arm1_cr5" joint="arm1_joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -53.7096"/>
+    <general name="arm1_joint6" class="arm1_cr5" joint="arm1_joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -49.1438"/>
     <general name="arm1_finger_left" class="arm1_finger" joint="arm1_finger_left" biasprm="0 -2000 -29.6648"/>
     <general name="arm1_finger_right" class="arm1_finger" joint="arm1_finger_right" biasprm="0 -2000 -29.6648"/>
-    <general name="arm2_joint1" class="arm2_cr5" joint="arm2_joint1" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -69.8149"/>
-    <general name="arm2_joint2" class="arm2_cr5" joint="arm2_joint2" ctrlrange="-6.28319 6.28319" biasprm="0 -4000 -137.548"/>
-    <general name="arm2_joint3" class="arm2_cr5" joint="arm2_joint3" ctrlrange="-2.79 2.79" biasprm="0 -4000 -63.4497"/>
-    <general name="arm2_joint4" class="arm2_cr5" joint="arm2_joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -26.3214"/>
-    <general name="arm2_joint5" class="arm2_cr5" joint="arm2_joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -26.8548"/>
-    <general name="arm2_joint6" class="arm2_cr5" joint="arm2_joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="1500" biasprm="0 -1500 -24.5719"/>
+    <general name="arm2_joint1" class="arm2_cr5" joint="arm2_joint1" ctrlrange="-6.28319 6.28319" biasprm="0 -16000 -139.63"/>
+    <general name="arm2_joint2" class="arm2_cr5" joint="arm2_joint2" ctrlrange="-6.28319 6.28319" biasprm="0 -16000 -275.095"/>
+    <general name="arm2_joint3" class="arm2_cr5" joint="arm2_joint3" ctrlrange="-2.79 2.79" biasprm="0 -16000 -126.899"/>
+    <general name="arm2_joint4" class="arm2_cr5" joint="arm2_joint4" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -52.6427"/>
+    <general name="arm2_joint5" class="arm2_cr5" joint="arm2_joint5" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -53.7096"/>
+    <general name="arm2_joint6" class="arm2_cr5" joint="arm2_joint6" ctrlrange="-6.28319 6.28319" forcerange="-28 28" gainprm="6000" biasprm="0 -6000 -49.1438"/>
     <general name="arm2_finger_left" class="arm2_finger" joint="arm2_finger_left" biasprm="0 -2000 -29.6648"/>
     <general name="arm2_finger_right" class="arm2_finger" joint="arm2_finger_right" biasprm="0 -2000 -29.6648"/>
   </actuator>

@@ -138,7 +138,7 @@ def test_step_core_commands_and_hold_rule(xp):
     assert out[0, 2] == pytest.approx(limit)  # never past a joint limit
     # the hold counts steps strictly inside the radius: at exactly the radius it starts again
     rc = RewardConfig()
-    hold, done, terms, r = reach.judge(xp.asarray([49, 49]), xp.asarray([False, False]),
+    hold, done, _, terms, r = reach.judge(xp.asarray([49, 49]), xp.asarray([False, False]),
                                        xp.asarray([rc.done_radius / 2, rc.done_radius]), xp.asarray([0.1, 0.1]),
                                        xp.asarray([False, False]), xp.asarray([True, True]), rc, xp)
     assert np.asarray(hold).tolist() == [50, 0] and np.asarray(done).tolist() == [True, False]

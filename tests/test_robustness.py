@@ -99,7 +99,7 @@ def test_count_rule_against_a_hand_count():
     dist = np.array([0.005, 0.02, 0.005, 0.005, 0.5, 0.001, 0.009, 0.0099, 0.005])
     hold, done, count, first_done = np.zeros(1, np.int32), np.zeros(1, bool), 0, None
     for t, d in enumerate(dist):
-        hold, done, terms, _ = reach.judge(hold, done, np.array([d]), np.array([1.0]), np.zeros(1, bool),
+        hold, done, _, terms, _ = reach.judge(hold, done, np.array([d]), np.array([1.0]), np.zeros(1, bool),
                                            np.ones(1, bool), cfg, np)
         count += d < cfg.done_radius
         assert int(hold[0]) == count

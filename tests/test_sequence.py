@@ -21,10 +21,18 @@ from mjx_grasp.modes import Mode
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
 
 
+PLANS: dict[pick_place.ReplayWorld, pick_place.plan.Plan] = {}  # the plan each episode ran
+
+
 def _episode(kind: str, seed: int, plan_hook=None) -> tuple[pick_place.EpisodeResult, pick_place.ReplayWorld]:
     task, _ = pick_place.sample_replay_task(np.random.default_rng(seed), kind)
     world = pick_place.ReplayWorld(task)
-    return pick_place.Episode(world, None, SEQ).run(reach="ik", plan_hook=plan_hook), world
+
+    def hook(plan):
+        PLANS[world] = plan if plan_hook is None else plan_hook(plan)
+        return PLANS[world]
+
+    return pick_place.Episode(world, None, SEQ).run(reach="ik", plan_hook=hook), world
 
 
 @pytest.fixture(scope="module")
@@ -296,3 +304,76 @@ def test_the_replay_reach_observes_the_target_through_the_camera_error():
     err = np.array([o[18:21] for a, o in policy.seen if a == arm]) - (task.pregrasp[arm] - tcp[arm])
     assert len(err) == ENV.episode_length
     assert abs(err.std() - 0.01) < 0.001 and np.abs(err.mean(0)).max() < 0.002
+
+
+# ----------------------------------------------------------------------- cycle time -----
+def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
+    speed, accel = math.pi, 8.0
+    for length in (2.0, 0.1):  # long enough to cruise; too short (triangular)
+        s = np.linspace(0.0, length, 4001)
+        t = pick_place.plan.time_law(s, speed, accel)
+        cruise = length >= speed**2 / accel
+        total = length / speed + speed / accel if cruise else 2 * math.sqrt(length / accel)
+        assert t[0] == 0.0 and t[-1] == pytest.approx(total, rel=1e-9)
+        assert np.interp(total / 2, t, s) == pytest.approx(length / 2, rel=1e-6)  # symmetric
+        v = np.diff(s) / np.diff(t)  # the mean speed of each interval, at its midpoint in time
+        assert v.max() <= speed * (1 + 1e-6)
+        mid = (t[1:] + t[:-1]) / 2
+        assert np.abs(np.diff(v) / np.diff(mid)).max() <= accel * (1 + 1e-3)
+    assert pick_place.plan.time_law(np.zeros(3), speed, accel).tolist() == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("kind", ["gangue", "rod"])
+def test_scripted_steps_keep_the_joint_carry_and_finger_limits(kind):
+    task, plan = pick_place.sample_replay_task(np.random.default_rng(4), kind)
+    q = np.concatenate([pick_place.ReplayWorld(task).home_q[None], plan.q])
+    joint_speed = np.abs(np.diff(q, axis=0)).max(axis=(1, 2)) / plan.duration
+    assert joint_speed.max() <= SEQ.script_joint_speed * (1 + 1e-9)
+    assert plan.duration.min() >= SEQ.script_min_step
+    carried = np.isin(plan.phase, [pick_place.PHASES.index(p) for p in pick_place.plan.CARRY_PHASES])
+    tcp_speed = np.linalg.norm(np.diff(plan.tcp[:, list(task.arms)], axis=0), axis=-1).max(axis=1) / plan.duration[1:]
+    assert tcp_speed[carried[1:]].max() <= SEQ.carry_speed * (1 + 1e-9)
+    assert tcp_speed[carried[1:]].max() > 0.5 * SEQ.carry_speed  # the carry limit is what binds the transfer
+    f = np.concatenate([np.full((1, 2), pick_place.world.FINGERS_OPEN), plan.fingers])
+    assert (np.abs(np.diff(f, axis=0)).max(axis=1) / plan.duration).max() <= SEQ.finger_speed * (1 + 1e-9)
+
+
+def test_the_scripted_phases_take_their_planned_time_and_stay_near_the_speed_limit(wood_run):
+    result, world = wood_run
+    log = result.log.arrays()
+    scripted = log["phase"] > pick_place.PHASES.index("reach")
+    dt = np.diff(log["time"])[scripted[1:]]
+    measured = np.abs(np.diff(log["q"], axis=0)).max(axis=(1, 2))[scripted[1:]] / dt
+    assert measured.max() <= 1.1 * SEQ.script_joint_speed  # the servos follow the set-points closely
+    # each scripted step lasts what the plan's time law gave it (to the physics step)
+    plan = PLANS[world]
+    ran = np.diff(log["time"])[scripted[1:]]
+    gripped = int(np.sum(log["phase"][scripted] <= pick_place.PHASES.index("grip")))  # the grip ends once it holds
+    planned = np.r_[plan.duration[:gripped], plan.duration[plan.attached_from:]]
+    assert len(ran) == len(planned)
+    assert np.abs(ran - planned).max() <= world.model.opt.timestep / 2 + 1e-9
+
+
+class _SpinWrist:
+    """A policy that asks only for wrist 3 at full speed (a command the controller ignores)."""
+
+    step_size = 0.1
+
+    def act(self, agent: int, obs: np.ndarray) -> np.ndarray:
+        return np.array([0, 0, 0, 0, 0, 1.0], np.float32)
+
+
+def test_the_reach_turns_wrist3_toward_the_grasp_yaw_not_as_the_policy_asks():
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
+    world = pick_place.ReplayWorld(task)
+    home = world.home_q.copy()
+    goal = pick_place.plan.grasp_wrist3_options(world, home)
+    episode = pick_place.Episode(world, _SpinWrist(), SEQ)
+    reached, _ = episode.reach()
+    assert not reached  # the arms never move toward the target
+    arm, idle = task.arms[0], 1 - task.arms[0]
+    wrist = np.array(episode.log.q)[:, :, 5]
+    step = np.abs(np.diff(np.r_[home[arm, 5], wrist[:, arm]]))
+    assert step.max() <= SEQ.script_joint_speed * SEQ.script_min_step + 2e-3  # within each shortest step's time
+    assert wrist[-1, arm] == pytest.approx(goal[arm][0], abs=2e-3)
+    assert np.abs(wrist[:, idle] - home[idle, 5]).max() < 2e-3

@@ -11,7 +11,6 @@ touched the other arm, the belt, the platform, the placement table or a coal lum
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import mujoco
@@ -22,26 +21,29 @@ from mjx_grasp import reach as reach_core
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS
-from mjx_grasp.pick_place.plan import PHASES, lerp, make_plan, sample_replay_task
+from mjx_grasp.pick_place.plan import PHASES, grasp_wrist3_options, lerp, make_plan, sample_replay_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
 
 OUTCOMES = ("success", "reach_timeout", "grip_failed", "dropped", "collision", "fence", "missed_placement",
             "not_at_rest")
 INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
+WRIST3 = 5  # the joint index of wrist 3 (the flange's rotation about the tool axis)
+INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
 
 
 @dataclass
 class EpisodeLog:
-    """Per control step: phase, measured joint angles (2, 6), TCP positions (2, 3), and the
-    object's centre; what the plots and the tests read."""
+    """Per control step: phase, simulated time at its end (s), measured joint angles (2, 6), TCP
+    positions (2, 3), and the object's centre; what the plots and the tests read."""
 
     phase: list[int] = field(default_factory=list)
+    time: list[float] = field(default_factory=list)
     q: list[np.ndarray] = field(default_factory=list)
     tcp: list[np.ndarray] = field(default_factory=list)
     object_pos: list[np.ndarray] = field(default_factory=list)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"phase": np.array(self.phase), "q": np.array(self.q), "tcp": np.array(self.tcp),
+        return {"phase": np.array(self.phase), "time": np.array(self.time), "q": np.array(self.q), "tcp": np.array(self.tcp),
                 "object_pos": np.array(self.object_pos)}
 
 
@@ -113,13 +115,13 @@ class Episode:
         if dist < self.seq.fence_margin:
             raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
 
-    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, slowdown: float = 1.0) -> None:
+    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None) -> None:
         """Check the command, move to it, log the result.
 
         The set-point is ramped linearly from the last command. In the reach the move then
-        blocks until the joints settle (the policy's step semantics); in the scripted phases the
-        ramp lasts long enough to keep every joint below ``script_joint_speed`` and the next
-        step follows without stopping, so a held object is carried smoothly."""
+        blocks until the joints settle (the policy's step semantics); a scripted step lasts its
+        planned ``duration`` (the plan's time law) and the next follows without stopping, so a
+        held object is carried smoothly."""
         self.fence(q_cmd)
         w, d = self.world, self.world.data
         q_from = self.q_cmd
@@ -129,10 +131,11 @@ class Episode:
         d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
         arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
         settle = phase == "reach"
-        ramp = self.seq.control_substeps
-        if not settle:
-            seconds = float(np.max(np.abs(q_cmd - q_from))) / self.seq.script_joint_speed
-            ramp = math.ceil(slowdown * max(ramp, seconds / w.model.opt.timestep))
+        if settle:  # the env's step time (the move at the joint speed limit), then the wait to settle
+            seconds = float(reach_core.step_time(q_from, q_cmd, self.world.env, np))
+        else:
+            seconds = duration
+        ramp = max(1, round(seconds / w.model.opt.timestep))
         # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
         velocity = ((q_cmd - q_from) / (ramp * w.model.opt.timestep)).ravel()
         t_start = d.time
@@ -150,12 +153,16 @@ class Episode:
         # under load (a held object's weight, two arms sharing a rod), as an industrial
         # controller's payload compensation does
         err = self.q_cmd - d.qpos[w.index.arm_qpos]
-        self.integral = np.clip(self.integral + self.seq.integral_gain * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
+        # a rate per second, so short scripted steps integrate no faster; at most half the
+        # error per step keeps the discrete update from overshooting after a long settle
+        rate = min(INTEGRAL_STEP_MAX, self.seq.integral_rate * (d.time - t_start))
+        self.integral = np.clip(self.integral + rate * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
         # fingers may touch the object from the descent on (straddling it, holding it, letting go)
         hits = w.arm_collisions(d, fingers_on_object=PHASES.index(phase) >= PHASES.index("descend"))
         if hits:
             self.collisions.extend(f"{phase}: {h}" for h in hits)
         self.log.phase.append(PHASES.index(phase))
+        self.log.time.append(float(d.time))
         self.log.q.append(d.qpos[w.index.arm_qpos].copy())
         self.log.tcp.append(d.site_xpos[w.index.tcp_site].copy())
         self.log.object_pos.append(d.xpos[w.object_body].copy())
@@ -168,7 +175,13 @@ class Episode:
         (``mjx_grasp.reach``, as in training); True once every targeted agent is done.
 
         The servos carry out each joint command (``control``); contacts are judged by the
-        replay itself (any arm contact ends the episode), so the reach's reward is not used."""
+        replay itself (any arm contact ends the episode), so the reach's reward is not used.
+
+        Wrist 3 is the controller's, not the policy's: with the tool down and the TCP on its
+        axis, no observation, distance or target of the reach depends on it, and the policy's
+        commands to it would only spin the gripper and lengthen every step. The controller turns
+        it toward the grasp yaw instead, within each step's time, so the align move that follows
+        is short (docs/replay_physics.md, "Cycle time")."""
         w, d, env = self.world, self.world.data, self.world.env
         has_target = np.zeros(N_AGENTS, bool)
         has_target[list(w.task.arms)] = True
@@ -182,8 +195,12 @@ class Episode:
                                    target_offset=np.zeros((N_AGENTS, 3)), delayed=np.array(self.delay))
         state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
                                          self.policy.step_size, levels, self._target_draw(),
-                                         None, reward_lib.term_names(env.reward), np)
+                                         None, reward_lib.term_names(env.reward), np, cfg=env)
         no_contact = np.zeros(N_AGENTS, bool)
+        options = grasp_wrist3_options(w, self.q_cmd)
+        wrist_goal = self.q_cmd[:, WRIST3].copy()
+        for a, angles in (options or {}).items():
+            wrist_goal[a] = angles[0]
         for k in range(env.episode_length):
             active = ~state.done
             actions = np.zeros((N_AGENTS, ACT_SIZE), np.float32)
@@ -193,13 +210,22 @@ class Episode:
                 if noise is not None:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
             q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
+            q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
             self.control(q, self.finger_cmd, "reach")
             state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
                                        d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
                                        np).replace(pending=pending)
-            if state.terminated:
-                return True, k + 1
+            if state.terminated:  # a target missed would end it too (no belt moves here yet)
+                return bool(reach_core.succeeded(state, np)), k + 1
         return False, env.episode_length
+
+    def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Wrist 3's command for a reach step to ``q`` (2, 6): toward ``goal`` (2,), by no more
+        than the step's largest other joint move or one shortest step at the speed limit, so
+        turning it never lengthens a step."""
+        move = np.abs(q[:, :WRIST3] - self.q_cmd[:, :WRIST3]).max()
+        limit = max(move, self.seq.script_joint_speed * self.seq.script_min_step)
+        return self.q_cmd[:, WRIST3] + np.clip(goal - self.q_cmd[:, WRIST3], -limit, limit)
 
     def _target_draw(self) -> np.ndarray:
         """Standard normals of the camera's error on the next observation (none drawn without it,
@@ -249,32 +275,35 @@ class Episode:
         if plan_hook is not None:
             plan = plan_hook(plan)
         obj_in_grip = None
-        lost = 0
-        grip_ok_steps = 0
+        lost = 0.0  # s the fingers have not held the carried object
+        gripped = 0.0  # s both fingers have held it in the grip
         k = 0
         try:
             while k < len(plan.q):
                 phase = PHASES[plan.phase[k]]
-                self.control(plan.q[k], plan.fingers[k], phase, plan.slowdown[k])
+                if task.dual:  # two arms on one rigid rod: compliant servos, so they do not fight
+                    carrying = PHASES.index("grip") <= plan.phase[k] <= PHASES.index("release")
+                    w.set_servo_stiffness(seq.shared_carry_stiffness if carrying else 1.0)
+                self.control(plan.q[k], plan.fingers[k], phase, plan.duration[k])
                 d = w.data
                 if self.collisions:  # the first thing that went wrong is the one reported
                     return result("collision", reach_steps, self.collisions[0])
                 if phase == "grip":
-                    grip_ok_steps = grip_ok_steps + 1 if w.holding(d, task.arms) else 0
-                    if grip_ok_steps >= seq.grip_settle_steps:
+                    gripped = gripped + plan.duration[k] if w.holding(d, task.arms) else 0.0
+                    if gripped >= seq.grip_settle_time:
                         k = plan.attached_from  # the fingers hold: go on to the lift
                         lead = task.arms[0]
                         obj_in_grip = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
                         continue
                     if k + 1 == plan.attached_from:
-                        return result("grip_failed", reach_steps, f"fingers did not hold after {seq.grip_max_steps} steps")
+                        return result("grip_failed", reach_steps, f"fingers did not hold within {seq.grip_timeout} s")
                 elif plan.attached_from <= k < plan.attached_until and phase != "release":
                     lead = task.arms[0]
                     now = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
                     slip = float(np.linalg.norm(now - obj_in_grip))
-                    lost = 0 if w.holding(d, task.arms) else lost + 1
+                    lost = 0.0 if w.holding(d, task.arms) else lost + plan.duration[k]
                     self.max_slip = max(self.max_slip, slip)
-                    if lost >= seq.lost_contact_steps:
+                    if lost >= seq.lost_contact_time:
                         return result("dropped", reach_steps, f"{phase}: the fingers lost the object")
                     if slip > seq.drop_distance:
                         return result("dropped", reach_steps, f"{phase}: object moved {slip * 1000:.0f} mm in the gripper")

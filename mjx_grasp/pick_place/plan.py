@@ -35,9 +35,8 @@ from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, ReplayWorld
 
 PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
+CARRY_PHASES = ("lift", "transfer", "place")  # the object rides in the fingers (the carry speed limits)
 GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
-EASE_STEPS = 4  # steps at each end of a segment that take longer (up to 3x), so the motion
-#                 starts and stops gently: the servos then track the waypoints within a millimetre
 
 
 @dataclass
@@ -51,7 +50,7 @@ class Plan:
     tcp: np.ndarray  # (K, 2, 3) planned TCP positions
     attached_from: int  # first step with the object in the gripper (the lift's start)
     attached_until: int  # first step after the release
-    slowdown: np.ndarray  # (K,) duration factor of each step: segments ease in and out
+    duration: np.ndarray  # (K,) s: each step's share of its segment's time law (``step_durations``)
 
 
 class Unreachable(Exception):
@@ -109,13 +108,43 @@ def _raised(points: np.ndarray, dz: float) -> np.ndarray:
     return out
 
 
-def _ease(phase: np.ndarray) -> np.ndarray:
-    out = np.ones(len(phase))
-    edges = np.r_[0, np.flatnonzero(np.diff(phase)) + 1, len(phase)]
-    for start, end in itertools.pairwise(edges):
-        j = np.arange(end - start)
-        out[start:end] += 2 * (np.maximum(0, 1 - j / EASE_STEPS) + np.maximum(0, 1 - (end - start - 1 - j) / EASE_STEPS))
-    return out
+def time_law(s: np.ndarray, speed: float, accel: float) -> np.ndarray:
+    """Seconds at which a trapezoidal velocity profile (top ``speed``, ``accel`` up and down,
+    at rest at both ends) passes the path positions ``s``, from 0 to ``s[-1]`` = the length.
+    Too short a path to reach the top speed gets the triangular profile."""
+    s = np.asarray(s, float)
+    length = float(s[-1]) if len(s) else 0.0
+    if length <= 0.0:
+        return np.zeros_like(s)
+    s_acc = speed * speed / (2 * accel)
+    if length >= 2 * s_acc:  # accelerate, cruise, brake
+        total = length / speed + speed / accel
+        cruise = (s - s_acc) / speed + speed / accel
+    else:  # accelerate to the midpoint, brake
+        total, s_acc, cruise = 2 * math.sqrt(length / accel), length / 2, np.zeros_like(s)
+    up = np.sqrt(2 * np.clip(s, 0.0, None) / accel)
+    down = total - np.sqrt(2 * np.clip(length - s, 0.0, None) / accel)
+    return np.where(s <= s_acc, up, np.where(s >= length - s_acc, down, cruise))
+
+
+def step_durations(q: np.ndarray, fingers: np.ndarray, q_before: np.ndarray, fingers_before: np.ndarray,
+                   seq: SequenceConfig, tcp: np.ndarray | None = None) -> np.ndarray:
+    """Seconds of each step of one segment, joint targets (K, 2, 6) and finger targets (K, 2).
+
+    The joints follow the trapezoidal time law along the segment's path, measured by the
+    largest joint move of each step, so no joint passes ``script_joint_speed`` or (along the
+    path) ``script_joint_accel``. With the object in the fingers, ``tcp`` (K + 1, arms, 3: the
+    segment's TCP points, its start first) adds the carry law: no gripping TCP faster than
+    ``carry_speed`` or harder than ``carry_accel``. The fingers move at most at
+    ``finger_speed``; no step is shorter than ``script_min_step``."""
+    dq = np.abs(np.diff(np.concatenate([q_before[None], q]), axis=0)).max(axis=(1, 2))
+    seconds = np.diff(np.r_[0.0, time_law(np.cumsum(dq), seq.script_joint_speed, seq.script_joint_accel)])
+    if tcp is not None:
+        dx = np.linalg.norm(np.diff(tcp, axis=0), axis=-1).max(axis=1)
+        carry = np.diff(np.r_[0.0, time_law(np.cumsum(dx), seq.carry_speed, seq.carry_accel)])
+        seconds = np.maximum(seconds, carry)
+    df = np.abs(np.diff(np.concatenate([fingers_before[None], fingers]), axis=0)).max(axis=1)
+    return np.maximum(seq.script_min_step, np.maximum(seconds, df / seq.finger_speed))
 
 
 # ------------------------------------------------------------------------------ the plan -----
@@ -124,11 +153,12 @@ class _Script:
 
     A segment moves the gripping arms; the others hold their last targets with the fingers open."""
 
-    def __init__(self, world: ReplayWorld, q_start: np.ndarray) -> None:
-        self.world, self.arms, self.q_start = world, world.task.arms, q_start
+    def __init__(self, world: ReplayWorld, q_start: np.ndarray, seq: SequenceConfig) -> None:
+        self.world, self.arms, self.q_start, self.seq = world, world.task.arms, q_start, seq
         self.q: list[np.ndarray] = []
         self.fingers: list[np.ndarray] = []
         self.phase: list[int] = []
+        self.duration: list[np.ndarray] = []
 
     @property
     def steps(self) -> int:
@@ -146,6 +176,12 @@ class _Script:
             q[:, a] = qa
         f = np.full((k, N_AGENTS), FINGERS_OPEN)
         f[:, list(self.arms)] = np.broadcast_to(np.asarray(fingers, float).reshape(-1), (k,))[:, None]
+        f_before = self.fingers[-1][-1] if self.fingers else np.full(N_AGENTS, FINGERS_OPEN)
+        q_before = self.q[-1][-1] if self.q else self.q_start
+        tcp = None
+        if phase in CARRY_PHASES:
+            tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in self.arms] for qk in np.concatenate([q_before[None], q])])
+        self.duration.append(step_durations(q, f, q_before, f_before, self.seq, tcp))
         self.q.append(q)
         self.fingers.append(f)
         self.phase.extend([PHASES.index(phase)] * k)
@@ -163,15 +199,25 @@ class _Script:
 
     def finish(self, attached_from: int, attached_until: int) -> Plan:
         q = np.concatenate(self.q)
-        tcp = np.zeros(q.shape[:2] + (3,))
-        for a in range(N_AGENTS):
-            base = np.eye(4)
-            base[:3, 3] = self.world.bases[a]
-            for k in range(len(q)):
-                tcp[k, a] = kinematics.forward_kinematics(q[k, a], base)[1][:3, 3]
+        tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in range(N_AGENTS)] for qk in q])
         phase = np.array(self.phase)
         return Plan(q=q, fingers=np.concatenate(self.fingers), phase=phase, tcp=tcp,
-                    attached_from=attached_from, attached_until=attached_until, slowdown=_ease(phase))
+                    attached_from=attached_from, attached_until=attached_until,
+                    duration=np.concatenate(self.duration))
+
+
+def grasp_wrist3_options(world: ReplayWorld, q: np.ndarray) -> dict[int, np.ndarray] | None:
+    """Per gripping arm, the wrist3 angles that close the fingers along the grasp yaw at the
+    pre-grasp pose, nearest to ``q``'s (2, 6) wrist3 first; None if a pre-grasp point is out of reach."""
+    options = {}
+    for a in world.task.arms:
+        q_ik, ok = kinematics.tool_down_ik(world.task.pregrasp[a] - world.bases[a])
+        if not ok:
+            return None
+        r0 = kinematics.unwrap_near(q_ik, q[a], joints=(0,))[0]
+        r5 = wrist3_branches(r0, world.task.finger_yaw)
+        options[a] = r5[np.argsort(np.abs(r5 - q[a, 5]))]
+    return options
 
 
 def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) -> Plan | None:
@@ -179,14 +225,10 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) ->
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
     that keep the whole sequence inside the joint limits."""
-    options = []
-    for a in world.task.arms:
-        q, ok = kinematics.tool_down_ik(world.task.pregrasp[a] - world.bases[a])
-        if not ok:
-            return None
-        r0 = kinematics.unwrap_near(q, q_reached[a], joints=(0,))[0]
-        r5 = wrist3_branches(r0, world.task.finger_yaw)
-        options.append(r5[np.argsort(np.abs(r5 - q_reached[a, 5]))])
+    by_arm = grasp_wrist3_options(world, q_reached)
+    if by_arm is None:
+        return None
+    options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
             return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)))
@@ -198,13 +240,15 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) ->
 def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float]) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move; raises Unreachable."""
     task, n = world.task, seq.interp_steps
-    script = _Script(world, q_reached)
+    script = _Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
     script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
     script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
-    ramp = min(GRIP_CLOSE_STEPS, seq.grip_max_steps)
-    script.hold("grip", seq.grip_max_steps, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, ramp),
-                                                  np.full(seq.grip_max_steps - ramp, FINGERS_CLOSED)])
+    # the fingers close at finger_speed, then hold closed (shortest steps) until the timeout
+    closing = abs(FINGERS_OPEN - FINGERS_CLOSED) / seq.finger_speed
+    waiting = max(1, math.ceil((seq.grip_timeout - closing) / seq.script_min_step))
+    script.hold("grip", GRIP_CLOSE_STEPS + waiting, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, GRIP_CLOSE_STEPS),
+                                                        np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
     top = _raised(task.grasp, seq.lift_height)
     script.line("lift", task.grasp, top, n, FINGERS_CLOSED, grasp_yaw)

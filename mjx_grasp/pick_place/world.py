@@ -68,10 +68,24 @@ class ReplayWorld:
             np.array([g for g in range(m.ngeom) if self.index.geom_arm[g] == a and m.geom_contype[g] | m.geom_conaffinity[g]])
             for a in range(N_AGENTS)]
         act = self.index.arm_act.ravel()
-        # kv / kp of each arm joint's position servo (biasprm holds -kp, -kv)
-        self.servo_lead = m.actuator_biasprm[act, 2] / m.actuator_biasprm[act, 1]
+        self._servo_kp = m.actuator_gainprm[act, 0].copy()  # the model's servo gains (biasprm holds -kp, -kv)
+        self._servo_kv = -m.actuator_biasprm[act, 2].copy()
+        self.servo_lead = self._servo_kv / self._servo_kp  # kv / kp of each arm joint's position servo
         mujoco.mj_resetDataKeyframe(m, self.data, 0)
         mujoco.mj_forward(m, self.data)
+
+    def set_servo_stiffness(self, scale: float) -> None:
+        """Every arm servo's kp times ``scale`` (kv by its square root: the damping ratio stays)."""
+        m, act = self.model, self.index.arm_act.ravel()
+        kp, kv = self._servo_kp * scale, self._servo_kv * np.sqrt(scale)
+        m.actuator_gainprm[act, 0], m.actuator_biasprm[act, 1], m.actuator_biasprm[act, 2] = kp, -kp, -kv
+        self.servo_lead = kv / kp
+
+    def tcp_of(self, arm: int, q: np.ndarray) -> np.ndarray:
+        """Arm ``arm``'s TCP (3,) in the world at joint angles ``q`` (6,), by forward kinematics."""
+        base = np.eye(4)
+        base[:3, 3] = self.bases[arm]
+        return kinematics.forward_kinematics(q, base)[1][:3, 3]
 
     # -- contacts ------------------------------------------------------------------------
     def arm_collisions(self, d: mujoco.MjData, fingers_on_object: bool = True) -> list[str]:

@@ -1,0 +1,173 @@
+"""The moving belt in the reaching MDP: step time, targets and coal riding the belt in MJX and
+the twin, targets carried out of reach, the observation layout and its exported file."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_grasp import export, kinematics, reach
+from mjx_grasp.agents import MultiAgentTD3
+from mjx_grasp.config import AgentConfig, ConfigError, EnvConfig, RewardConfig, SceneConfig, TrainConfig, to_dict, to_json
+from mjx_grasp.env import ReachEnv
+from mjx_grasp.modes import Mode
+from mjx_grasp.observation import OBS_NAMES, obs_size
+from mjx_grasp.policy import load_policy
+from mjx_grasp.rundir import RunDir
+from mjx_grasp.twin import ClassicReachEnv
+from mjx_grasp.wrappers import AutoReset
+
+SCENE = SceneConfig()
+BELT = EnvConfig(belt_speed=(0.0, 0.3), observe_belt=True, reward=RewardConfig(missed_penalty=10.0))
+
+
+@pytest.fixture(scope="module")
+def belt_env() -> ReachEnv:
+    return ReachEnv(BELT)
+
+
+@pytest.fixture(scope="module")
+def belt_fns(belt_env):
+    return {"reset": jax.jit(belt_env.reset), "step": jax.jit(belt_env.step)}
+
+
+def _expected_step_time(q0: np.ndarray, q1: np.ndarray) -> float:
+    """The CR5's time for the joint move, from the angles alone: joints 1-5 at pi rad/s."""
+    return max(BELT.min_step_time, float(np.abs(np.asarray(q1) - np.asarray(q0))[:, :5].max()) / np.pi)
+
+
+@pytest.mark.parametrize("mode", [Mode.SINGLE, Mode.DUAL])
+def test_targets_and_coal_ride_the_belt_v_dt_per_step_in_mjx_and_the_twin(belt_env, belt_fns, mode):
+    twin = ClassicReachEnv(BELT)
+    speed = 0.15
+    spec = reach.Spec(belt_speed=speed)
+    key = jax.random.PRNGKey(20 + mode)
+    s = belt_fns["reset"](key, mode, spec)
+    t = twin.reset(key, mode, spec)
+    np.testing.assert_allclose(np.asarray(s.belt), [0.0, speed, 0.0], atol=1e-7)
+    np.testing.assert_allclose(t.belt, np.asarray(s.belt), atol=1e-7)
+    rng = np.random.default_rng(mode)
+    a = np.zeros((2, 6))
+    for k in range(60):
+        a = np.clip(0.9 * a + 0.3 * rng.normal(size=(2, 6)), -1, 1)
+        s1 = belt_fns["step"](s, jnp.asarray(a, jnp.float32))
+        t = twin.step(t, a.astype(np.float32))
+        dt = _expected_step_time(s.q, s1.q)
+        shift = np.asarray(s1.task.targets) - np.asarray(s.task.targets)
+        np.testing.assert_allclose(shift, np.tile([0.0, speed * dt, 0.0], (2, 1)), atol=2e-6, err_msg=f"step {k}")
+        coal = np.asarray(s1.task.coal_pos) - np.asarray(s.task.coal_pos)
+        np.testing.assert_allclose(coal, np.tile([0.0, speed * dt, 0.0], (len(coal), 1)), atol=2e-6)
+        # the physics sees the moved coal
+        np.testing.assert_allclose(np.asarray(s1.data.mocap_pos)[belt_env.index.coal_mocap], np.asarray(s1.task.coal_pos))
+        # the twin agrees
+        np.testing.assert_allclose(t.task.targets, np.asarray(s1.task.targets), atol=1e-5, err_msg=f"step {k}")
+        np.testing.assert_allclose(t.obs, np.asarray(s1.obs), atol=1e-5, err_msg=f"step {k}")
+        np.testing.assert_allclose(t.reward, np.asarray(s1.reward), atol=1e-5, err_msg=f"step {k}")
+        assert t.done.tolist() == np.asarray(s1.done).tolist() and t.failed.tolist() == np.asarray(s1.failed).tolist()
+        # the observation's last three floats are the target's velocity
+        np.testing.assert_allclose(np.asarray(s1.obs)[:, 22:], np.tile([0.0, speed, 0.0], (2, 1)), atol=1e-7)
+        s = s1
+        if bool(s.terminated):
+            break
+
+
+def test_the_reach_area_is_the_belt_and_the_tool_down_workspace():
+    rng = np.random.default_rng(0)
+    p = rng.uniform([0.2, -1.0, -0.2], [1.1, 1.0, 0.0], (4000, 3))
+    bases = np.array(SCENE.arm_bases)
+    for arm in range(2):
+        targets = np.zeros((2, 3))
+        inside = []
+        for x in p:
+            targets[arm] = x
+            inside.append(bool(reach.in_reach_area(targets, SCENE, np)[arm]))
+        _, ik_ok = kinematics.tool_down_ik(p - bases[arm])
+        on_belt = ((p[:, 0] >= SCENE.belt_x[0]) & (p[:, 0] <= SCENE.belt_x[1])
+                   & (p[:, 1] >= SCENE.belt_y[0]) & (p[:, 1] <= SCENE.belt_y[1]))
+        near = np.linalg.norm(p - bases[arm], axis=1) <= SCENE.max_reach
+        assert np.array_equal(np.array(inside), on_belt & ik_ok & near)
+        assert 0.2 < np.mean(inside) < 0.8  # the box holds both kinds of points
+
+
+def test_a_target_carried_out_of_reach_is_missed_ends_that_arms_task_and_is_no_success(belt_env):
+    auto = AutoReset(belt_env)
+    key = jax.random.PRNGKey(3)
+    task = belt_env.sample_task(jax.random.PRNGKey(5), Mode.SINGLE)
+    arm = int(np.argmax(np.asarray(task.has_target)))
+    # the arm stays home while a fast belt carries its target away
+    state = belt_env.reset_to_task(task, key, spec=reach.Spec(belt_speed=2.0)).replace(metrics=auto.empty_metrics())
+    step = jax.jit(auto.step)
+    zero = jnp.zeros((2, 6))
+    for k in range(belt_env.cfg.episode_length):
+        targets = np.asarray(state.task.targets)
+        nxt = step(state, zero)
+        moved = targets[arm] + np.array([0.0, 2.0 * BELT.min_step_time, 0.0])  # the arm is still: the shortest step
+        rel = moved - np.array(SCENE.arm_bases[arm])
+        out = (moved[1] > SCENE.belt_y[1] or not kinematics.tool_down_ik(rel)[1]
+               or np.linalg.norm(rel) > SCENE.max_reach)
+        if out:
+            assert bool(nxt.terminated) and not bool(nxt.truncated)
+            assert float(nxt.terms["missed"][arm]) == -10.0 and float(nxt.terms["done"][arm]) == 0.0
+            assert not bool(nxt.metrics["episode_success"]) and bool(nxt.metrics["episode_done"])
+            assert float(nxt.metrics["episode_terms"]["missed"][arm]) == -10.0
+            assert k > 5  # it was reachable for a while first
+            break
+        assert not bool(nxt.terminated) and float(nxt.terms["missed"][arm]) == 0.0
+        state = nxt
+    else:
+        pytest.fail("the target never left the reachable area")
+
+
+def test_a_stopped_belt_keeps_the_papers_layout_and_steps():
+    paper, still = ReachEnv(EnvConfig()), ReachEnv(dataclasses.replace(BELT, belt_speed=(0.0, 0.0)))
+    key = jax.random.PRNGKey(9)
+    a, b = jax.jit(paper.reset)(key, Mode.DUAL), jax.jit(still.reset)(key, Mode.DUAL)
+    assert a.obs.shape == (2, 22) and b.obs.shape == (2, 25)
+    action = jnp.full((2, 6), 0.3)
+    for _ in range(5):
+        a, b = jax.jit(paper.step)(a, action), jax.jit(still.step)(b, action)
+    np.testing.assert_array_equal(np.asarray(a.obs), np.asarray(b.obs)[:, :22])
+    np.testing.assert_array_equal(np.asarray(b.obs)[:, 22:], 0.0)
+    np.testing.assert_array_equal(np.asarray(a.task.targets), np.asarray(b.task.targets))
+    assert reach.belt_moves(BELT) and not reach.belt_moves(EnvConfig())
+    assert obs_size(False) == 22 and obs_size(True) == 25
+
+
+def test_belt_config_values_are_checked():
+    with pytest.raises(ConfigError, match="observe_belt"):
+        EnvConfig(belt_speed=(0.0, 0.1)).validate()
+    with pytest.raises(ConfigError, match="belt_speed"):
+        EnvConfig(belt_speed=(0.2, 0.1), observe_belt=True).validate()
+    with pytest.raises(ConfigError, match="min_step_time"):
+        EnvConfig(min_step_time=0.0).validate()
+    with pytest.raises(ConfigError, match="missed_penalty"):
+        RewardConfig(missed_penalty=-1.0).validate()
+
+
+def test_a_belt_policy_file_names_its_25_floats_and_runs_in_numpy_and_onnx(tmp_path):
+    cfg = TrainConfig(env=BELT, agent=AgentConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
+    agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(True))
+    actor = agent.init(jax.random.PRNGKey(0)).actor
+    run = tmp_path / "run"
+    run.mkdir()
+    export.write_policy(RunDir(run).best_policy, actor, to_dict(cfg), {})
+    (run / "config.json").write_text(to_json(cfg))
+    npz = export.export_npz(run, tmp_path / "policy.npz")
+    onnx_path = export.export_onnx(run, tmp_path / "policy.onnx")
+    policy = load_policy(npz)
+    names = policy.meta["observation"]["names"]
+    assert policy.meta["observation"]["size"] == 25 and names[:22] == list(OBS_NAMES)
+    assert names[22:] == ["target_vx", "target_vy", "target_vz"]
+    obs = np.random.default_rng(1).normal(size=(64, 2, 25)).astype(np.float32)
+    ref = np.asarray(agent.act(actor, jnp.asarray(obs)))
+    a1, a2 = policy(obs[:, 0], obs[:, 1])
+    np.testing.assert_allclose(np.stack([a1, a2], 1), ref, atol=1e-6)
+    with pytest.raises(ValueError, match="expects 25"):
+        policy.act(0, obs[0, 0, :22])
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    o1, o2 = sess.run(None, {"obs_arm1": obs[:, 0], "obs_arm2": obs[:, 1]})
+    np.testing.assert_allclose(np.stack([o1, o2], 1), ref, atol=1e-6)
