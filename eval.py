@@ -141,9 +141,10 @@ def replay(args: argparse.Namespace) -> dict:
 
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                           plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
-                          obs_noise=args.obs_noise, delay=args.delay,
+                          obs_noise=args.obs_noise, delay=args.delay, belt_speed=args.belt_speed,
                           env=trained.env if trained is not None else EnvConfig())  # the policy's own reach rules
-    result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed)
+    result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed,
+                  belt_speed=args.belt_speed)
     if video is not None:
         try:
             written = video.close()
@@ -196,6 +197,8 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--seed", type=cli.seed, default=0)
     rp.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the policy's actions")
     disturbances(rp, action=False)
+    rp.add_argument("--belt-speed", type=cli.belt_speed, default=0.0,
+                    help="m/s: the belt runs and carries the object and the coal (a conveyor-preset policy sees it)")
     rp.add_argument("--json", action="store_true", help="one JSON line per episode, then the summary")
     rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),

@@ -207,6 +207,9 @@ class SequenceConfig:
     drop_distance: float = 0.05  # m
     rest_speed: float = 0.02  # m/s: the object is at rest below this speed
     plan_tries: int = 50  # object poses drawn before a task is declared infeasible
+    # On a moving belt a task starts upstream by the belt speed times this, so the belt brings
+    # the object to its drawn pose (the one planned and swept) about when it is gripped.
+    belt_lead_time: float = 1.5  # s
 
     def validate(self) -> None:
         for name in ("interp_steps", "align_steps", "descend_steps",

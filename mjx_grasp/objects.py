@@ -188,12 +188,13 @@ def mjcf_mesh_asset(obj: ForeignObject, name: str) -> dict:
 
 
 def add_to_spec(spec, obj: ForeignObject, name: str, pos, quat, free: bool = True, rgba=(0.6, 0.45, 0.3, 1.0),
-                contype: int = 64, conaffinity: int = 64 | 1 | 512 | 1024 | 128 | 256):
-    """Add the object as a convex mesh body (free joint by default) to a ``mujoco.MjSpec``."""
+                contype: int = 64, conaffinity: int = 64 | 1 | 512 | 1024 | 128 | 256, parent=None):
+    """Add the object as a convex mesh body (free joint by default) to a ``mujoco.MjSpec``, as a
+    child of ``parent`` (a body at the world origin; default the world)."""
     import mujoco
 
     spec.add_mesh(**mjcf_mesh_asset(obj, name))
-    body = spec.worldbody.add_body(name=name, pos=list(pos), quat=list(quat))
+    body = (parent if parent is not None else spec.worldbody).add_body(name=name, pos=list(pos), quat=list(quat))
     if free:
         body.add_freejoint(name=name)
     g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, density=obj.density,

@@ -10,7 +10,17 @@ import pytest
 
 from mjx_grasp import export, kinematics, reach
 from mjx_grasp.agents import MultiAgentTD3
-from mjx_grasp.config import AgentConfig, ConfigError, EnvConfig, RewardConfig, SceneConfig, TrainConfig, to_dict, to_json
+from mjx_grasp.config import (
+    AgentConfig,
+    ConfigError,
+    EnvConfig,
+    RewardConfig,
+    SceneConfig,
+    SequenceConfig,
+    TrainConfig,
+    to_dict,
+    to_json,
+)
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import OBS_NAMES, obs_size
@@ -171,3 +181,42 @@ def test_a_belt_policy_file_names_its_25_floats_and_runs_in_numpy_and_onnx(tmp_p
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     o1, o2 = sess.run(None, {"obs_arm1": obs[:, 0], "obs_arm2": obs[:, 1]})
     np.testing.assert_allclose(np.stack([o1, o2], 1), ref, atol=1e-6)
+
+
+# ----------------------------------------------------------------------- the replay -----
+def test_the_object_and_the_coal_ride_the_replay_belt_at_its_speed():
+    import mujoco
+
+    from mjx_grasp import pick_place
+
+    speed = 0.15
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(2), "wood")
+    world = pick_place.ReplayWorld(task, belt_speed=speed)
+    m, d = world.model, world.data
+    lump = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "lump0")
+    start, lump0 = d.xpos[world.object_body].copy(), d.xpos[lump].copy()
+    t0 = d.time
+    for _ in range(750):  # 1.5 s with the arms at home
+        mujoco.mj_step(m, d)
+    moved = d.xpos[world.object_body] - start
+    assert moved[1] == pytest.approx(speed * (d.time - t0), rel=0.01)  # by friction alone
+    assert abs(moved[0]) < 5e-3 and abs(moved[2]) < 5e-3
+    np.testing.assert_allclose(d.xpos[lump] - lump0, [0.0, speed * (d.time - t0), 0.0], atol=2 * speed * m.opt.timestep)
+    assert d.cvel[world.object_body][4] == pytest.approx(speed, rel=0.01)
+    # a stopped belt is the static scene: no belt joint, nothing moves
+    still = pick_place.ReplayWorld(task)
+    assert still.model.nq == m.nq - 1 and still.belt_dof is None
+
+
+def test_a_grasp_on_the_moving_belt_follows_the_object_and_lifts_it_clear():
+    from mjx_grasp import pick_place
+
+    speed = 0.05
+    result = pick_place.run_episode(None, "gangue", np.random.default_rng(4), reach="ik", belt_speed=speed)
+    assert result.outcome == "success", result.summary()
+    log = result.log.arrays()
+    grip = log["phase"] == pick_place.PHASES.index("grip")
+    t, y = log["time"][grip], log["object_pos"][grip, 1]
+    assert (y[-1] - y[0]) / (t[-1] - t[0]) == pytest.approx(speed, rel=0.2)  # the gripper rode along
+    lift = log["phase"] == pick_place.PHASES.index("lift")
+    assert log["object_pos"][lift][-1, 2] - log["object_pos"][grip][-1, 2] > 0.9 * SequenceConfig().lift_height

@@ -21,12 +21,22 @@ from mjx_grasp import reach as reach_core
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS
-from mjx_grasp.pick_place.plan import PHASES, grasp_wrist3_options, lerp, make_plan, sample_replay_task
+from mjx_grasp.pick_place.plan import (
+    PHASES,
+    grasp_wrist3_options,
+    lerp,
+    make_carry_plan,
+    make_plan,
+    plan_is_clear,
+    sample_replay_task,
+)
+from mjx_grasp.pick_place.tasks import shift_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
 
-OUTCOMES = ("success", "reach_timeout", "grip_failed", "dropped", "collision", "fence", "missed_placement",
+OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "collision", "fence", "missed_placement",
             "not_at_rest")
 INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
+IK_TRACK_STEP = 0.04  # s: a step of the IK reach's tracking on a moving belt (not blocking)
 WRIST3 = 5  # the joint index of wrist 3 (the flange's rotation about the tool axis)
 INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
 
@@ -105,6 +115,9 @@ class Episode:
         self.sim_time = 0.0
         self.phase_time: dict[str, float] = {}
         self.finger_cmd = np.full(N_AGENTS, FINGERS_OPEN)
+        self.object_pos0 = world.data.xpos[world.object_body].copy()  # where the task's points were given
+        self.object_rot0 = world.data.xmat[world.object_body].reshape(3, 3).copy()
+        self.missed = False
 
     # -- one control step -----------------------------------------------------------------
     def fence(self, q_cmd: np.ndarray) -> None:
@@ -115,7 +128,8 @@ class Episode:
         if dist < self.seq.fence_margin:
             raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
 
-    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None) -> None:
+    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None,
+                settle: bool | None = None) -> None:
         """Check the command, move to it, log the result.
 
         The set-point is ramped linearly from the last command. In the reach the move then
@@ -130,8 +144,8 @@ class Episode:
         d.ctrl[w.index.finger_act[:, 0]] = self.finger_cmd
         d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
         arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
-        settle = phase == "reach"
-        if settle:  # the env's step time (the move at the joint speed limit), then the wait to settle
+        settle = phase == "reach" if settle is None else settle
+        if duration is None:  # the env's step time (the move at the joint speed limit), then the wait to settle
             seconds = float(reach_core.step_time(q_from, q_cmd, self.world.env, np))
         else:
             seconds = duration
@@ -193,9 +207,11 @@ class Episode:
                           valid=np.array(True))  # the coal lies in the replay world
         levels = reach_core.Levels(action_noise=self.noise, target_noise=self.obs_noise,
                                    target_offset=np.zeros((N_AGENTS, 3)), delayed=np.array(self.delay))
+        belt = np.array([0.0, w.belt_speed, 0.0], np.float32)
         state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
                                          self.policy.step_size, levels, self._target_draw(),
-                                         None, reward_lib.term_names(env.reward), np, cfg=env)
+                                         None, reward_lib.term_names(env.reward), np, belt=belt, cfg=env)
+        entered = np.zeros(N_AGENTS, bool)  # a target upstream of the cell is not yet in reach, nor missed
         no_contact = np.zeros(N_AGENTS, bool)
         options = grasp_wrist3_options(w, self.q_cmd)
         wrist_goal = self.q_cmd[:, WRIST3].copy()
@@ -212,11 +228,19 @@ class Episode:
             q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
             q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
             self.control(q, self.finger_cmd, "reach")
+            out_of_area = None
+            if w.belt_speed > 0:  # the targets are where the belt took the object
+                targets = np.where(has_target[:, None], self._on_object(w.task.pregrasp), tcp)
+                state = state.replace(task=state.task.replace(targets=targets))
+                inside = reach_core.in_reach_area(targets, w.scene, np)
+                entered |= inside
+                out_of_area = entered & ~inside
             state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
                                        d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
-                                       np).replace(pending=pending)
-            if state.terminated:  # a target missed would end it too (no belt moves here yet)
-                return bool(reach_core.succeeded(state, np)), k + 1
+                                       np, out_of_area).replace(pending=pending)
+            if state.terminated:  # every targeted arm holds, or one missed its target
+                self.missed = bool(np.any(state.failed))
+                return not self.missed, k + 1
         return False, env.episode_length
 
     def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -226,6 +250,27 @@ class Episode:
         move = np.abs(q[:, :WRIST3] - self.q_cmd[:, :WRIST3]).max()
         limit = max(move, self.seq.script_joint_speed * self.seq.script_min_step)
         return self.q_cmd[:, WRIST3] + np.clip(goal - self.q_cmd[:, WRIST3], -limit, limit)
+
+    def _on_object(self, points: np.ndarray) -> np.ndarray:
+        """``points`` (2, 3) given at the object's pose at the start, where they are now."""
+        w, d = self.world, self.world.data
+        rot = d.xmat[w.object_body].reshape(3, 3) @ self.object_rot0.T
+        return (points - self.object_pos0) @ rot.T + d.xpos[w.object_body]
+
+    def _track(self, q_plan: np.ndarray, shift: float) -> np.ndarray:
+        """The planned joint targets (2, 6) with the gripping TCPs moved ``shift`` m along the
+        belt, the fingers' world yaw kept: the approach follows the object on a moving belt."""
+        w = self.world
+        q = q_plan.copy()
+        for a in w.task.arms:
+            p = w.tcp_of(a, q_plan[a]) + np.array([0.0, shift, 0.0])
+            qa, ok = kinematics.tool_down_ik(p - w.bases[a])
+            if not ok:
+                raise FenceStop(f"arm{a + 1}: the belt carried the grasp point out of reach")
+            qa = kinematics.unwrap_near(qa, q_plan[a], joints=(0, 3))
+            qa[WRIST3] = kinematics.wrist3_for_yaw(qa[0], kinematics.finger_yaw(q_plan[a]), near=q_plan[a][WRIST3])
+            q[a] = qa
+        return q
 
     def _target_draw(self) -> np.ndarray:
         """Standard normals of the camera's error on the next observation (none drawn without it,
@@ -237,15 +282,27 @@ class Episode:
         """Diagnostic stand-in for the policy: joint-space moves straight to the IK solution of
         each pre-grasp point (separates the policy's failures from the script's)."""
         w = self.world
-        q_goal = self.q_cmd.copy()
-        for a in w.task.arms:
-            q, ok = kinematics.tool_down_ik(w.task.pregrasp[a] - w.bases[a])
-            if not ok:
-                return False, 0
-            q_goal[a] = kinematics.unwrap_near(q, self.q_cmd[a])
-        for q in lerp(self.q_cmd, q_goal, 40):
-            self.control(q, self.finger_cmd, "reach")
-        return True, 0
+        steps = 40  # on a stopped belt: a straight joint move in this many steps
+        moving = w.belt_speed > 0
+        for i in range(w.env.episode_length):  # each step a share of the way left to where the point is now
+            q_goal = self.q_cmd.copy()
+            points = w.task.pregrasp
+            if moving:  # streamed 40 ms moves that aim where the point will be at the step's end
+                points = self._on_object(points) + np.array([0.0, w.belt_speed * IK_TRACK_STEP, 0.0])
+            reachable = True
+            for a in w.task.arms:
+                q, ok = kinematics.tool_down_ik(points[a] - w.bases[a])
+                if ok:  # else (still upstream, out of reach) the arm waits
+                    q_goal[a] = kinematics.unwrap_near(q, self.q_cmd[a])
+                reachable &= bool(ok)
+            self.control(lerp(self.q_cmd, q_goal, max(1, steps - i))[0], self.finger_cmd, "reach",
+                         IK_TRACK_STEP if moving else None, settle=not moving)
+            tcp, now = w.data.site_xpos[w.index.tcp_site], self._on_object(w.task.pregrasp)
+            if i >= steps - 1 and reachable and all(np.linalg.norm(tcp[a] - now[a]) < 5e-3 for a in w.task.arms):
+                return True, 0
+            if i == steps - 1 and reachable and w.belt_speed == 0:
+                return True, 0
+        return False, 0
 
     def run(self, reach: str = "policy", plan_hook=None) -> EpisodeResult:
         """The whole episode. ``reach``: "policy" (the trained actors) or "ik" (diagnostic).
@@ -265,10 +322,18 @@ class Episode:
             reached, reach_steps = self.reach() if reach == "policy" else self.reach_by_ik()
         except FenceStop as e:
             return result("fence", len(self.log.phase), f"reach: {e}")
+        if self.missed:
+            return result("missed", reach_steps, "the belt carried a target out of its arm's reach")
         if not reached:
             return result("reach_timeout", reach_steps)
         if self.collisions:
             return result("collision", reach_steps, self.collisions[0])
+        moving = w.belt_speed > 0
+        if moving:  # plan the approach to where the object is now; it follows the belt from here
+            task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
+            self.object_pos0 = w.data.xpos[w.object_body].copy()
+            self.object_rot0 = w.data.xmat[w.object_body].reshape(3, 3).copy()
+        t_plan = w.data.time
         plan = make_plan(w, self.q_cmd.copy(), seq)
         if plan is None:
             return result("fence", reach_steps, "no joint-limit-safe plan from the reached pose")
@@ -278,13 +343,17 @@ class Episode:
         lost = 0.0  # s the fingers have not held the carried object
         gripped = 0.0  # s both fingers have held it in the grip
         k = 0
+        following = moving  # the approach and the grip follow the belt until the carry is planned
         try:
             while k < len(plan.q):
                 phase = PHASES[plan.phase[k]]
                 if task.dual:  # two arms on one rigid rod: compliant servos, so they do not fight
                     carrying = PHASES.index("grip") <= plan.phase[k] <= PHASES.index("release")
                     w.set_servo_stiffness(seq.shared_carry_stiffness if carrying else 1.0)
-                self.control(plan.q[k], plan.fingers[k], phase, plan.duration[k])
+                q_k = plan.q[k]
+                if following:  # where the belt will have taken the object by the end of this step
+                    q_k = self._track(q_k, w.belt_speed * (w.data.time + plan.duration[k] - t_plan))
+                self.control(q_k, plan.fingers[k], phase, plan.duration[k])
                 d = w.data
                 if self.collisions:  # the first thing that went wrong is the one reported
                     return result("collision", reach_steps, self.collisions[0])
@@ -292,6 +361,10 @@ class Episode:
                     gripped = gripped + plan.duration[k] if w.holding(d, task.arms) else 0.0
                     if gripped >= seq.grip_settle_time:
                         k = plan.attached_from  # the fingers hold: go on to the lift
+                        if following:  # lift off the belt from where the object was gripped
+                            plan, k, following = make_carry_plan(w, self.q_cmd.copy(), seq), 0, False
+                            if plan is None or not plan_is_clear(w, plan, attached_pose=w.data):
+                                return result("fence", reach_steps, "no safe, clear carry from the grasp on the belt")
                         lead = task.arms[0]
                         obj_in_grip = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
                         continue
@@ -333,10 +406,14 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
                 seq: SequenceConfig = SequenceConfig(),
                 scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig(),
                 noise: float = 0.0, frame_callback=None, reach: str = "policy", obs_noise: float = 0.0,
-                delay: bool = False) -> EpisodeResult:
-    """Draw a task of ``kind``, build its world and run the whole sequence."""
+                delay: bool = False, belt_speed: float = 0.0) -> EpisodeResult:
+    """Draw a task of ``kind``, build its world and run the whole sequence. On a moving belt
+    (``belt_speed`` m/s) the task starts ``belt_speed * seq.belt_lead_time`` upstream, so the
+    belt brings the object to the drawn (planned and swept) pose about when it is gripped."""
     if reach not in ("policy", "ik"):
         raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
     task, _ = sample_replay_task(rng, kind, scene, env, seq)
-    world = ReplayWorld(task, scene, env)
+    if belt_speed > 0:
+        shift_task(task, np.array([0.0, -belt_speed * seq.belt_lead_time, 0.0]))
+    world = ReplayWorld(task, scene, env, belt_speed)
     return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)

@@ -31,10 +31,11 @@ from mjx_grasp import kinematics, objects
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.tasks import ReplayTask, draw_coal, propose_task, rod_points, rod_separations
-from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, ReplayWorld, site_pose
+from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PLACEMENT_RIM_WALL, ReplayWorld, site_pose
 
 PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
+ROD_CENTRE_Y = 0.1  # m: a rod's grasp points straddle y = 0 at most this far off (the sampler's range)
 CARRY_PHASES = ("lift", "transfer", "place")  # the object rides in the fingers (the carry speed limits)
 GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
 
@@ -153,8 +154,11 @@ class _Script:
 
     A segment moves the gripping arms; the others hold their last targets with the fingers open."""
 
-    def __init__(self, world: ReplayWorld, q_start: np.ndarray, seq: SequenceConfig) -> None:
+    def __init__(self, world: ReplayWorld, q_start: np.ndarray, seq: SequenceConfig,
+                 fingers_start: float = FINGERS_OPEN) -> None:
         self.world, self.arms, self.q_start, self.seq = world, world.task.arms, q_start, seq
+        self.fingers_start = np.full(N_AGENTS, FINGERS_OPEN)
+        self.fingers_start[list(self.arms)] = fingers_start
         self.q: list[np.ndarray] = []
         self.fingers: list[np.ndarray] = []
         self.phase: list[int] = []
@@ -176,7 +180,7 @@ class _Script:
             q[:, a] = qa
         f = np.full((k, N_AGENTS), FINGERS_OPEN)
         f[:, list(self.arms)] = np.broadcast_to(np.asarray(fingers, float).reshape(-1), (k,))[:, None]
-        f_before = self.fingers[-1][-1] if self.fingers else np.full(N_AGENTS, FINGERS_OPEN)
+        f_before = self.fingers[-1][-1] if self.fingers else self.fingers_start
         q_before = self.q[-1][-1] if self.q else self.q_start
         tcp = None
         if phase in CARRY_PHASES:
@@ -239,7 +243,7 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) ->
 
 def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float]) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move; raises Unreachable."""
-    task, n = world.task, seq.interp_steps
+    task = world.task
     script = _Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
     script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
@@ -250,19 +254,51 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
     script.hold("grip", GRIP_CLOSE_STEPS + waiting, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, GRIP_CLOSE_STEPS),
                                                         np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    top = _raised(task.grasp, seq.lift_height)
-    script.line("lift", task.grasp, top, n, FINGERS_CLOSED, grasp_yaw)
-    ends = _transfer(script, top, grasp_yaw, n)
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq)
+    return script.finish(attached_from, attached_until)
+
+
+def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
+           place_dy: float = 0.0) -> int:
+    """Lift from the TCP points ``grasp`` (2, 3), transfer (to the mirror point, moved
+    ``place_dy`` along y), place, release, retreat and settle; returns the first step after the release."""
+    n = seq.interp_steps
+    top = _raised(grasp, seq.lift_height)
+    script.line("lift", grasp, top, n, FINGERS_CLOSED, yaw)
+    ends = _transfer(script, top, yaw, n, place_dy)
     low = ends.copy()
-    low[:, 2] = task.grasp[:, 2] + seq.place_clearance
+    low[:, 2] = grasp[:, 2] + seq.place_clearance
     # a base rotation turned the fingers with it: keep their yaw from here on
-    place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in task.arms}
+    place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in script.arms}
     script.line("place", ends, low, n, FINGERS_CLOSED, place_yaw)
     script.hold("release", seq.open_steps, _finger_ramp(FINGERS_CLOSED, FINGERS_OPEN, seq.open_steps))
     attached_until = script.steps
     script.line("retreat", low, _raised(low, seq.retreat_height), seq.retreat_steps, FINGERS_OPEN, place_yaw)
     script.hold("settle", seq.settle_steps, FINGERS_OPEN)
-    return script.finish(attached_from, attached_until)
+    return attached_until
+
+
+def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig) -> Plan | None:
+    """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
+    closed): lift, transfer to the mirror of the current position, place and release; None if
+    infeasible. On a moving belt the object is gripped where the belt took it, so the carry is
+    planned then, not at the reach's end."""
+    script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
+    grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
+    yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
+    # the belt may have carried the object past the placement area's ends: land it inside them
+    d, s = world.data, world.scene
+    y = (world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])[:, 1]
+    room = PLACEMENT_RIM_WALL + PLACEMENT_PLAN_MARGIN
+    dy = max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
+    if world.task.dual:  # a rod lands centred as the sampler centres it, where both arms reach it
+        centre = float(grasp[:, 1].mean())
+        dy = float(np.clip(centre, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
+    try:
+        attached_until = _carry(script, grasp, yaw, seq, dy)
+    except Unreachable:
+        return None
+    return script.finish(0, attached_until)
 
 
 def _align(script: _Script, wrist3: dict[int, float], n: int) -> dict[int, np.ndarray]:
@@ -277,16 +313,16 @@ def _align(script: _Script, wrist3: dict[int, float], n: int) -> dict[int, np.nd
     return moves
 
 
-def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int) -> np.ndarray:
+def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int, dy: float = 0.0) -> np.ndarray:
     """Carry the object in n steps from above the belt to above the mirror of its position
-    (x -> -x) in the placement area; returns where the TCPs end (2, 3)."""
+    (x -> -x; then ``dy`` along y) in the placement area; returns where the TCPs end (2, 3)."""
     if script.world.task.dual:
-        ends = _lock_step_ends(top)
+        ends = _lock_step_ends(top) + np.array([0.0, dy, 0.0])
         script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
-    path = _base_rotation(a, base, top[a], n)
+    path = _base_rotation(a, base, top[a], n, dy)
     script.add("transfer", {a: _ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
     ends = top.copy()
     ends[a] = path[-1]
@@ -300,26 +336,31 @@ def _lock_step_ends(top: np.ndarray) -> np.ndarray:
     return top + shift
 
 
-def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
-    """One arm: n TCP points (n, 3) swinging about the arm's base at constant radius and height
-    from ``start`` to its mirror point (x -> -x), on the side away from the other arm."""
+def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int, dy: float = 0.0) -> np.ndarray:
+    """One arm: n TCP points (n, 3) swinging about the arm's base at constant height from
+    ``start`` to its mirror point (x -> -x, then ``dy`` along y), on the side away from the other
+    arm; the radius changes linearly if ``dy`` moves the end (else it stays constant)."""
     rel = start - base
     radius, phi0 = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
-    phi1 = math.atan2(rel[1], -rel[0])  # the mirror point, same radius and height
+    end = np.array([-rel[0], rel[1] + dy])
+    radius1, phi1 = math.hypot(*end), math.atan2(end[1], end[0])  # the (moved) mirror point, same height
     # arm 1 (y < 0) swings clockwise, arm 2 anticlockwise
     if arm == 0:
         phi1 = phi1 - 2 * math.pi if phi1 > phi0 else phi1
     else:
         phi1 = phi1 + 2 * math.pi if phi1 < phi0 else phi1
     phis = lerp(np.array(phi0), np.array(phi1), n).ravel()
-    return np.stack([base[0] + radius * np.cos(phis), base[1] + radius * np.sin(phis), np.full(n, start[2])], -1)
+    radii = lerp(np.array(radius), np.array(radius1), n).ravel()
+    return np.stack([base[0] + radii * np.cos(phis), base[1] + radii * np.sin(phis), np.full(n, start[2])], -1)
 
 
 # ------------------------------------------------------------------------ the plan's sweep -----
-def plan_is_clear(world: ReplayWorld, plan: Plan) -> bool:
+def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData | None = None) -> bool:
     """Kinematic sweep of the scripted part with the object attached to the gripper:
     no arm contact with anything but the held object, no object contact with the platform,
-    the coal or the placement rim on the way, and a landing inside the placement area."""
+    the coal or the placement rim on the way, and a landing inside the placement area.
+    The object sits in the gripper as the task places it, or as it is in ``attached_pose``
+    (the data of a grip already made)."""
     m, d, index = world.model, world.scratch, world.index
     t = world.task.target
     lead = world.task.arms[0]
@@ -329,6 +370,10 @@ def plan_is_clear(world: ReplayWorld, plan: Plan) -> bool:
     tcp0 = site_pose(d, index.tcp_site[lead])
     obj0 = np.eye(4)
     obj0[:3, :3], obj0[:3, 3] = t.rot, t.pos
+    if attached_pose is not None:
+        tcp0 = site_pose(attached_pose, index.tcp_site[lead])
+        obj0[:3, :3] = attached_pose.xmat[world.object_body].reshape(3, 3)
+        obj0[:3, 3] = attached_pose.xpos[world.object_body]
     rel = np.linalg.inv(tcp0) @ obj0
     qpos = index.arm_qpos.ravel()
     for k in range(len(plan.q)):

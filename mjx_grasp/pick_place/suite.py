@@ -32,8 +32,8 @@ def replay_suite(policy: Any, object_choice: str, episodes: int, seed: int, nois
                  seq: SequenceConfig = SequenceConfig(), scene: SceneConfig = SceneConfig(),
                  env: EnvConfig = EnvConfig(), video: Callable | None = None, video_episodes: int = 1,
                  plots_dir: pathlib.Path | None = None, on_episode: Callable[[int, dict], None] | None = None,
-                 progress: bool = False, reach: str = "policy", obs_noise: float = 0.0, delay: bool = False
-                 ) -> dict[str, Any]:
+                 progress: bool = False, reach: str = "policy", obs_noise: float = 0.0, delay: bool = False,
+                 belt_speed: float = 0.0) -> dict[str, Any]:
     """Run ``episodes`` pick-and-place episodes; per-episode summaries go to ``on_episode``.
 
     ``video`` (a frame callback) records the first ``video_episodes`` episodes; ``plots_dir``
@@ -52,7 +52,7 @@ def replay_suite(policy: Any, object_choice: str, episodes: int, seed: int, nois
         rng = np.random.default_rng([seed, i])
         callback = video if (video is not None and i < video_episodes) else None
         r = run_episode(policy, kind, rng, seq, scene, env, noise, frame_callback=callback, reach=reach,
-                        obs_noise=obs_noise, delay=delay)
+                        obs_noise=obs_noise, delay=delay, belt_speed=belt_speed)
         results.append(r)
         if plots_dir is not None and kind not in plotted and r.log is not None:
             arms = (0, 1)

@@ -128,6 +128,14 @@ def draw_coal(rng: np.random.Generator, target: Placed, keep_clear: np.ndarray, 
     return lumps
 
 
+def shift_task(task: ReplayTask, shift: np.ndarray) -> None:
+    """Move the whole task (object, coal, grasp and pre-grasp points) by ``shift`` (3,) in place."""
+    task.target.pos = task.target.pos + shift
+    for lump in task.coal:
+        lump.pos = lump.pos + shift
+    task.grasp, task.pregrasp = task.grasp + shift, task.pregrasp + shift
+
+
 def propose_task(rng: np.random.Generator, kind: str, scene: SceneConfig, env: EnvConfig,
                  seq: SequenceConfig) -> ReplayTask | None:
     """One random pose of a new ``kind`` object with its grasp points; None if it does not fit."""

@@ -27,28 +27,42 @@ OBJECT_CONDIM = 4
 OBJECT_CONAFFINITY = (scene_lib.WORLD_BIT | scene_lib.OBJECT_BIT | scene_lib.CARRIER_BIT | scene_lib.COAL_BIT
                       | sum(scene_lib.FINGER_BITS) | sum(scene_lib.DISTAL_BITS) | sum(scene_lib.PROXIMAL_BITS))
 PLACEMENT_RIM_WALL = 2 * scene_lib.PLACEMENT_RIM_HALF_THICKNESS
+BELT_JOINT = "belt"  # the moving belt slab's slide joint
+BELT_UPSTREAM = 8.0  # m of slab upstream of the cell: 40 s at 0.2 m/s
+BELT_DRIVE_GAIN = 2e4  # N s/m of the belt's velocity servo: a 0.2 t slab follows its speed within ~10 ms
 
 
 class ReplayWorld:
     """The replay scene of one task: the reaching scene plus the object (a free convex mesh
-    with its material's density) and the coal lumps (static convex meshes)."""
+    with its material's density) and the coal lumps (static convex meshes).
+
+    With ``belt_speed`` > 0 (m/s) the belt runs: its slab slides along +y on a joint that a
+    velocity servo drives, the coal lumps are fixed to the slab, and the object rides it by
+    contact friction alone. The slab reaches ``BELT_UPSTREAM`` m upstream of the cell, so
+    whatever rode it stays over it for that far."""
 
     def __init__(self, task: ReplayTask, scene: SceneConfig = SceneConfig(),
-                 env: EnvConfig = EnvConfig()) -> None:
-        self.task, self.scene, self.env = task, scene, env
+                 env: EnvConfig = EnvConfig(), belt_speed: float = 0.0) -> None:
+        self.task, self.scene, self.env, self.belt_speed = task, scene, env, float(belt_speed)
         spec = scene_lib.build_spec(scene, env)
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
         t = task.target
+        key = spec.keys[0]
+        qpos0, ctrl0 = list(key.qpos), list(key.ctrl)
+        coal_parent = None
+        if self.belt_speed > 0:
+            coal_parent = _driven_belt(spec, scene)
+            qpos0, ctrl0 = qpos0 + [0.0], ctrl0 + [self.belt_speed]
         body = objects.add_to_spec(spec, t.obj, "object", t.pos, t.quat, free=True, contype=scene_lib.OBJECT_BIT,
                                    conaffinity=OBJECT_CONAFFINITY)
         body.geoms[0].condim = OBJECT_CONDIM
         for i, c in enumerate(task.coal):
             objects.add_to_spec(spec, c.obj, f"lump{i}", c.pos, c.quat, free=False, rgba=(0.06, 0.06, 0.07, 1.0),
-                                contype=scene_lib.COAL_BIT, conaffinity=scene_lib.OBJECT_BIT)
-        # the keyframe stores the old qpos size: rewrite it with the object's free joint
-        key = spec.keys[0]
-        key.qpos = list(key.qpos) + [*t.pos, *t.quat]
+                                contype=scene_lib.COAL_BIT, conaffinity=scene_lib.OBJECT_BIT, parent=coal_parent)
+        # the keyframe stores the old qpos size: rewrite it with the belt's joint and the object's free joint
+        key.qpos = qpos0 + [*t.pos, *t.quat]
+        key.ctrl = ctrl0
         self.model = spec.compile()
         m = self.model
         self.data = mujoco.MjData(m)
@@ -71,7 +85,14 @@ class ReplayWorld:
         self._servo_kp = m.actuator_gainprm[act, 0].copy()  # the model's servo gains (biasprm holds -kp, -kv)
         self._servo_kv = -m.actuator_biasprm[act, 2].copy()
         self.servo_lead = self._servo_kv / self._servo_kp  # kv / kp of each arm joint's position servo
+        self.belt_dof = None
+        if self.belt_speed > 0:
+            self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
         mujoco.mj_resetDataKeyframe(m, self.data, 0)
+        if self.belt_speed > 0:  # running from the start, with the object riding it
+            self.data.qvel[self.belt_dof] = self.belt_speed
+            dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
+            self.data.qvel[dof + 1] = self.belt_speed
         mujoco.mj_forward(m, self.data)
 
     def set_servo_stiffness(self, scale: float) -> None:
@@ -147,6 +168,27 @@ class ReplayWorld:
         rim = PLACEMENT_RIM_WALL + margin
         return bool(v[:, 0].min() >= s.placement_x[0] + rim and v[:, 0].max() <= s.placement_x[1] - rim
                     and v[:, 1].min() >= s.belt_y[0] + rim and v[:, 1].max() <= s.belt_y[1] - rim)
+
+
+def _driven_belt(spec: mujoco.MjSpec, scene: SceneConfig) -> mujoco.MjsBody:
+    """Replace the scene's static belt slab by one on a y-slide joint with a velocity servo
+    (``BELT_JOINT``, actuator ``belt_drive``), reaching ``BELT_UPSTREAM`` m further upstream;
+    returns its body (the coal's parent). The arms keep meeting the static belt-top plane."""
+    static = spec.geom("belt")
+    size, pos, rgba = list(static.size), list(static.pos), list(static.rgba)
+    contype, conaffinity = static.contype, static.conaffinity
+    # the static slab stays in the tree, without contacts and unseen (the moving one replaces it)
+    static.contype, static.conaffinity, static.rgba, static.group = 0, 0, [0, 0, 0, 0], 4
+    static.name = "belt_static"
+    slab = spec.worldbody.add_body(name="belt_slab")
+    slab.add_joint(name=BELT_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0])
+    size[1] += BELT_UPSTREAM / 2
+    pos[1] -= BELT_UPSTREAM / 2
+    g = slab.add_geom(name="belt", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=rgba)
+    g.contype, g.conaffinity = contype, conaffinity
+    drive = spec.add_actuator(name="belt_drive", target=BELT_JOINT, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    drive.set_to_velocity(kv=BELT_DRIVE_GAIN)
+    return slab
 
 
 def site_pose(d: mujoco.MjData, site: int) -> np.ndarray:
