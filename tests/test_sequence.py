@@ -5,6 +5,7 @@ sequence without a trained policy; the policy-driven numbers are measured by
 ``python eval.py replay`` (README).
 """
 
+import dataclasses
 import json
 import math
 import os
@@ -377,3 +378,18 @@ def test_the_reach_turns_wrist3_toward_the_grasp_yaw_not_as_the_policy_asks():
     assert step.max() <= SEQ.script_joint_speed * SEQ.script_min_step + 2e-3  # within each shortest step's time
     assert wrist[-1, arm] == pytest.approx(goal[arm][0], abs=2e-3)
     assert np.abs(wrist[:, idle] - home[idle, 5]).max() < 2e-3
+
+
+def test_the_place_stops_lowering_once_the_object_touches_the_table():
+    # a plan that would press the object 2 cm into the table: the guarded place releases it on touch
+    deep = dataclasses.replace(SEQ, place_clearance=-0.02)
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(3), "wood")
+    world = pick_place.ReplayWorld(task)
+    plans = []
+    result = pick_place.Episode(world, None, deep).run(reach="ik", plan_hook=lambda p: plans.append(p) or p)
+    assert result.outcome == "success", result.summary()
+    log = result.log.arrays()
+    placed = np.flatnonzero(log["phase"] == pick_place.PHASES.index("place"))
+    planned = np.sum(plans[0].phase == pick_place.PHASES.index("place"))
+    assert len(placed) < planned  # the release came before the plan's lowest point
+    assert result.max_slip < 0.02

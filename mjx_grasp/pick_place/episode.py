@@ -257,13 +257,14 @@ class Episode:
         rot = d.xmat[w.object_body].reshape(3, 3) @ self.object_rot0.T
         return (points - self.object_pos0) @ rot.T + d.xpos[w.object_body]
 
-    def _track(self, q_plan: np.ndarray, shift: float) -> np.ndarray:
-        """The planned joint targets (2, 6) with the gripping TCPs moved ``shift`` m along the
-        belt, the fingers' world yaw kept: the approach follows the object on a moving belt."""
+    def _track(self, q_plan: np.ndarray, shift: np.ndarray) -> np.ndarray:
+        """The planned joint targets (2, 6) with the gripping TCPs moved by ``shift`` (3,) m, the
+        fingers' world yaw kept: the approach follows the object on a moving belt, and what
+        follows a placement that touched down early starts where it touched."""
         w = self.world
         q = q_plan.copy()
         for a in w.task.arms:
-            p = w.tcp_of(a, q_plan[a]) + np.array([0.0, shift, 0.0])
+            p = w.tcp_of(a, q_plan[a]) + shift
             qa, ok = kinematics.tool_down_ik(p - w.bases[a])
             if not ok:
                 raise FenceStop(f"arm{a + 1}: the belt carried the grasp point out of reach")
@@ -344,6 +345,7 @@ class Episode:
         gripped = 0.0  # s both fingers have held it in the grip
         k = 0
         following = moving  # the approach and the grip follow the belt until the carry is planned
+        touched = None  # how far above its planned low point the object touched down (place)
         try:
             while k < len(plan.q):
                 phase = PHASES[plan.phase[k]]
@@ -352,7 +354,9 @@ class Episode:
                     w.set_servo_stiffness(seq.shared_carry_stiffness if carrying else 1.0)
                 q_k = plan.q[k]
                 if following:  # where the belt will have taken the object by the end of this step
-                    q_k = self._track(q_k, w.belt_speed * (w.data.time + plan.duration[k] - t_plan))
+                    q_k = self._track(q_k, np.array([0.0, w.belt_speed * (w.data.time + plan.duration[k] - t_plan), 0.0]))
+                elif touched is not None:
+                    q_k = self._track(q_k, touched)
                 self.control(q_k, plan.fingers[k], phase, plan.duration[k])
                 d = w.data
                 if self.collisions:  # the first thing that went wrong is the one reported
@@ -380,6 +384,14 @@ class Episode:
                         return result("dropped", reach_steps, f"{phase}: the fingers lost the object")
                     if slip > seq.drop_distance:
                         return result("dropped", reach_steps, f"{phase}: object moved {slip * 1000:.0f} mm in the gripper")
+                    if phase == "place" and touched is None and w.placed(d):
+                        # a guarded move: the object is down (it may have slipped lower in the grip
+                        # than planned), so the release starts here, the rest raised to match
+                        release = int(np.flatnonzero(plan.phase == PHASES.index("release"))[0])
+                        lead = task.arms[0]
+                        touched = np.array([0.0, 0.0, w.tcp_of(lead, self.q_cmd[lead])[2] - plan.tcp[release - 1, lead, 2]])
+                        k = release
+                        continue
                 k += 1
         except FenceStop as e:
             return result("fence", reach_steps, f"{PHASES[plan.phase[k]]}: {e}")

@@ -141,6 +141,10 @@ class ReplayWorld:
                 names.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(other)))
         return names
 
+    def placed(self, d: mujoco.MjData) -> bool:
+        """The object touches the placement table (the guarded place stops lowering it)."""
+        return "placement" in self.object_contacts(d)
+
     def holding(self, d: mujoco.MjData, arms: tuple[int, ...]) -> bool:
         """Both fingers of every arm in ``arms`` touch the object."""
         touching = self.object_contacts(d)
