@@ -221,7 +221,7 @@ def parser() -> argparse.ArgumentParser:
                     help="the run pool (default OUT/runs); give both suites one pool to share their common runs")
     ex.add_argument("--quick", action="store_true", help="tiny runs that only exercise the machinery")
     ex.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None,
-                    help="override the cpu preset's 1.2 M per run")
+                    help="override the cpu preset's 400 k env steps per run")
     ex.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
     x.add_argument("policy", type=pathlib.Path, help=policy_help)

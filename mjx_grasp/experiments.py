@@ -152,7 +152,10 @@ def run_suite(suite: str, seeds: int, out: pathlib.Path, base: TrainConfig | Non
     runs = []
     for v, seed in jobs:
         cfg = variant_config(base, v, seed, total_env_steps)
-        res = run_one(cfg, runs_dir / run_name(cfg), test_episodes)
+        run_dir = runs_dir / run_name(cfg)
+        # the run is read where it is now: a result.json keeps the path it was written under,
+        # which a suite started from another folder (or a moved pool) cannot follow
+        res = {**run_one(cfg, run_dir, test_episodes), "run_dir": str(run_dir)}
         runs.append({"variant": v.name, "seed": seed, **res, "env_steps_to_bar": env_steps_to_bar(res["run_dir"]),
                      **curve_measures(res["run_dir"], cfg.total_env_steps)})
         write_results(suite, runs, out)  # incremental: a cut suite still leaves its tables

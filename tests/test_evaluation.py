@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import json
 import pathlib
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -186,6 +187,22 @@ def test_a_finished_suite_is_reused_not_retrained(quick_suite):
     again = experiments.run_suite("compare", 1, out, quick=True, progress=False)
     assert again["summary"] == result["summary"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+@pytest.mark.long
+def test_a_moved_run_pool_is_read_where_it_is(quick_suite, tmp_path):
+    out, result = quick_suite
+    moved = tmp_path / "pool"
+    shutil.copytree(out / "runs", moved)  # its result.json files still name the old folder
+    shutil.move(out / "runs", tmp_path / "gone")
+    try:
+        stamps = {p: p.stat().st_mtime_ns for p in moved.glob("*/result.json")}
+        again = experiments.run_suite("compare", 1, tmp_path / "out", quick=True, progress=False, runs_dir=moved)
+        assert again["summary"] == result["summary"]
+        assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # reused, not retrained
+        assert all(pathlib.Path(r["run_dir"]).parent == moved for r in again["runs"])
+    finally:
+        shutil.move(tmp_path / "gone", out / "runs")
 
 
 @pytest.mark.long
