@@ -134,6 +134,9 @@ class EnvConfig:
     # velocity (3 floats, m/s) to the observation, so the policy can anticipate.
     belt_speed: tuple[float, float] = (0.0, 0.0)
     observe_belt: bool = False
+    # a moving belt's task starts this long upstream of its drawn pose, as objects come into a
+    # cell: a target upstream of its arm's area is not yet in reach, nor missed
+    belt_lead_time: float = 1.0  # s
     min_step_time: float = SERVO_CYCLE  # s: the shortest env step (a servo cycle)
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
     reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
@@ -155,6 +158,7 @@ class EnvConfig:
         _check(hi == 0.0 or self.observe_belt,
                "env.belt_speed > 0 needs env.observe_belt: a policy that cannot see the belt cannot anticipate it")
         _check(self.min_step_time > 0, f"env.min_step_time must be > 0, got {self.min_step_time}")
+        _check(self.belt_lead_time >= 0, f"env.belt_lead_time must be >= 0, got {self.belt_lead_time}")
         self.reward.validate()
         self.disturbance.validate()
 
@@ -465,6 +469,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
         env.setdefault("belt_speed", [0.0, 0.0])  # before the moving belt: a stopped one
         env.setdefault("observe_belt", False)
         env.setdefault("min_step_time", SERVO_CYCLE)
+        env.setdefault("belt_lead_time", 1.0)
         reward = env.get("reward", {})
         if isinstance(reward, dict):
             reward.setdefault("completion_rule", "hold")

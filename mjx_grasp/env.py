@@ -119,12 +119,16 @@ class ReachEnv:
         z = jax.random.normal(jax.random.fold_in(key, OFFSET_STREAM), (2, N_AGENTS, 3))
         levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, jnp)
         levels = reach.gate(levels, disturbed, jnp)  # before the first observation, which carries them
-        belt = None
+        belt, entered = None, None
         if reach.belt_moves(self.cfg):  # a stopped belt draws nothing, so its streams stay as they were
             belt = reach.draw_belt(jax.random.uniform(jax.random.fold_in(key, BELT_STREAM)), self.cfg, spec, jnp)
+            task, entered = reach.upstream(task, belt, self.cfg, self.scene, jnp)
+            data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
         state = reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
                                     jnp.asarray(self.home_tcp, jnp.float32), task, jnp.asarray(step, jnp.float32),
                                     levels, z[1], key, self.term_names, jnp, data, belt, self.cfg)
+        if entered is not None:
+            state = state.replace(entered=entered)
         return state.replace(disturbed=jnp.asarray(disturbed))
 
     def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None,
@@ -144,11 +148,11 @@ class ReachEnv:
         noise = state.levels.action_noise * jax.random.normal(keys.noise, action.shape)
         z_target = jax.random.normal(jax.random.fold_in(keys.noise, TARGET_STREAM), (N_AGENTS, 3))
         q, pending = reach.disturbed_command(state, action, noise, self.cfg, jnp)
-        task, out_of_area = reach.belt_step(state, q, self.cfg, self.scene, jnp)
+        task, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, jnp)
         data = state.data
         if out_of_area is not None:  # the coal rode the belt too
             data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
         data = self.physics(data, q)
         anchors, tcp, collided = self._read(data)
         return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, jnp,
-                             out_of_area).replace(data=data, rng=keys.next, pending=pending)
+                             out_of_area).replace(data=data, rng=keys.next, pending=pending, entered=entered)

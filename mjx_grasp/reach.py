@@ -75,6 +75,7 @@ class State:
     terms: dict[str, Any]  # (2,) each reward term of the last step (reward.term_names)
     done: Any  # (2,) agent done (target held, or missed): terminal for that agent
     failed: Any  # (2,) the agent's target left its reachable area before it was held
+    entered: Any  # (2,) the agent's target has been in its reachable area (one upstream is not yet)
     was_active: Any  # (2,) the agent had a live target during the last step
     terminated: Any  # () every targeted agent is done
     truncated: Any  # () the step limit ended the episode
@@ -152,7 +153,8 @@ def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, lev
     velocity = None if cfg is None else target_velocity(belt, cfg)
     obs = observe(anchors, tcp, observed_targets(task.targets, levels, z_target), done, xp, velocity)
     return State(q=q, obs=obs, final_obs=obs, reward=zeros, terms={k: zeros for k in term_names}, done=done,
-                 failed=xp.zeros(n, bool), was_active=xp.zeros(n, bool), terminated=xp.array(False),
+                 failed=xp.zeros(n, bool), entered=xp.zeros(n, bool), was_active=xp.zeros(n, bool),
+                 terminated=xp.array(False),
                  truncated=xp.array(False), task=task, hold=xp.zeros(n, xp.int32),
                  dist=xp.linalg.norm(task.targets - tcp, axis=-1), step_count=xp.array(0, xp.int32),
                  step_size=step_size, levels=levels, belt=belt, disturbed=xp.array(True),
@@ -248,10 +250,19 @@ def succeeded(state: State, xp: Any) -> Any:
     return state.terminated & ~xp.any(state.failed, axis=-1)
 
 
-def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
+def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any, Any]:
     """The belt's part of a step to joint command ``q``: the task moved over the step's
-    duration, and which targets are now out of their arm's area (None on a stopped belt)."""
+    duration, which targets have now left their arm's area after having been in it (None on a
+    stopped belt), and which have been in it."""
     if not belt_moves(cfg):
-        return state.task, None
+        return state.task, None, state.entered
     task = ride_belt(state.task, state.belt, step_time(state.q, q, cfg, xp), xp)
-    return task, ~in_reach_area(task.targets, scene, xp)
+    inside = in_reach_area(task.targets, scene, xp)
+    return task, state.entered & ~inside, state.entered | inside
+
+
+def upstream(task: Any, belt: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
+    """A drawn task as the belt brings it: ``cfg.belt_lead_time`` seconds upstream of the drawn
+    pose (which it reaches about when the arm does), and which targets are in reach already."""
+    task = ride_belt(task, belt, -cfg.belt_lead_time, xp)
+    return task, in_reach_area(task.targets, scene, xp)

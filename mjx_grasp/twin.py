@@ -77,11 +77,14 @@ class ClassicReachEnv:
         draw = np.random.default_rng([*stream.tolist(), LEVELS_STREAM])
         u, z = draw.uniform(size=4), draw.standard_normal((2, N_AGENTS, 3))
         levels = reach.draw_levels(reach.Noise(levels=u[:3], offset=z[0], delay=u[3]), self.cfg.disturbance, spec, np)
-        belt = None
+        belt, entered = None, None
         if reach.belt_moves(self.cfg):
             belt = reach.draw_belt(np.random.default_rng([*stream.tolist(), BELT_STREAM]).uniform(), self.cfg, spec, np)
-        return reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
-                                   self.term_names, np, belt=belt, cfg=self.cfg)
+            task, entered = reach.upstream(task, belt, self.cfg, self.scene, np)
+            anchors, tcp, _ = self.physics(task, self.home_q)
+        state = reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
+                                    self.term_names, np, belt=belt, cfg=self.cfg)
+        return state if entered is None else state.replace(entered=entered)
 
     def reset(self, key: jax.Array, mode: int | None = None, spec: reach.Spec | None = None) -> State:
         """The MJX environment's first task for the same key and mode, in numpy."""
@@ -96,7 +99,7 @@ class ClassicReachEnv:
             z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
             noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
         q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
-        task, out_of_area = reach.belt_step(state, q, self.cfg, self.scene, np)
+        task, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, np)
         anchors, tcp, collided = self.physics(task, q)
         return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, np,
-                             out_of_area).replace(pending=pending)
+                             out_of_area).replace(pending=pending, entered=entered)

@@ -101,30 +101,41 @@ def test_the_reach_area_is_the_belt_and_the_tool_down_workspace():
         assert 0.2 < np.mean(inside) < 0.8  # the box holds both kinds of points
 
 
-def test_a_target_carried_out_of_reach_is_missed_ends_that_arms_task_and_is_no_success(belt_env):
+def _in_area(p: np.ndarray, arm: int) -> bool:
+    """Over the belt and in the arm's tool-down workspace, from the IK itself."""
+    rel = p - np.array(SCENE.arm_bases[arm])
+    return bool(SCENE.belt_x[0] <= p[0] <= SCENE.belt_x[1] and SCENE.belt_y[0] <= p[1] <= SCENE.belt_y[1]
+                and kinematics.tool_down_ik(rel)[1] and np.linalg.norm(rel) <= SCENE.max_reach)
+
+
+def test_a_target_comes_from_upstream_and_is_missed_once_carried_out_of_reach(belt_env):
     auto = AutoReset(belt_env)
-    key = jax.random.PRNGKey(3)
+    speed = 1.5
     task = belt_env.sample_task(jax.random.PRNGKey(5), Mode.SINGLE)
     arm = int(np.argmax(np.asarray(task.has_target)))
-    # the arm stays home while a fast belt carries its target away
-    state = belt_env.reset_to_task(task, key, spec=reach.Spec(belt_speed=2.0)).replace(metrics=auto.empty_metrics())
+    state = belt_env.reset_to_task(task, jax.random.PRNGKey(3), spec=reach.Spec(belt_speed=speed))
+    state = state.replace(metrics=auto.empty_metrics())
+    # the episode starts belt_lead_time upstream of the drawn pose
+    start = np.asarray(task.targets)[arm] - np.array([0.0, speed * BELT.belt_lead_time, 0.0])
+    np.testing.assert_allclose(np.asarray(state.task.targets)[arm], start, atol=1e-6)
+    entered = _in_area(start, arm)
+    assert bool(state.entered[arm]) == entered
     step = jax.jit(auto.step)
-    zero = jnp.zeros((2, 6))
+    zero = jnp.zeros((2, 6))  # the arm stays home while the belt carries its target past
     for k in range(belt_env.cfg.episode_length):
-        targets = np.asarray(state.task.targets)
+        moved = np.asarray(state.task.targets)[arm] + np.array([0.0, speed * BELT.min_step_time, 0.0])
         nxt = step(state, zero)
-        moved = targets[arm] + np.array([0.0, 2.0 * BELT.min_step_time, 0.0])  # the arm is still: the shortest step
-        rel = moved - np.array(SCENE.arm_bases[arm])
-        out = (moved[1] > SCENE.belt_y[1] or not kinematics.tool_down_ik(rel)[1]
-               or np.linalg.norm(rel) > SCENE.max_reach)
-        if out:
+        inside = _in_area(moved, arm)
+        if entered and not inside:
             assert bool(nxt.terminated) and not bool(nxt.truncated)
             assert float(nxt.terms["missed"][arm]) == -10.0 and float(nxt.terms["done"][arm]) == 0.0
             assert not bool(nxt.metrics["episode_success"]) and bool(nxt.metrics["episode_done"])
             assert float(nxt.metrics["episode_terms"]["missed"][arm]) == -10.0
-            assert k > 5  # it was reachable for a while first
+            assert k > 5  # it was in reach for a while first
             break
         assert not bool(nxt.terminated) and float(nxt.terms["missed"][arm]) == 0.0
+        entered |= inside
+        assert bool(nxt.entered[arm]) == entered
         state = nxt
     else:
         pytest.fail("the target never left the reachable area")

@@ -211,7 +211,6 @@ class Episode:
         state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
                                          self.policy.step_size, levels, self._target_draw(),
                                          None, reward_lib.term_names(env.reward), np, belt=belt, cfg=env)
-        entered = np.zeros(N_AGENTS, bool)  # a target upstream of the cell is not yet in reach, nor missed
         no_contact = np.zeros(N_AGENTS, bool)
         options = grasp_wrist3_options(w, self.q_cmd)
         wrist_goal = self.q_cmd[:, WRIST3].copy()
@@ -232,9 +231,9 @@ class Episode:
             if w.belt_speed > 0:  # the targets are where the belt took the object
                 targets = np.where(has_target[:, None], self._on_object(w.task.pregrasp), tcp)
                 state = state.replace(task=state.task.replace(targets=targets))
-                inside = reach_core.in_reach_area(targets, w.scene, np)
-                entered |= inside
-                out_of_area = entered & ~inside
+                inside = reach_core.in_reach_area(targets, w.scene, np)  # one upstream is not yet in reach, nor missed
+                out_of_area = state.entered & ~inside
+                state = state.replace(entered=state.entered | inside)
             state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
                                        d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
                                        np, out_of_area).replace(pending=pending)
