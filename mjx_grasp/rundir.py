@@ -209,14 +209,25 @@ def read_checkpoint(run: RunDir) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, json.loads(extra)
 
 
+# Fields of the environments' state added since checkpoint version 1 was written (the moving
+# belt): a checkpoint without them is from a stopped belt, where zeros (no target missed or
+# entered, the belt at rest) are their values.
+ADDED_STATE_FIELDS = frozenset({".env.failed", ".env.entered", ".env.belt"})
+
+
 def restore(arrays: dict[str, np.ndarray], template: Any, path: pathlib.Path) -> Any:
     """``arrays`` (by name) in the structure of ``template``; every field of the template must
-    be there with its shape and dtype, and nothing else."""
+    be there with its shape and dtype, and nothing else (``ADDED_STATE_FIELDS`` missing from an
+    older checkpoint are zeros)."""
     import jax
 
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     # names, shapes and dtypes only: the template's arrays may live on other hosts
     want = {jax.tree_util.keystr(p): (tuple(x.shape), np.dtype(x.dtype)) for p, x in leaves}
+    arrays = dict(arrays)
+    for name, (shape, dtype) in want.items():
+        if name in ADDED_STATE_FIELDS and name not in arrays:
+            arrays[name] = np.zeros(shape, dtype)
     for name, (shape, dtype) in want.items():
         if name not in arrays:
             raise RunDirError(f"{path} does not match this configuration: field {name} is missing")

@@ -151,6 +151,18 @@ def _resave(src: pathlib.Path, dst: pathlib.Path, edit) -> None:
 ACTOR_KERNEL = ".agent.actor['params']['Dense_0']['kernel']"
 
 
+def test_a_checkpoint_from_before_the_moving_belt_still_resumes(trainer, full_run):
+    run_dir, _ = full_run
+    arrays, _ = rundir.read_checkpoint(RunDir(run_dir))
+    older = {k: v for k, v in arrays.items() if k not in rundir.ADDED_STATE_FIELDS}
+    assert len(older) == len(arrays) - len(rundir.ADDED_STATE_FIELDS)  # the fields exist today
+    template = trainer.init()
+    restored = rundir.restore(older, template, run_dir)
+    for name in ("failed", "entered", "belt"):
+        assert not np.asarray(getattr(restored.env, name)).any()
+    np.testing.assert_array_equal(np.asarray(restored.env.q), arrays[".env.q"])  # the rest as saved
+
+
 @pytest.mark.parametrize("case,message", [
     ("truncated", "unreadable"),
     ("flipped", "checksum mismatch|unreadable"),
