@@ -150,7 +150,7 @@ class ReachEnv:
         q, pending = reach.disturbed_command(state, action, noise, self.cfg, jnp)
         task, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, jnp)
         data = state.data
-        if out_of_area is not None:  # the coal rode the belt too
+        if reach.belt_moves(self.cfg):  # the coal rode the belt too
             data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
         data = self.physics(data, q)
         anchors, tcp, collided = self._read(data)

@@ -59,7 +59,6 @@ class Noise:
     levels: Any  # (3,) uniforms: the episode's action noise, target noise and bias levels
     offset: Any  # (2, 3) normals: the direction of the target offset
     delay: Any  # () uniform: the latency coin
-    belt: Any = 0.0  # () uniform: the episode's belt speed in its range
     action: Any = None  # (2, 6) normals of a step's action noise
     target: Any = None  # (2, 3) normals of an observation's target error
 
@@ -257,8 +256,14 @@ def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any)
     if not belt_moves(cfg):
         return state.task, None, state.entered
     task = ride_belt(state.task, state.belt, step_time(state.q, q, cfg, xp), xp)
-    inside = in_reach_area(task.targets, scene, xp)
-    return task, state.entered & ~inside, state.entered | inside
+    return (task, *area_exit(state.entered, task.targets, scene, xp))
+
+
+def area_exit(entered: Any, targets: Any, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
+    """(out_of_area, entered) for targets (2, 3) that moved: a target leaves its arm's area only
+    after it has been in it (one still upstream is not yet in reach, nor missed)."""
+    inside = in_reach_area(targets, scene, xp)
+    return entered & ~inside, entered | inside
 
 
 def upstream(task: Any, belt: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:

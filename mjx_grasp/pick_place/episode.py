@@ -231,9 +231,8 @@ class Episode:
             if w.belt_speed > 0:  # the targets are where the belt took the object
                 targets = np.where(has_target[:, None], self._on_object(w.task.pregrasp), tcp)
                 state = state.replace(task=state.task.replace(targets=targets))
-                inside = reach_core.in_reach_area(targets, w.scene, np)  # one upstream is not yet in reach, nor missed
-                out_of_area = state.entered & ~inside
-                state = state.replace(entered=state.entered | inside)
+                out_of_area, entered = reach_core.area_exit(state.entered, targets, w.scene, np)
+                state = state.replace(entered=entered)
             state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
                                        d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
                                        np, out_of_area).replace(pending=pending)
@@ -247,7 +246,7 @@ class Episode:
         than the step's largest other joint move or one shortest step at the speed limit, so
         turning it never lengthens a step."""
         move = np.abs(q[:, :WRIST3] - self.q_cmd[:, :WRIST3]).max()
-        limit = max(move, self.seq.script_joint_speed * self.seq.script_min_step)
+        limit = max(move, kinematics.MAX_JOINT_SPEED * self.world.env.min_step_time)  # as reach.step_time
         return self.q_cmd[:, WRIST3] + np.clip(goal - self.q_cmd[:, WRIST3], -limit, limit)
 
     def _on_object(self, points: np.ndarray) -> np.ndarray:
@@ -295,13 +294,16 @@ class Episode:
                 if ok:  # else (still upstream, out of reach) the arm waits
                     q_goal[a] = kinematics.unwrap_near(q, self.q_cmd[a])
                 reachable &= bool(ok)
+            if not (reachable or moving):  # on a stopped belt it never comes into reach
+                return False, 0
             self.control(lerp(self.q_cmd, q_goal, max(1, steps - i))[0], self.finger_cmd, "reach",
                          IK_TRACK_STEP if moving else None, settle=not moving)
-            tcp, now = w.data.site_xpos[w.index.tcp_site], self._on_object(w.task.pregrasp)
-            if i >= steps - 1 and reachable and all(np.linalg.norm(tcp[a] - now[a]) < 5e-3 for a in w.task.arms):
-                return True, 0
-            if i == steps - 1 and reachable and w.belt_speed == 0:
-                return True, 0
+            if i >= steps - 1 and reachable:
+                if not moving:
+                    return True, 0
+                tcp, now = w.data.site_xpos[w.index.tcp_site], self._on_object(w.task.pregrasp)
+                if all(np.linalg.norm(tcp[a] - now[a]) < 5e-3 for a in w.task.arms):
+                    return True, 0
         return False, 0
 
     def run(self, reach: str = "policy", plan_hook=None) -> EpisodeResult:

@@ -163,6 +163,7 @@ class _Script:
         self.fingers: list[np.ndarray] = []
         self.phase: list[int] = []
         self.duration: list[np.ndarray] = []
+        self.tcp: list[np.ndarray] = []  # (K, 2, 3) per segment, by forward kinematics
 
     @property
     def steps(self) -> int:
@@ -182,10 +183,14 @@ class _Script:
         f[:, list(self.arms)] = np.broadcast_to(np.asarray(fingers, float).reshape(-1), (k,))[:, None]
         f_before = self.fingers[-1][-1] if self.fingers else self.fingers_start
         q_before = self.q[-1][-1] if self.q else self.q_start
-        tcp = None
-        if phase in CARRY_PHASES:
-            tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in self.arms] for qk in np.concatenate([q_before[None], q])])
-        self.duration.append(step_durations(q, f, q_before, f_before, self.seq, tcp))
+        tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in range(N_AGENTS)] for qk in q])
+        carried = None
+        if phase in CARRY_PHASES:  # the segment's TCP path, its start first, for the carry law
+            tcp_before = self.tcp[-1][-1] if self.tcp else np.array(
+                [self.world.tcp_of(a, q_before[a]) for a in range(N_AGENTS)])
+            carried = np.concatenate([tcp_before[None], tcp])[:, list(self.arms)]
+        self.duration.append(step_durations(q, f, q_before, f_before, self.seq, carried))
+        self.tcp.append(tcp)
         self.q.append(q)
         self.fingers.append(f)
         self.phase.extend([PHASES.index(phase)] * k)
@@ -203,9 +208,8 @@ class _Script:
 
     def finish(self, attached_from: int, attached_until: int) -> Plan:
         q = np.concatenate(self.q)
-        tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in range(N_AGENTS)] for qk in q])
         phase = np.array(self.phase)
-        return Plan(q=q, fingers=np.concatenate(self.fingers), phase=phase, tcp=tcp,
+        return Plan(q=q, fingers=np.concatenate(self.fingers), phase=phase, tcp=np.concatenate(self.tcp),
                     attached_from=attached_from, attached_until=attached_until,
                     duration=np.concatenate(self.duration))
 

@@ -85,11 +85,11 @@ class ReplayWorld:
         self._servo_kp = m.actuator_gainprm[act, 0].copy()  # the model's servo gains (biasprm holds -kp, -kv)
         self._servo_kv = -m.actuator_biasprm[act, 2].copy()
         self.servo_lead = self._servo_kv / self._servo_kp  # kv / kp of each arm joint's position servo
+        self._stiffness = 1.0
         self.belt_dof = None
-        if self.belt_speed > 0:
-            self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
         mujoco.mj_resetDataKeyframe(m, self.data, 0)
         if self.belt_speed > 0:  # running from the start, with the object riding it
+            self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
             self.data.qvel[self.belt_dof] = self.belt_speed
             dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
             self.data.qvel[dof + 1] = self.belt_speed
@@ -97,6 +97,9 @@ class ReplayWorld:
 
     def set_servo_stiffness(self, scale: float) -> None:
         """Every arm servo's kp times ``scale`` (kv by its square root: the damping ratio stays)."""
+        if scale == self._stiffness:
+            return
+        self._stiffness = scale
         m, act = self.model, self.index.arm_act.ravel()
         kp, kv = self._servo_kp * scale, self._servo_kv * np.sqrt(scale)
         m.actuator_gainprm[act, 0], m.actuator_biasprm[act, 1], m.actuator_biasprm[act, 2] = kp, -kp, -kv
