@@ -4,6 +4,7 @@
     python eval.py robustness POLICY                 # the paper's Table 3
     python eval.py experiments --suite compare --seeds 5 --out results/compare
     python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
+    python eval.py belt POLICY --speeds 0.05 0.1 0.2 --episodes 50 --seed 0 --out DIR [--workers 2]
     python eval.py export POLICY --out policy.npz [--onnx policy.onnx]
 
 POLICY is a run directory (its best policy) or an exported policy file (.npz); both are
@@ -159,6 +160,28 @@ def replay(args: argparse.Namespace) -> dict:
     return result
 
 
+def belt(args: argparse.Namespace) -> dict:
+    from mjx_grasp.cli import CliError
+    from mjx_grasp.pick_place.belt_sweep import SWEEP_FILES, belt_sweep, sweep_markdown, write_sweep
+    from mjx_grasp.rundir import check_writable, load_trained
+
+    _, trained = load_trained(args.policy)  # checked in full before any episode runs
+    if not trained.env.observe_belt:
+        raise CliError(f"{args.policy} was trained on a stopped belt (it cannot see the belt's speed); "
+                       "a belt sweep needs a policy of the conveyor preset")
+    check_writable(args.out, "--out")
+    taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
+    if taken and not args.overwrite:
+        raise CliError(f"{args.out / taken[0]} exists; choose another --out or pass --overwrite")
+    kinds = tuple(dict.fromkeys(args.objects))
+    result = belt_sweep(args.policy, sorted(set(args.speeds)), args.episodes, args.seed, kinds, workers=args.workers,
+                        progress=not args.json)
+    written = write_sweep(result, args.out)
+    if not args.json:
+        print(sweep_markdown(result), end="")
+    return {**result, "written": written}
+
+
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
     from mjx_grasp.config import COMPLETION_RULES
@@ -204,6 +227,19 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
                     metavar=("W", "H"))
     rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
+    bs = sub.add_parser("belt", help="replay success and cycle time per object kind against belt speed")
+    bs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    bs.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.05, 0.1, 0.2], metavar="V")
+    bs.add_argument("--objects", choices=FOREIGN_KINDS, nargs="+", default=list(FOREIGN_KINDS), metavar="KIND",
+                    help=f"object kinds, from {', '.join(FOREIGN_KINDS)} (default: all)")
+    bs.add_argument("--episodes", type=cli.bounded_int(1, 100_000, "the episode count"), default=50,
+                    help="episodes per kind and speed")
+    bs.add_argument("--seed", type=cli.seed, default=0)
+    bs.add_argument("--out", type=pathlib.Path, required=True, help="folder for belt_sweep.{json,csv,md,png}")
+    bs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
+    bs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1,
+                    help="processes that run the (speed, kind) cells side by side")
+    bs.add_argument("--json", action="store_true", help="print only the JSON line")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
     rb.add_argument("policy", type=pathlib.Path, help=policy_help)
     rb.add_argument("--episodes", type=cli.episodes, default=50)
@@ -242,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_grasp.trainer import TrainingError
 
     command = {"reach": reach, "robustness": robustness, "experiments": experiments, "replay": replay,
-               "export": export}[args.cmd]
+               "belt": belt, "export": export}[args.cmd]
     try:
         result = command(args)
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:

@@ -128,15 +128,21 @@ class EnvConfig:
     physics: str = "kinematic"  # "kinematic" (set the joints; the default) or "dynamic" (servos)
     # The moving belt (off by default: the paper's stopped belt). Each episode's belt runs at a
     # speed drawn uniformly from ``belt_speed`` (m/s, along +y); targets and coal ride it, moving
-    # belt speed x the step's duration, the time the CR5 needs for the step's joint move at its
-    # speed limit, at least ``min_step_time`` (``reach.step_time``). A target that leaves its arm's
+    # belt speed x the step's duration, the time the CR5 needs for the step's joint move from
+    # rest to rest at its speed and acceleration limits, at least ``min_step_time``
+    # (``reach.step_time``). A target that leaves its arm's
     # reachable area ends that arm's task as a miss. ``observe_belt`` appends the target's
     # velocity (3 floats, m/s) to the observation, so the policy can anticipate.
     belt_speed: tuple[float, float] = (0.0, 0.0)
     observe_belt: bool = False
-    # a moving belt's task starts this long upstream of its drawn pose, as objects come into a
-    # cell: a target upstream of its arm's area is not yet in reach, nor missed
-    belt_lead_time: float = 1.0  # s
+    # The controller's conveyor tracking (``reach.track_belt``): every arm with a target rides
+    # the belt, its TCP moved with it each step, so the policy's moves act relative to the belt.
+    # False: the arm moves only as commanded and the policy must chase the target itself.
+    belt_tracking: bool = True
+    # A moving belt's task starts this long upstream of its drawn pose, about the time the arms
+    # take to reach and hold, so they meet the object near it; never further up than where the
+    # object enters its arms' reach (``reach.upstream_shift``).
+    belt_lead_time: float = 3.0  # s
     min_step_time: float = SERVO_CYCLE  # s: the shortest env step (a servo cycle)
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
     reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
@@ -157,8 +163,8 @@ class EnvConfig:
         _check(0.0 <= lo <= hi and math.isfinite(hi), f"env.belt_speed must be a finite range 0 <= low <= high, got {(lo, hi)}")
         _check(hi == 0.0 or self.observe_belt,
                "env.belt_speed > 0 needs env.observe_belt: a policy that cannot see the belt cannot anticipate it")
-        _check(self.min_step_time > 0, f"env.min_step_time must be > 0, got {self.min_step_time}")
         _check(self.belt_lead_time >= 0, f"env.belt_lead_time must be >= 0, got {self.belt_lead_time}")
+        _check(self.min_step_time > 0, f"env.min_step_time must be > 0, got {self.min_step_time}")
         self.reward.validate()
         self.disturbance.validate()
 
@@ -169,16 +175,16 @@ class SequenceConfig:
     """The scripted grasp, lift, transfer and place of the classic-MuJoCo replay (SPEC 5)."""
 
     # A policy step of the reach is a blocking joint move, like the CR5 controller's own MovJ:
-    # the set-point ramps over the env's step time (``reach.step_time``: the move at pi rad/s,
-    # at least a servo cycle), then physics runs (2 ms steps) until every arm joint is within
-    # ``settle_tolerance`` of it, for at most ``max_substeps`` physics steps in all. Why these
-    # values: docs/replay_physics.md, "Settling".
+    # the set-point follows the env's step (``reach.step_time``: the move from rest to rest at
+    # the CR5's speed and acceleration limits, at least a servo cycle), then physics runs (2 ms
+    # steps) until every arm joint is within ``settle_tolerance`` of it, for at most
+    # ``max_substeps`` physics steps in all. Why these values: docs/replay_physics.md, "Settling".
     max_substeps: int = 200  # a policy step gives up settling after this many physics steps
     settle_tolerance: float = 5e-4  # rad: well inside the 1 cm hold radius at full stretch
     # The scripted phases: each segment follows a trapezoidal velocity profile at the CR5's limits
     # (pi rad/s on every joint) and starts and ends at rest (docs/replay_physics.md, "Cycle time").
     script_joint_speed: float = kinematics.MAX_JOINT_SPEED  # rad/s (the CR5's pi): no joint moves faster
-    script_joint_accel: float = 8.0  # rad/s^2 along the path, up and down
+    script_joint_accel: float = kinematics.MAX_JOINT_ACCEL  # rad/s^2 along the path, up and down
     script_min_step: float = SERVO_CYCLE  # s: the shortest scripted step (2 physics steps let the TCP wander 2 mm)
     finger_speed: float = 0.2  # m/s of each finger (0.07 m stroke in 0.35 s)
     carry_speed: float = 1.2  # m/s: the TCPs at most this fast with the object in the fingers
@@ -211,9 +217,10 @@ class SequenceConfig:
     drop_distance: float = 0.05  # m
     rest_speed: float = 0.02  # m/s: the object is at rest below this speed
     plan_tries: int = 50  # object poses drawn before a task is declared infeasible
-    # On a moving belt a task starts upstream by the belt speed times this, so the belt brings
-    # the object to its drawn pose (the one planned and swept) about when it is gripped.
-    belt_lead_time: float = 1.5  # s
+    # On a moving belt the align, descend and grip after the reach take about this long
+    # (measured: docs/conveyor.md); the object starts that much further upstream than the
+    # reach's lead, so it is gripped about at its drawn pose, the one planned and swept.
+    approach_lead_time: float = 1.4  # s
 
     def validate(self) -> None:
         for name in ("interp_steps", "align_steps", "descend_steps",
@@ -223,6 +230,7 @@ class SequenceConfig:
                      "grip_settle_time", "lost_contact_time", "carry_speed",
                      "carry_accel", "shared_carry_stiffness"):
             _check(getattr(self, name) > 0, f"sequence.{name} must be > 0, got {getattr(self, name)}")
+        _check(self.approach_lead_time >= 0, f"sequence.approach_lead_time must be >= 0, got {self.approach_lead_time}")
         _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
         _check(self.fence_margin >= 0, f"sequence.fence_margin must be >= 0, got {self.fence_margin}")
         _check(len(self.rod_separations) >= 1 and all(s > 0 for s in self.rod_separations),
@@ -280,6 +288,10 @@ class TrainConfig:
     step_size_schedule: tuple[float, float] = (0.2, 0.1)  # rad per unit action, before and after the switch
     step_size_switch: float = 0.5  # fraction of training (the paper: episode 300 of 600)
     disturbance_start: float = 0.0  # fraction of training after which episodes draw env.disturbance
+    # The moving belt's curriculum: between these fractions of training the top of the belt
+    # speeds that new episodes draw rises linearly from env.belt_speed's low end to its high
+    # end (before: the low end only). (0, 0): the whole range from the start.
+    belt_ramp: tuple[float, float] = (0.0, 0.0)
     eval_every_env_steps: int = 50_000  # training-time evaluation interval
     eval_episodes: int = 50  # per mode
     eval_noise: float = 0.01  # action noise of the training-time evaluation
@@ -309,6 +321,8 @@ class TrainConfig:
                f"{self.num_envs * self.steps_per_iter} transitions")
         _check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
         _check(0 <= self.disturbance_start <= 1, "train.disturbance_start must be in [0, 1]")
+        _check(0 <= self.belt_ramp[0] <= self.belt_ramp[1] <= 1,
+               f"train.belt_ramp must be fractions 0 <= start <= end <= 1, got {self.belt_ramp}")
         _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
         _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
         _check(self.eval_actor in EVAL_ACTORS, f"train.eval_actor must be one of {EVAL_ACTORS}, got {self.eval_actor!r}")
@@ -337,6 +351,10 @@ TRAINING_DISTURBANCE = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(
 
 PRESETS = ("cpu", "conveyor", "paper", "smoke")
 CONVEYOR_MAX_SPEED = 0.2  # m/s: the conveyor preset's fastest belt
+# The conveyor preset learns the stopped belt's reach first, then ever faster belts (a belt
+# drawn from the whole range from the start never learns to hold: docs/conveyor.md).
+CONVEYOR_ENV_STEPS = 800_000
+CONVEYOR_RAMP = (0.25, 0.6)  # fractions of training over which the top belt speed rises to the max
 
 
 def preset(name: str) -> TrainConfig:
@@ -348,8 +366,9 @@ def preset(name: str) -> TrainConfig:
     from 10 % of training on, and the Polyak-averaged actor as the tested and kept policy,
     evaluated every 12,800 env steps (about 7 s).
     conveyor: the cpu schedule on a moving belt: each episode's belt runs at a speed drawn from
-    [0, CONVEYOR_MAX_SPEED], the policy sees the target's velocity, and a target carried out of
-    reach costs what holding one pays (docs/conveyor.md says how the top speed was found).
+    [0, top], the top rising from 0 to CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run;
+    the policy sees the target's velocity; a target carried out of reach ends that arm's task,
+    unpaid (docs/conveyor.md says why, and how the top speed was found).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
@@ -359,9 +378,8 @@ def preset(name: str) -> TrainConfig:
                            agent=AgentConfig(tau=0.005, actor_lr=1e-3, critic_lr=1e-3))
     if name == "conveyor":
         cpu = preset("cpu")
-        moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True,
-                                     reward=dataclasses.replace(cpu.env.reward, missed_penalty=cpu.env.reward.done_bonus))
-        return dataclasses.replace(cpu, env=moving)
+        moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True)
+        return dataclasses.replace(cpu, env=moving, total_env_steps=CONVEYOR_ENV_STEPS, belt_ramp=CONVEYOR_RAMP)
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -460,6 +478,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
     if isinstance(d, dict):
         d.setdefault("disturbance_start", 0.0)
         d.setdefault("eval_actor", "online")
+        d.setdefault("belt_ramp", [0.0, 0.0])
     env = d.get("env", {}) if isinstance(d, dict) else {}
     if isinstance(env, dict):
         if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level
@@ -470,6 +489,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
         env.setdefault("observe_belt", False)
         env.setdefault("min_step_time", SERVO_CYCLE)
         env.setdefault("belt_lead_time", 1.0)
+        env.setdefault("belt_tracking", False)  # before conveyor tracking: the policy chased the target
         reward = env.get("reward", {})
         if isinstance(reward, dict):
             reward.setdefault("completion_rule", "hold")

@@ -107,10 +107,12 @@ class ReachEnv:
         return tasks.sample_task(key, self.scene, self.cfg, mode)
 
     def reset_to_task(self, task: tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None,
-                      spec: reach.Spec | None = None, disturbed: jax.Array | bool = True) -> State:
+                      spec: reach.Spec | None = None, disturbed: jax.Array | bool = True,
+                      belt_cap: jax.Array | float = 1.0) -> State:
         """An episode on ``task`` at the home pose (whose kinematics is precomputed); ``key``
         becomes the episode's random stream. Its disturbances are drawn from the config's
-        ranges, or fixed by ``spec``; none at all where ``disturbed`` is False."""
+        ranges, or fixed by ``spec``; none at all where ``disturbed`` is False. Its belt speed
+        is drawn from the first ``belt_cap`` of the configured range (the curriculum)."""
         data = self._home_data.replace(mocap_pos=self._home_data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos),
                                        mocap_quat=self._home_data.mocap_quat.at[self.index.coal_mocap].set(task.coal_quat))
         step = self.cfg.step_size if step_size is None else step_size
@@ -121,7 +123,7 @@ class ReachEnv:
         levels = reach.gate(levels, disturbed, jnp)  # before the first observation, which carries them
         belt, entered = None, None
         if reach.belt_moves(self.cfg):  # a stopped belt draws nothing, so its streams stay as they were
-            belt = reach.draw_belt(jax.random.uniform(jax.random.fold_in(key, BELT_STREAM)), self.cfg, spec, jnp)
+            belt = reach.draw_belt(jax.random.uniform(jax.random.fold_in(key, BELT_STREAM)), self.cfg, spec, jnp, belt_cap)
             task, entered = reach.upstream(task, belt, self.cfg, self.scene, jnp)
             data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
         state = reach.initial_state(jnp.asarray(self.home_q), jnp.asarray(self.home_anchors, jnp.float32),
@@ -129,14 +131,16 @@ class ReachEnv:
                                     levels, z[1], key, self.term_names, jnp, data, belt, self.cfg)
         if entered is not None:
             state = state.replace(entered=entered)
-        return state.replace(disturbed=jnp.asarray(disturbed))
+        return state.replace(disturbed=jnp.asarray(disturbed), belt_cap=jnp.asarray(belt_cap, jnp.float32))
 
     def reset(self, key: jax.Array, mode: jax.Array | int | None = None, spec: reach.Spec | None = None,
-              disturbed: jax.Array | bool = True) -> State:
+              disturbed: jax.Array | bool = True, belt_cap: jax.Array | float = 1.0) -> State:
         """A new episode of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None;
-        ``spec`` fixes its disturbances (else drawn from the config's ranges; none if not ``disturbed``)."""
+        ``spec`` fixes its disturbances (else drawn from the config's ranges; none if not
+        ``disturbed``) and its belt speed (else drawn from the range's first ``belt_cap``)."""
         k_task, k_stream = jax.random.split(key)
-        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec, disturbed=disturbed)
+        return self.reset_to_task(self.sample_task(k_task, mode), k_stream, spec=spec, disturbed=disturbed,
+                                  belt_cap=belt_cap)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One step of the reaching MDP (no reset: see ``wrappers.AutoReset``)."""
@@ -148,7 +152,7 @@ class ReachEnv:
         noise = state.levels.action_noise * jax.random.normal(keys.noise, action.shape)
         z_target = jax.random.normal(jax.random.fold_in(keys.noise, TARGET_STREAM), (N_AGENTS, 3))
         q, pending = reach.disturbed_command(state, action, noise, self.cfg, jnp)
-        task, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, jnp)
+        task, q, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, jnp)
         data = state.data
         if reach.belt_moves(self.cfg):  # the coal rode the belt too
             data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))

@@ -31,6 +31,9 @@ JOINT_ORIGINS: tuple[tuple[tuple[float, float, float], tuple[float, float, float
 FULL_TURN_LIMIT = 6.28319
 JOINT_LIMITS = np.array([[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 2 + [[-2.79, 2.79]] + [[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 3)
 MAX_JOINT_SPEED = math.pi
+# The controller's joint acceleration in a point-to-point move (rad/s^2, up and down): what the
+# replay's servos follow under the arm's torque limits (docs/replay_physics.md, "Cycle time").
+MAX_JOINT_ACCEL = 8.0
 # Flange to tool centre point (between the fingertips of our gripper), along the flange z axis.
 TCP_OFFSET = 0.12
 # The gripper of models/cr5.xml, measured from the flange: finger pads from 0.06 to 0.14 m,
@@ -137,6 +140,20 @@ def tool_down_ik(p: Any, wrist3: Any = 0.0, xp: Any = np) -> tuple[Any, Any]:
     return apply_tool_down(q, xp), ok
 
 
+def tool_down_tcp(q: Any, xp: Any = np) -> Any:
+    """The TCP (..., 3; arm base frame) of a tool-down pose ``q`` (..., 6): ``tool_down_ik``'s
+    geometry run forward, closed-form, so a jitted step can move a commanded pose with the belt."""
+    l2, l3 = -A2, -A3
+    r0, r1, r2 = q[..., 0], q[..., 1], q[..., 2]
+    phi = -r1 + xp.arctan2(l3 * xp.sin(-r2), l2 + l3 * xp.cos(-r2))  # the wrist's direction from the shoulder
+    reach = xp.sqrt(l2 * l2 + l3 * l3 + 2 * l2 * l3 * xp.cos(r2))
+    u = reach * xp.sin(phi) + TCP_FORWARD_OF_WRIST  # horizontal, in the arm's plane
+    z = reach * xp.cos(phi) - TCP_BELOW_WRIST + D1
+    heading = r0 - xp.arctan2(D4, u)  # the TCP's azimuth about the base axis
+    rho = xp.sqrt(u * u + D4 * D4)
+    return xp.stack([rho * xp.cos(heading), rho * xp.sin(heading), z], axis=-1)
+
+
 # --- finger direction with the tool down --------------------------------------------------
 # With the tool down the fingers close along the tool y axis, whose world yaw is
 # r0 - r5 + pi (tests/test_sequence.py checks it against forward_kinematics).
@@ -171,3 +188,29 @@ def unwrap_near(q: np.ndarray, q_ref: np.ndarray, joints: tuple[int, ...] = (0, 
 
 def within_limits(q: np.ndarray) -> bool:
     return bool(np.all(q >= JOINT_LIMITS[:, 0]) and np.all(q <= JOINT_LIMITS[:, 1]))
+
+
+def move_time(length: Any, speed: float = MAX_JOINT_SPEED, accel: float = MAX_JOINT_ACCEL, xp: Any = np) -> Any:
+    """Seconds of a joint move of ``length`` rad that starts and ends at rest: a trapezoidal
+    velocity profile (top ``speed``, ``accel`` up and down), or the triangular one of a move too
+    short to reach the top speed."""
+    length = xp.maximum(length, 0.0)
+    return xp.where(length >= speed * speed / accel, length / speed + speed / accel, 2.0 * xp.sqrt(length / accel))
+
+
+def move_profile(t: np.ndarray, length: float, speed: float = MAX_JOINT_SPEED,
+                 accel: float = MAX_JOINT_ACCEL) -> tuple[np.ndarray, np.ndarray]:
+    """Where a ``move_time`` move of ``length`` rad is at times ``t`` (s from its start): the
+    fraction of the way done and its rate (1/s); at rest at the end from ``move_time`` on."""
+    t = np.asarray(t, float)
+    if length <= 0.0:
+        return np.ones_like(t), np.zeros_like(t)
+    total = float(move_time(length, speed, accel))
+    top = min(speed, accel * total / 2)  # the triangular profile peaks below the speed limit
+    t_up = top / accel
+    t = np.clip(t, 0.0, total)
+    left = total - t
+    s = np.where(t <= t_up, 0.5 * accel * t * t,
+                 np.where(left <= t_up, length - 0.5 * accel * left * left, 0.5 * top * t_up + top * (t - t_up)))
+    rate = np.where(t <= t_up, accel * t, np.where(left <= t_up, accel * left, top))
+    return s / length, rate / length

@@ -15,6 +15,7 @@ OBS_SIZE = 22  # the paper's layout: 6 joint positions (18) + target - TCP (3) +
 ACT_SIZE = 6
 OBS_NAMES = tuple(f"joint{j + 1}_{c}" for j in range(6) for c in "xyz") + ("dx", "dy", "dz", "done")
 BELT_NAMES = ("target_vx", "target_vy", "target_vz")
+DONE_INDEX = OBS_NAMES.index("done")  # the done flag's float, in both layouts (the belt's floats come after)
 
 
 def obs_names(observe_belt: bool) -> tuple[str, ...]:

@@ -30,6 +30,11 @@ from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.observation import observe
 
+# rad: the most conveyor tracking may move a joint in one step (a belt moves a TCP a few cm a
+# step; a larger change means the IK's elbow-up solution is another branch than the arm's pose)
+TRACK_MAX_JUMP = 0.5
+WINDOW_STEP = 0.01  # m: the resolution of a tracking window's upstream end (``window_entry``)
+
 
 @struct.dataclass
 class Levels:
@@ -86,6 +91,7 @@ class State:
     levels: Levels  # this episode's disturbances
     belt: Any  # (3,) m/s: the belt's velocity (zero on a stopped belt), which targets and coal ride
     disturbed: Any  # () bool: new episodes draw disturbances (the trainer's curriculum turns it on)
+    belt_cap: Any  # () in [0, 1]: how much of the belt-speed range new episodes draw from (the curriculum)
     pending: Any  # (2, 6) the action received last step (executed now if the episode is delayed)
     collided: Any  # (2,) collision in the last step
     rng: Any  # this episode's random stream
@@ -120,11 +126,11 @@ def observed_targets(targets: Any, levels: Levels, z_target: Any) -> Any:
     return targets + levels.target_offset + levels.target_noise * z_target
 
 
-def draw_belt(u: Any, cfg: EnvConfig, spec: Spec | None, xp: Any) -> Any:
-    """The episode's belt velocity (3,): along +y at a speed uniform in ``cfg.belt_speed``
-    (``u`` a uniform draw), or ``spec.belt_speed``."""
+def draw_belt(u: Any, cfg: EnvConfig, spec: Spec | None, xp: Any, cap: Any = 1.0) -> Any:
+    """The episode's belt velocity (3,): along +y at a speed uniform in ``cfg.belt_speed``'s
+    first ``cap`` (``u`` a uniform draw; cap 1 is the whole range), or ``spec.belt_speed``."""
     lo, hi = cfg.belt_speed
-    speed = lo + u * (hi - lo) if spec is None else spec.belt_speed
+    speed = lo + u * cap * (hi - lo) if spec is None else spec.belt_speed
     return xp.asarray([0.0, 1.0, 0.0], xp.float32) * xp.asarray(speed, xp.float32)
 
 
@@ -156,21 +162,22 @@ def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, lev
                  terminated=xp.array(False),
                  truncated=xp.array(False), task=task, hold=xp.zeros(n, xp.int32),
                  dist=xp.linalg.norm(task.targets - tcp, axis=-1), step_count=xp.array(0, xp.int32),
-                 step_size=step_size, levels=levels, belt=belt, disturbed=xp.array(True),
+                 step_size=step_size, levels=levels, belt=belt, disturbed=xp.array(True), belt_cap=xp.array(1.0, xp.float32),
                  pending=xp.zeros(q.shape, xp.float32), collided=xp.zeros(n, bool), rng=rng, metrics={}, data=data)
 
 
 def step_time(q_from: Any, q_to: Any, cfg: EnvConfig, xp: Any) -> Any:
-    """Seconds of a step from joint angles ``q_from`` to ``q_to`` (2, 6): the largest move of
-    the joints that place the TCP (1 to 5; wrist 3 only turns the gripper about its axis) at
-    the CR5's speed limit, and at least ``cfg.min_step_time``. Both arms move at once."""
+    """Seconds of a step from joint angles ``q_from`` to ``q_to`` (2, 6): the CR5's point-to-point
+    move of the joints that place the TCP (1 to 5; wrist 3 only turns the gripper about its
+    axis), from rest to rest at its speed and acceleration limits (``kinematics.move_time`` of
+    the largest move), and at least ``cfg.min_step_time``. Both arms move at once."""
     move = xp.max(xp.abs(q_to[:, :5] - q_from[:, :5]))
-    return xp.maximum(cfg.min_step_time, move / kinematics.MAX_JOINT_SPEED)
+    return xp.maximum(cfg.min_step_time, kinematics.move_time(move, xp=xp))
 
 
 def in_reach_area(targets: Any, scene: SceneConfig, xp: Any) -> Any:
-    """(2,) whether each arm's target lies over the belt and within that arm's tool-down reach."""
-    x, y = targets[:, 0], targets[:, 1]
+    """(..., 2) whether each arm's target lies over the belt and within that arm's tool-down reach."""
+    x, y = targets[..., 0], targets[..., 1]
     on_belt = (x >= scene.belt_x[0]) & (x <= scene.belt_x[1]) & (y >= scene.belt_y[0]) & (y <= scene.belt_y[1])
     bases = xp.asarray(scene.arm_bases, targets.dtype)
     return on_belt & tasks.reachable(targets, bases, scene, xp)
@@ -249,14 +256,32 @@ def succeeded(state: State, xp: Any) -> Any:
     return state.terminated & ~xp.any(state.failed, axis=-1)
 
 
-def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any, Any]:
+def belt_step(state: State, q: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any, Any, Any]:
     """The belt's part of a step to joint command ``q``: the task moved over the step's
-    duration, which targets have now left their arm's area after having been in it (None on a
-    stopped belt), and which have been in it."""
+    duration, the command as the controller's conveyor tracking moves it (``track_belt``, if
+    ``cfg.belt_tracking``), which targets have now left their arm's area after having been in
+    it (None on a stopped belt), and which have been in it."""
     if not belt_moves(cfg):
-        return state.task, None, state.entered
-    task = ride_belt(state.task, state.belt, step_time(state.q, q, cfg, xp), xp)
-    return (task, *area_exit(state.entered, task.targets, scene, xp))
+        return state.task, q, None, state.entered
+    seconds = step_time(state.q, q, cfg, xp)
+    task = ride_belt(state.task, state.belt, seconds, xp)
+    if cfg.belt_tracking:
+        q = track_belt(q, state.belt * seconds, state.task.has_target, xp)
+    return (task, q, *area_exit(state.entered, task.targets, scene, xp))
+
+
+def track_belt(q: Any, shift: Any, tracking: Any, xp: Any) -> Any:
+    """Conveyor tracking, as industrial controllers do it: the joint command ``q`` (..., 2, 6)
+    of each ``tracking`` arm moved so its TCP shifts by ``shift`` (3,) m (the belt's travel),
+    tool down, wrist 3 kept; the policy's moves then act relative to the belt. An arm whose
+    shifted point is out of its tool-down reach, or that the elbow-up solution would make jump
+    (a pose on another branch), keeps ``q``. The arms' base frames are translations of the
+    world's, so a shift is the same in each."""
+    moved, ok = kinematics.tool_down_ik(kinematics.tool_down_tcp(q, xp) + shift, q[..., 5], xp)
+    r0 = q[..., :1] + kinematics.wrap_angle(moved[..., :1] - q[..., :1], xp)  # the base turns the short way
+    moved = xp.concatenate([r0, moved[..., 1:]], axis=-1)
+    near = xp.max(xp.abs(moved[..., :3] - q[..., :3]), axis=-1) < TRACK_MAX_JUMP
+    return xp.where((ok & near & tracking)[..., None], moved, q)
 
 
 def area_exit(entered: Any, targets: Any, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
@@ -266,8 +291,28 @@ def area_exit(entered: Any, targets: Any, scene: SceneConfig, xp: Any) -> tuple[
     return entered & ~inside, entered | inside
 
 
+def window_entry(targets: Any, has_target: Any, scene: SceneConfig, xp: Any) -> Any:
+    """How far upstream (m, against the belt's +y) of ``targets`` (2, 3) their arms' tracking
+    window begins: the largest shift, in ``WINDOW_STEP`` steps, from which every targeted point
+    stays in its arm's area all the way down to ``targets`` (0 if they are not in it)."""
+    shifts = WINDOW_STEP * xp.arange(int(round((scene.belt_y[1] - scene.belt_y[0]) / WINDOW_STEP)) + 2)
+    moved = targets[None] - shifts[:, None, None] * xp.asarray([0.0, 1.0, 0.0], targets.dtype)
+    inside = xp.all(in_reach_area(moved, scene, xp) | ~has_target, axis=-1)  # (shifts,)
+    first_out = xp.where(xp.all(inside), inside.shape[0], xp.argmin(inside))
+    return shifts[xp.maximum(first_out - 1, 0)]
+
+
+def upstream_shift(targets: Any, has_target: Any, speed: Any, lead_time: Any, scene: SceneConfig, xp: Any) -> Any:
+    """How far (m) upstream of its drawn ``targets`` a task on a belt at ``speed`` starts:
+    ``lead_time`` seconds of belt, so the arms meet the object about at its drawn pose, but
+    never further up than where it enters its arms' tracking window (``window_entry``), as
+    conveyor tracking takes an object when it comes into reach."""
+    return xp.minimum(speed * lead_time, window_entry(targets, has_target, scene, xp))
+
+
 def upstream(task: Any, belt: Any, cfg: EnvConfig, scene: SceneConfig, xp: Any) -> tuple[Any, Any]:
-    """A drawn task as the belt brings it: ``cfg.belt_lead_time`` seconds upstream of the drawn
-    pose (which it reaches about when the arm does), and which targets are in reach already."""
-    task = ride_belt(task, belt, -cfg.belt_lead_time, xp)
+    """A drawn task as a running belt brings it (``upstream_shift``), and which targets are in
+    reach there (a target upstream of its arm's area is not yet in reach, nor missed)."""
+    shift = upstream_shift(task.targets, task.has_target, belt[1], cfg.belt_lead_time, scene, xp)
+    task = ride_belt(task, xp.asarray([0.0, -1.0, 0.0], task.targets.dtype) * shift, 1.0, xp)
     return task, in_reach_area(task.targets, scene, xp)

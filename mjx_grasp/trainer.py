@@ -20,7 +20,7 @@ from mjx_grasp.distributed import DATA_AXIS, commit, place
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
-from mjx_grasp.observation import ACT_SIZE, N_AGENTS, obs_size
+from mjx_grasp.observation import ACT_SIZE, DONE_INDEX, N_AGENTS, obs_size
 from mjx_grasp.reach import Spec, State
 from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
 from mjx_grasp.wrappers import AutoReset
@@ -39,6 +39,25 @@ class TrainState:
     env_steps: jax.Array  # () int32
     iteration: jax.Array  # () int32
     frames_sampled: jax.Array  # () float32, for the PER beta schedule
+
+
+def belt_cap(cfg: TrainConfig, env_steps: jax.Array) -> jax.Array:
+    """How much of the belt-speed range new episodes draw from after ``env_steps`` (the
+    curriculum: a stopped belt's reach first, then faster belts, linearly over ``cfg.belt_ramp``)."""
+    start, end = cfg.belt_ramp
+    frac = jnp.asarray(env_steps).astype(jnp.float32) / cfg.total_env_steps
+    if end <= start:
+        return jnp.where(frac >= start, 1.0, 0.0).astype(jnp.float32)
+    return jnp.clip((frac - start) / (end - start), 0.0, 1.0).astype(jnp.float32)
+
+
+def to_transition(state: State, action: jax.Array, stepped: State) -> Transition:
+    """The replay's record of the step from ``state`` (``stepped``: AutoReset's result):
+    terminal for an agent whose task ended in it (the done flag of its final observation,
+    held or missed), not for one the step limit cut off."""
+    newly = stepped.was_active & ~state.done & (stepped.final_obs[..., DONE_INDEX] > 0.5)
+    return Transition(obs=state.obs, action=action, reward=stepped.reward, next_obs=stepped.final_obs, terminal=newly,
+                      truncated=stepped.truncated, active=stepped.was_active)
 
 
 class Trainer:
@@ -86,7 +105,8 @@ class Trainer:
         # the initial state's parts, jitted: run eagerly, each of their primitives compiles on its
         # own (19 s of a 54 s start, measured: docs/measurements.md)
         on = cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
-        self._reset_all = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on)))
+        cap0 = belt_cap(cfg, 0)
+        self._reset_all = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on, belt_cap=cap0)))
         self._init_agent = jax.jit(self.agent.init)
         self._compiled: dict[Any, Any] = {}
         self._compile_lock = threading.Lock()
@@ -164,7 +184,8 @@ class Trainer:
         sigma, step_size = self.schedules(ts.env_steps)
         k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
         env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size),
-                                   disturbed=jnp.full_like(ts.env.disturbed, self.disturbed(ts.env_steps)))
+                                   disturbed=jnp.full_like(ts.env.disturbed, self.disturbed(ts.env_steps)),
+                                   belt_cap=jnp.full_like(ts.env.belt_cap, belt_cap(cfg, ts.env_steps)))
         warm = ts.env_steps < cfg.warmup_env_steps
 
         def env_step(s: State, key: jax.Array):
@@ -173,10 +194,7 @@ class Trainer:
             a = jnp.clip(a + sigma * jax.random.normal(k_n, a.shape), -1.0, 1.0)
             a = jnp.where(warm, jax.random.uniform(k_u, a.shape, minval=-1.0, maxval=1.0), a)
             nxt = jax.vmap(self.env.step)(s, a)
-            newly = nxt.was_active & ~s.done & (nxt.final_obs[..., -1] > 0.5)
-            tr = Transition(obs=s.obs, action=a, reward=nxt.reward, next_obs=nxt.final_obs, terminal=newly,
-                            truncated=nxt.truncated, active=nxt.was_active)
-            return nxt, (tr, nxt.metrics)
+            return nxt, (to_transition(s, a, nxt), nxt.metrics)
 
         env_state, (trs, mets) = jax.lax.scan(env_step, env_state, jax.random.split(k_roll, cfg.steps_per_iter))
         flat = jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), trs)
@@ -208,7 +226,8 @@ class Trainer:
         ended = mets["episode_done"]
         count = total(ended.sum())
         n_ended = jnp.maximum(count, 1)
-        stats = {**losses, "sigma": sigma, "step_size": step_size, "episodes": count,
+        stats = {**losses, "sigma": sigma, "step_size": step_size, "belt_cap": belt_cap(cfg, ts.env_steps),
+                 "episodes": count,
                  "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
                  "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended,
                  "learned": can_learn}
@@ -225,11 +244,12 @@ class Trainer:
 
     # ------------------------------------------------------------------- evaluation ----
     def _evaluate(self, actor: Any, step_size: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic actor on the fixed test episodes of both modes, in one batch."""
+        """Deterministic actor on the fixed test episodes of both modes, in one batch, on the
+        fastest belt the config trains on (the one the kept policy must cope with)."""
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
         out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                             Spec(action_noise=self.cfg.eval_noise))
+                             Spec(action_noise=self.cfg.eval_noise, belt_speed=self.cfg.env.belt_speed[1]))
         res = {}
         for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
             succ, steps = out["success"][sl], out["steps"][sl]

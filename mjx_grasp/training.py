@@ -18,6 +18,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjx_grasp import reach
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import TrainConfig, to_dict
 from mjx_grasp.distributed import any_process, host_barrier, is_writer, to_host
@@ -47,8 +48,10 @@ def metric_fields(cfg: TrainConfig) -> list[str]:
     reward term per arm (means over the episodes that ended), then the evaluation."""
     arms = [f"arm{j + 1}" for j in range(N_AGENTS)]
     per_arm = ["return", *(f"reward_{t}" for t in reward_lib.term_names(cfg.env.reward))]
+    belt = ["belt_cap"] if reach.belt_moves(cfg.env) else []  # the curriculum's column, on a moving belt only
     return (["iteration", "env_steps", "wall_s", "updates_per_s", "critic_loss", "actor_loss", "sigma", "step_size",
-             "episodes", "train_success", "train_steps"] + [f"{k}_{a}" for k in per_arm for a in arms] + EVAL_FIELDS)
+             *belt, "episodes", "train_success", "train_steps"] + [f"{k}_{a}" for k in per_arm for a in arms]
+            + EVAL_FIELDS)
 
 
 class Interrupted(Exception):

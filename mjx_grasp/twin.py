@@ -99,7 +99,7 @@ class ClassicReachEnv:
             z_action, z_target = draw.standard_normal(np.shape(action)), draw.standard_normal((N_AGENTS, 3))
             noise = state.levels.action_noise * z_action if state.levels.action_noise > 0 else None
         q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
-        task, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, np)
+        task, q, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, np)
         anchors, tcp, collided = self.physics(task, q)
         return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, np,
                              out_of_area).replace(pending=pending, entered=entered)

@@ -35,8 +35,9 @@ class AutoReset:
                 "episode_collisions": jnp.zeros(N_AGENTS, jnp.int32),
                 "running_collisions": jnp.zeros(N_AGENTS, jnp.int32)}
 
-    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, disturbed: jax.Array | bool = True) -> State:
-        return self.env.reset(key, mode, disturbed=disturbed).replace(metrics=self.empty_metrics())
+    def reset(self, key: jax.Array, mode: jax.Array | int | None = None, disturbed: jax.Array | bool = True,
+              belt_cap: jax.Array | float = 1.0) -> State:
+        return self.env.reset(key, mode, disturbed=disturbed, belt_cap=belt_cap).replace(metrics=self.empty_metrics())
 
     def step(self, state: State, action: jax.Array) -> State:
         keys = self.env.step_keys(state.rng)
@@ -56,7 +57,7 @@ class AutoReset:
                    "running_collisions": jnp.where(ended, 0, cols)}
         stepped = stepped.replace(metrics=metrics)
         fresh = self.env.reset_to_task(self.env.sample_task(keys.reset_task), keys.reset_stream, state.step_size,
-                                       disturbed=state.disturbed)
+                                       disturbed=state.disturbed, belt_cap=state.belt_cap)
         fresh = fresh.replace(final_obs=stepped.obs, reward=stepped.reward,
                               terms=stepped.terms, was_active=stepped.was_active, terminated=stepped.terminated,
                               truncated=stepped.truncated, collided=stepped.collided, metrics=metrics)

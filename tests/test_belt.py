@@ -2,6 +2,7 @@
 the twin, targets carried out of reach, the observation layout and its exported file."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +27,7 @@ from mjx_grasp.modes import Mode
 from mjx_grasp.observation import OBS_NAMES, obs_size
 from mjx_grasp.policy import load_policy
 from mjx_grasp.rundir import RunDir
+from mjx_grasp.trainer import belt_cap, to_transition
 from mjx_grasp.twin import ClassicReachEnv
 from mjx_grasp.wrappers import AutoReset
 
@@ -44,8 +46,31 @@ def belt_fns(belt_env):
 
 
 def _expected_step_time(q0: np.ndarray, q1: np.ndarray) -> float:
-    """The CR5's time for the joint move, from the angles alone: joints 1-5 at pi rad/s."""
-    return max(BELT.min_step_time, float(np.abs(np.asarray(q1) - np.asarray(q0))[:, :5].max()) / np.pi)
+    """The CR5's time for the joint move, from the angles alone: the largest move of joints 1-5
+    from rest to rest at 8 rad/s^2, cruising at pi rad/s if it is long enough (a wrist-1 angle
+    that the tool-down rule wraps by a turn is one)."""
+    move = float(np.abs(np.asarray(q1) - np.asarray(q0))[:, :5].max())
+    moving = move / np.pi + np.pi / 8 if move >= np.pi**2 / 8 else 2.0 * np.sqrt(move / 8.0)
+    return max(BELT.min_step_time, moving)
+
+
+def test_a_step_lasts_the_cr5s_point_to_point_move():
+    # hand numbers: 0.1 rad accelerates for 0.112 s at 8 rad/s^2 and brakes as long; 3 rad
+    # cruises at pi rad/s between a 0.393 s ramp up and one down
+    np.testing.assert_allclose(kinematics.move_time(np.array([0.0, 0.1, 3.0])), [0.0, 0.22361, 1.34763], atol=1e-5)
+    for length in (0.002, 0.1, 3.0):
+        total = float(kinematics.move_time(length))
+        t = np.linspace(0.0, total, 20_001)
+        done, rate = kinematics.move_profile(t, length)
+        assert done[0] == 0.0 and done[-1] == pytest.approx(1.0) and np.all(np.diff(done) >= 0)
+        np.testing.assert_allclose(np.diff(done) / np.diff(t), (rate[1:] + rate[:-1]) / 2, atol=1e-3 / length)
+        assert rate.max() * length <= np.pi + 1e-9  # the speed limit
+        assert np.abs(np.diff(rate * length) / np.diff(t)).max() <= 8.0 + 1e-6  # the acceleration limit
+    q0 = np.zeros((2, 6))
+    q1 = q0.copy()
+    q1[1, 2] = 0.1
+    q1[0, 5] = 1.0  # wrist 3 only turns the gripper: it does not lengthen the step
+    assert float(reach.step_time(q0, q1, BELT, np)) == pytest.approx(0.22361, abs=1e-5)
 
 
 @pytest.mark.parametrize("mode", [Mode.SINGLE, Mode.DUAL])
@@ -60,13 +85,31 @@ def test_targets_and_coal_ride_the_belt_v_dt_per_step_in_mjx_and_the_twin(belt_e
     np.testing.assert_allclose(t.belt, np.asarray(s.belt), atol=1e-7)
     rng = np.random.default_rng(mode)
     a = np.zeros((2, 6))
+    rides = 0
     for k in range(60):
         a = np.clip(0.9 * a + 0.3 * rng.normal(size=(2, 6)), -1, 1)
         s1 = belt_fns["step"](s, jnp.asarray(a, jnp.float32))
         t = twin.step(t, a.astype(np.float32))
-        dt = _expected_step_time(s.q, s1.q)
+        commanded = reach.command(np.asarray(s.q, float), a, None, ~np.asarray(s.done), float(s.step_size), BELT, np)
+        dt = _expected_step_time(s.q, commanded)
         shift = np.asarray(s1.task.targets) - np.asarray(s.task.targets)
         np.testing.assert_allclose(shift, np.tile([0.0, speed * dt, 0.0], (2, 1)), atol=2e-6, err_msg=f"step {k}")
+        # conveyor tracking: each arm with a target rode the belt too, its TCP moved as far
+        # (the closed-form forward kinematics against the homogeneous transforms' TCP)
+        for arm in range(2):
+            tracked = kinematics.forward_kinematics(np.asarray(s1.q[arm], float))[1][:3, 3]
+            planned = kinematics.forward_kinematics(commanded[arm])[1][:3, 3]
+            ride = np.array([0.0, speed * dt, 0.0])
+            # the random walk may stretch an arm where the moved point is out of tool-down reach,
+            # or make a step so long (a wrist-1 turn) that the tracked pose would jump
+            q_ride, reachable = kinematics.tool_down_ik(planned + ride)  # both in the arm's base frame
+            jump = np.abs(kinematics.wrap_angle(q_ride[:3] - commanded[arm, :3])).max()
+            if bool(s.task.has_target[arm]) and bool(reachable) and jump < reach.TRACK_MAX_JUMP:
+                rides += 1
+            else:
+                ride = np.zeros(3)
+            np.testing.assert_allclose(tracked - planned, ride, atol=2e-5, err_msg=f"step {k}, arm {arm + 1}")
+            assert abs(float(s1.q[arm, 5]) - commanded[arm, 5]) < 1e-5  # wrist 3 as commanded
         coal = np.asarray(s1.task.coal_pos) - np.asarray(s.task.coal_pos)
         np.testing.assert_allclose(coal, np.tile([0.0, speed * dt, 0.0], (len(coal), 1)), atol=2e-6)
         # the physics sees the moved coal
@@ -81,6 +124,7 @@ def test_targets_and_coal_ride_the_belt_v_dt_per_step_in_mjx_and_the_twin(belt_e
         s = s1
         if bool(s.terminated):
             break
+    assert rides >= 20  # the tracking was exercised, not skipped
 
 
 def test_the_reach_area_is_the_belt_and_the_tool_down_workspace():
@@ -115,11 +159,19 @@ def test_a_target_comes_from_upstream_and_is_missed_once_carried_out_of_reach(be
     arm = int(np.argmax(np.asarray(task.has_target)))
     state = belt_env.reset_to_task(task, jax.random.PRNGKey(3), spec=reach.Spec(belt_speed=speed))
     state = state.replace(metrics=auto.empty_metrics())
-    # the episode starts belt_lead_time upstream of the drawn pose
-    start = np.asarray(task.targets)[arm] - np.array([0.0, speed * BELT.belt_lead_time, 0.0])
-    np.testing.assert_allclose(np.asarray(state.task.targets)[arm], start, atol=1e-6)
-    entered = _in_area(start, arm)
-    assert bool(state.entered[arm]) == entered
+    # the episode starts belt_lead_time upstream, or where the target enters its arm's tracking
+    # window if that is nearer: at 1.5 m/s the window (in the area, 1 cm further upstream out
+    # of it, and in it all the way down to the drawn pose)
+    start = np.asarray(state.task.targets)[arm]
+    drawn = np.asarray(task.targets)[arm]
+    assert drawn[1] - speed * BELT.belt_lead_time < start[1] < drawn[1]
+    assert np.allclose(start[[0, 2]], drawn[[0, 2]], atol=1e-6)
+    assert _in_area(start, arm) and not _in_area(start - np.array([0.0, 0.0101, 0.0]), arm)
+    assert all(_in_area(np.array([drawn[0], y, drawn[2]]), arm) for y in np.linspace(start[1], drawn[1], 50))
+    np.testing.assert_allclose(np.asarray(state.task.coal_pos) - np.asarray(task.coal_pos),
+                               np.tile(start - drawn, (len(task.coal_pos), 1)), atol=1e-6)  # the coal came along
+    entered = True
+    assert bool(state.entered[arm])
     step = jax.jit(auto.step)
     zero = jnp.zeros((2, 6))  # the arm stays home while the belt carries its target past
     for k in range(belt_env.cfg.episode_length):
@@ -132,6 +184,9 @@ def test_a_target_comes_from_upstream_and_is_missed_once_carried_out_of_reach(be
             assert not bool(nxt.metrics["episode_success"]) and bool(nxt.metrics["episode_done"])
             assert float(nxt.metrics["episode_terms"]["missed"][arm]) == -10.0
             assert k > 5  # it was in reach for a while first
+            # the replay records the miss as the end of that arm's task (the done flag is not
+            # the last float of the belt's layout)
+            assert bool(to_transition(state, zero, nxt).terminal[arm])
             break
         assert not bool(nxt.terminated) and float(nxt.terms["missed"][arm]) == 0.0
         entered |= inside
@@ -139,6 +194,17 @@ def test_a_target_comes_from_upstream_and_is_missed_once_carried_out_of_reach(be
         state = nxt
     else:
         pytest.fail("the target never left the reachable area")
+
+
+def test_a_slow_belt_brings_its_task_from_lead_time_upstream(belt_env):
+    task = belt_env.sample_task(jax.random.PRNGKey(5), Mode.DUAL)
+    targets, has = np.asarray(task.targets, float), np.asarray(task.has_target)
+    window = float(reach.window_entry(targets, has, SCENE, np))
+    speed = 0.5 * window / BELT.belt_lead_time  # the lead stays inside the window
+    lead = BELT.belt_lead_time
+    assert float(reach.upstream_shift(targets, has, speed, lead, SCENE, np)) == pytest.approx(speed * lead)
+    assert float(reach.upstream_shift(targets, has, 4 * speed, lead, SCENE, np)) == pytest.approx(window)
+    assert float(reach.upstream_shift(targets, has, 0.0, lead, SCENE, np)) == 0.0  # a stopped belt: as drawn
 
 
 def test_a_stopped_belt_keeps_the_papers_layout_and_steps():
@@ -167,8 +233,12 @@ def test_belt_config_values_are_checked():
         RewardConfig(missed_penalty=-1.0).validate()
 
 
+def _belt_policy_config() -> TrainConfig:
+    return TrainConfig(env=BELT, agent=AgentConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
+
+
 def test_a_belt_policy_file_names_its_25_floats_and_runs_in_numpy_and_onnx(tmp_path):
-    cfg = TrainConfig(env=BELT, agent=AgentConfig(actor_hidden=(32, 32), critic_hidden=(32, 32)))
+    cfg = _belt_policy_config()
     agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(True))
     actor = agent.init(jax.random.PRNGKey(0)).actor
     run = tmp_path / "run"
@@ -231,3 +301,79 @@ def test_a_grasp_on_the_moving_belt_follows_the_object_and_lifts_it_clear():
     assert (y[-1] - y[0]) / (t[-1] - t[0]) == pytest.approx(speed, rel=0.2)  # the gripper rode along
     lift = log["phase"] == pick_place.PHASES.index("lift")
     assert log["object_pos"][lift][-1, 2] - log["object_pos"][grip][-1, 2] > 0.9 * SequenceConfig().lift_height
+
+
+class _StillPolicy:
+    """A policy that never moves an arm: what moves is the controller's conveyor tracking."""
+
+    step_size = 0.1
+
+    def act(self, agent: int, obs: np.ndarray) -> np.ndarray:
+        assert obs.shape == (25,)
+        return np.zeros(6, np.float32)
+
+
+def test_the_replay_controller_tracks_the_belt_with_the_arm_that_has_a_target():
+    from mjx_grasp import pick_place
+
+    speed, env = 0.1, dataclasses.replace(BELT, episode_length=30)
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
+    assert result.outcome == "reach_timeout"
+    log = result.log.arrays()
+    reach_steps = log["phase"] == pick_place.PHASES.index("reach")
+    t, tcp = log["time"][reach_steps], log["tcp"][reach_steps]
+    moved = tcp[-1] - tcp[0]
+    arm = int(np.argmax(np.abs(moved[:, 1])))
+    # the TCP rode the belt at its speed (servo lag and settling within 5 %), straight along it
+    assert moved[arm, 1] / (t[-1] - t[0]) == pytest.approx(speed, rel=0.05)
+    assert np.abs(moved[arm, [0, 2]]).max() < 2e-3
+    assert np.abs(moved[1 - arm]).max() < 1e-3  # the idle arm stays where it is
+
+
+def test_the_belt_curriculum_raises_the_drawn_speeds_over_its_ramp(belt_env):
+    cfg = TrainConfig(total_env_steps=1000, belt_ramp=(0.2, 0.6), env=BELT)
+    caps = [float(belt_cap(cfg, n)) for n in (0, 200, 400, 600, 1000)]
+    np.testing.assert_allclose(caps, [0.0, 0.0, 0.5, 1.0, 1.0], atol=1e-6)
+    assert float(belt_cap(dataclasses.replace(cfg, belt_ramp=(0.0, 0.0)), 0)) == 1.0  # off: the whole range
+    with pytest.raises(ConfigError, match="belt_ramp"):
+        dataclasses.replace(cfg, belt_ramp=(0.6, 0.2)).validate()
+    # new episodes, the first and those AutoReset starts, draw from the first cap of the range
+    wrapped = AutoReset(belt_env)
+    keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    first = jax.jit(jax.vmap(lambda k: wrapped.reset(k, belt_cap=0.25)))(keys)
+    top = 0.25 * BELT.belt_speed[1]
+    speeds = np.asarray(first.belt[:, 1])
+    assert speeds.max() <= top + 1e-6 and speeds.max() > 0.9 * top and np.all(first.belt_cap == 0.25)
+    ending = first.replace(step_count=jnp.full_like(first.step_count, BELT.episode_length - 1))
+    fresh = jax.jit(jax.vmap(wrapped.step))(ending, jnp.zeros((256, 2, 6)))
+    assert bool(jnp.all(fresh.step_count == 0))  # every episode ended and a new one began
+    again = np.asarray(fresh.belt[:, 1])
+    assert again.max() <= top + 1e-6 and again.max() > 0.9 * top and not np.allclose(again, speeds)
+
+
+def test_the_belt_sweep_writes_its_table_and_plot_and_keeps_what_is_there(tmp_path, capsys):
+    import eval as eval_cli
+
+    cfg = _belt_policy_config()
+    actor = MultiAgentTD3(cfg.agent, obs_size=obs_size(True)).init(jax.random.PRNGKey(0)).actor
+    belt_file = export.write_policy(tmp_path / "belt.npz", actor, to_dict(cfg), {"score": 0.0})
+    static_cfg = dataclasses.replace(cfg, env=EnvConfig())
+    static_actor = MultiAgentTD3(static_cfg.agent).init(jax.random.PRNGKey(0)).actor
+    static_file = export.write_policy(tmp_path / "static.npz", static_actor, to_dict(static_cfg), {"score": 0.0})
+    out = tmp_path / "sweep"
+    assert eval_cli.main(["belt", str(static_file), "--out", str(out), "--episodes", "1"]) == 2
+    assert "stopped belt" in capsys.readouterr().err and not out.exists()
+    argv = ["belt", str(belt_file), "--speeds", "0.3", "--objects", "gangue", "--episodes", "1", "--out", str(out), "--json"]
+    assert eval_cli.main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    (cell,) = result["cells"]
+    # an untrained arm cannot catch a target that the belt carries through its area at 0.3 m/s
+    assert cell["kind"] == "gangue" and cell["successes"] == 0 and cell["failures"] == {"missed": 1}
+    assert result["first_speed_below_50pct"] == 0.3
+    rows = (out / "belt_sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("belt_speed,kind") and rows[1].startswith("0.3,gangue,1,0,0.0")
+    assert "| 0.3 | 0 % [0, 79] |" in (out / "belt_sweep.md").read_text()
+    assert (out / "belt_sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    before = (out / "belt_sweep.json").read_bytes()
+    assert eval_cli.main(argv) == 2  # a second sweep into the same folder is refused
+    assert "--overwrite" in capsys.readouterr().err and (out / "belt_sweep.json").read_bytes() == before

@@ -22,7 +22,9 @@ from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS
 from mjx_grasp.pick_place.plan import (
+    LANDING_OFFSETS,
     PHASES,
+    Plan,
     grasp_wrist3_options,
     lerp,
     make_carry_plan,
@@ -129,13 +131,15 @@ class Episode:
             raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
 
     def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None,
-                settle: bool | None = None) -> None:
+                settle: bool | None = None, ride: np.ndarray | None = None) -> None:
         """Check the command, move to it, log the result.
 
-        The set-point is ramped linearly from the last command. In the reach the move then
-        blocks until the joints settle (the policy's step semantics); a scripted step lasts its
-        planned ``duration`` (the plan's time law) and the next follows without stopping, so a
-        held object is carried smoothly."""
+        In the reach the set-point follows the CR5's point-to-point move (``reach.step_time``'s
+        profile) and the move then blocks until the joints settle (the policy's step
+        semantics); a scripted step is ramped linearly over its planned ``duration`` (the
+        plan's time law) and the next follows without stopping, so a held object is carried
+        smoothly. ``ride`` (2,) flags the arms the controller's conveyor tracking moves with a
+        running belt (``reach.track_belt``) all through the step, settling included."""
         self.fence(q_cmd)
         w, d = self.world, self.world.data
         q_from = self.q_cmd
@@ -145,22 +149,39 @@ class Episode:
         d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
         arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
         settle = phase == "reach" if settle is None else settle
-        if duration is None:  # the env's step time (the move at the joint speed limit), then the wait to settle
+        dt = w.model.opt.timestep
+        if duration is None:  # the env's step: a point-to-point move at the CR5's limits, then the wait to settle
             seconds = float(reach_core.step_time(q_from, q_cmd, self.world.env, np))
-        else:
-            seconds = duration
-        ramp = max(1, round(seconds / w.model.opt.timestep))
-        # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
-        velocity = ((q_cmd - q_from) / (ramp * w.model.opt.timestep)).ravel()
+            move = float(np.abs(q_cmd - q_from)[:, :WRIST3].max())
+        else:  # a scripted step: one piece of a segment whose time law the plan made
+            seconds, move = duration, 0.0
+        ramp = max(1, round(seconds / dt))
+        delta = (q_cmd - q_from).ravel()
+        steps = np.arange(1, ramp + 1)
+        if move > 0.0:  # the set-point follows the move's velocity profile, at rest at both ends
+            fraction, rate = kinematics.move_profile(dt * steps, move)
+            velocity = delta[None] * rate[:, None]
+        else:  # a linear ramp at one speed, up to its last physics step
+            fraction = steps / ramp
+            velocity = np.where((steps < ramp)[:, None], delta[None] / (ramp * dt), 0.0)
         t_start = d.time
+        belt = np.array([0.0, w.belt_speed, 0.0])
+        previous = goal = q_from
         for n in range(1, (self.seq.max_substeps if settle else ramp) + 1):
-            moving = n < ramp
-            d.ctrl[arm_act] = (q_from + (q_cmd - q_from) * min(1.0, n / ramp)).ravel() + (
-                w.servo_lead * velocity if moving else 0.0) + self.integral.ravel()
+            along, feed = (fraction[n - 1], velocity[n - 1]) if n <= ramp else (1.0, 0.0)
+            point = q_from + (q_cmd - q_from) * along
+            goal = self.q_cmd
+            if ride is not None:  # the set-point rides the belt: its speed is the feed-forward now
+                point = goal = reach_core.track_belt(point, belt * (n * dt), ride, np)
+                feed, previous = ((point - previous) / dt).ravel(), point
+            # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
+            d.ctrl[arm_act] = point.ravel() + w.servo_lead * feed + self.integral.ravel()
             mujoco.mj_step(w.model, d)
             if (settle and n >= ramp and n % 5 == 0
-                    and np.max(np.abs(d.qpos[arm_qpos] - self.q_cmd.ravel())) < self.seq.settle_tolerance):
+                    and np.max(np.abs(d.qpos[arm_qpos] - goal.ravel())) < self.seq.settle_tolerance):
                 break
+        if ride is not None:
+            self.q_cmd = goal.copy()  # where the tracking has taken the command
         self.sim_time = d.time
         self.phase_time[phase] = self.phase_time.get(phase, 0.0) + d.time - t_start
         # integral action of the joint controller: the set-point drifts to cancel steady errors
@@ -216,6 +237,7 @@ class Episode:
         wrist_goal = self.q_cmd[:, WRIST3].copy()
         for a, angles in (options or {}).items():
             wrist_goal[a] = angles[0]
+        tracking = w.belt_speed > 0 and env.belt_tracking  # the controller's conveyor tracking
         for k in range(env.episode_length):
             active = ~state.done
             actions = np.zeros((N_AGENTS, ACT_SIZE), np.float32)
@@ -226,7 +248,7 @@ class Episode:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
             q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
             q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
-            self.control(q, self.finger_cmd, "reach")
+            self.control(q, self.finger_cmd, "reach", ride=has_target if tracking else None)
             out_of_area = None
             if w.belt_speed > 0:  # the targets are where the belt took the object
                 targets = np.where(has_target[:, None], self._on_object(w.task.pregrasp), tcp)
@@ -240,6 +262,14 @@ class Episode:
                 self.missed = bool(np.any(state.failed))
                 return not self.missed, k + 1
         return False, env.episode_length
+
+    def _carry_plan(self) -> Plan | None:
+        """The first feasible, collision-free carry from the grip, over ``LANDING_OFFSETS``."""
+        for offset in LANDING_OFFSETS:
+            plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset)
+            if plan is not None and plan_is_clear(self.world, plan, attached_pose=self.world.data):
+                return plan
+        return None
 
     def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Wrist 3's command for a reach step to ``q`` (2, 6): toward ``goal`` (2,), by no more
@@ -367,8 +397,8 @@ class Episode:
                     if gripped >= seq.grip_settle_time:
                         k = plan.attached_from  # the fingers hold: go on to the lift
                         if following:  # lift off the belt from where the object was gripped
-                            plan, k, following = make_carry_plan(w, self.q_cmd.copy(), seq), 0, False
-                            if plan is None or not plan_is_clear(w, plan, attached_pose=w.data):
+                            plan, k, following = self._carry_plan(), 0, False
+                            if plan is None:
                                 return result("fence", reach_steps, "no safe, clear carry from the grasp on the belt")
                         lead = task.arms[0]
                         obj_in_grip = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
@@ -421,12 +451,17 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
                 noise: float = 0.0, frame_callback=None, reach: str = "policy", obs_noise: float = 0.0,
                 delay: bool = False, belt_speed: float = 0.0) -> EpisodeResult:
     """Draw a task of ``kind``, build its world and run the whole sequence. On a moving belt
-    (``belt_speed`` m/s) the task starts ``belt_speed * seq.belt_lead_time`` upstream, so the
-    belt brings the object to the drawn (planned and swept) pose about when it is gripped."""
+    (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose by
+    the MJX env's rule (``reach.upstream_shift``), led by the reach's ``env.belt_lead_time``
+    and the approach's ``seq.approach_lead_time``, so it is gripped about at that pose."""
     if reach not in ("policy", "ik"):
         raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
     task, _ = sample_replay_task(rng, kind, scene, env, seq)
     if belt_speed > 0:
-        shift_task(task, np.array([0.0, -belt_speed * seq.belt_lead_time, 0.0]))
+        has_target = np.isin(np.arange(N_AGENTS), task.arms)
+        targets = np.where(has_target[:, None], task.pregrasp, 0.0)
+        lead = env.belt_lead_time + seq.approach_lead_time
+        shift = float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
+        shift_task(task, np.array([0.0, -shift, 0.0]))
     world = ReplayWorld(task, scene, env, belt_speed)
     return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)

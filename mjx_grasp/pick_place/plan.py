@@ -36,6 +36,9 @@ from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PLACEMENT_R
 PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
 ROD_CENTRE_Y = 0.1  # m: a rod's grasp points straddle y = 0 at most this far off (the sampler's range)
+# m along y: where a carry planned at the grip may land, tried in turn until one is feasible
+# and clear (the mirror of where the belt took the object first)
+LANDING_OFFSETS = (0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3)
 CARRY_PHASES = ("lift", "transfer", "place")  # the object rides in the fingers (the carry speed limits)
 GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
 
@@ -282,22 +285,24 @@ def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: Seque
     return attached_until
 
 
-def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig) -> Plan | None:
+def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
-    closed): lift, transfer to the mirror of the current position, place and release; None if
-    infeasible. On a moving belt the object is gripped where the belt took it, so the carry is
-    planned then, not at the reach's end."""
+    closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
+    place and release; None if infeasible. On a moving belt the object is gripped where the
+    belt took it, so the carry is planned then, not at the reach's end (``LANDING_OFFSETS``
+    are the landings tried in turn)."""
     script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
     # the belt may have carried the object past the placement area's ends: land it inside them
     d, s = world.data, world.scene
     y = (world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])[:, 1]
+    y = y + offset
     room = PLACEMENT_RIM_WALL + PLACEMENT_PLAN_MARGIN
-    dy = max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
+    dy = offset + max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
     if world.task.dual:  # a rod lands centred as the sampler centres it, where both arms reach it
         centre = float(grasp[:, 1].mean())
-        dy = float(np.clip(centre, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
+        dy = float(np.clip(centre + offset, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
     try:
         attached_until = _carry(script, grasp, yaw, seq, dy)
     except Unreachable:
