@@ -28,16 +28,23 @@ def _load(source: pathlib.Path):
     return cfg, actor_params(policy)
 
 
+def _check_sees_belt(source: pathlib.Path, cfg, what: str) -> None:
+    """A moving belt needs a policy that observes it (the conveyor preset's)."""
+    from mjx_grasp.cli import CliError
+
+    if not cfg.env.observe_belt:
+        raise CliError(f"{source} was trained on a stopped belt (it cannot see the belt's speed); "
+                       f"{what} needs a policy of the conveyor preset")
+
+
 def reach(args: argparse.Namespace) -> dict:
     from mjx_grasp import reach as reach_lib
-    from mjx_grasp.cli import CliError
     from mjx_grasp.evaluation import ReachEvaluator
     from mjx_grasp.reach import Spec
 
     cfg, actor = _load(args.policy)
-    if args.belt_speed > 0 and not cfg.env.observe_belt:
-        raise CliError(f"{args.policy} was trained on a stopped belt (it cannot see the belt's speed); "
-                       "--belt-speed needs a policy of the conveyor preset")
+    if args.belt_speed > 0:
+        _check_sees_belt(args.policy, cfg, "--belt-speed")
     if args.belt_speed > 0 and not reach_lib.belt_moves(cfg.env):  # a stopped-belt config: let this one move
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, belt_speed=(0.0, args.belt_speed)))
     spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0,
@@ -166,9 +173,7 @@ def belt(args: argparse.Namespace) -> dict:
     from mjx_grasp.rundir import check_writable, load_trained
 
     _, trained = load_trained(args.policy)  # checked in full before any episode runs
-    if not trained.env.observe_belt:
-        raise CliError(f"{args.policy} was trained on a stopped belt (it cannot see the belt's speed); "
-                       "a belt sweep needs a policy of the conveyor preset")
+    _check_sees_belt(args.policy, trained, "a belt sweep")
     check_writable(args.out, "--out")
     taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
     if taken and not args.overwrite:

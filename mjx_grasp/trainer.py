@@ -182,10 +182,11 @@ class Trainer:
             ts = ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
         total = self.agent._across  # sums over the devices (identity on one)
         sigma, step_size = self.schedules(ts.env_steps)
+        cap = belt_cap(cfg, ts.env_steps)
         k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
         env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size),
                                    disturbed=jnp.full_like(ts.env.disturbed, self.disturbed(ts.env_steps)),
-                                   belt_cap=jnp.full_like(ts.env.belt_cap, belt_cap(cfg, ts.env_steps)))
+                                   belt_cap=jnp.full_like(ts.env.belt_cap, cap))
         warm = ts.env_steps < cfg.warmup_env_steps
 
         def env_step(s: State, key: jax.Array):
@@ -226,7 +227,7 @@ class Trainer:
         ended = mets["episode_done"]
         count = total(ended.sum())
         n_ended = jnp.maximum(count, 1)
-        stats = {**losses, "sigma": sigma, "step_size": step_size, "belt_cap": belt_cap(cfg, ts.env_steps),
+        stats = {**losses, "sigma": sigma, "step_size": step_size, "belt_cap": cap,
                  "episodes": count,
                  "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
                  "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended,

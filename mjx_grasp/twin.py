@@ -71,7 +71,6 @@ class ClassicReachEnv:
         config's ranges or fixed by ``spec``."""
         task = tasks.to_numpy(task)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
-        anchors, tcp, _ = self.physics(task, self.home_q)
         step = self.cfg.step_size if step_size is None else step_size
         stream = np.asarray(jax.random.key_data(key), np.uint32)
         draw = np.random.default_rng([*stream.tolist(), LEVELS_STREAM])
@@ -81,7 +80,7 @@ class ClassicReachEnv:
         if reach.belt_moves(self.cfg):
             belt = reach.draw_belt(np.random.default_rng([*stream.tolist(), BELT_STREAM]).uniform(), self.cfg, spec, np)
             task, entered = reach.upstream(task, belt, self.cfg, self.scene, np)
-            anchors, tcp, _ = self.physics(task, self.home_q)
+        anchors, tcp, _ = self.physics(task, self.home_q)  # the coal where the episode starts
         state = reach.initial_state(self.home_q.copy(), anchors, tcp, task, float(step), levels, z[1], stream,
                                     self.term_names, np, belt=belt, cfg=self.cfg)
         return state if entered is None else state.replace(entered=entered)
