@@ -28,6 +28,15 @@ def _load(source: pathlib.Path):
     return cfg, actor_params(policy)
 
 
+def _with_estimator(cfg, on: bool | None):
+    """``cfg`` with the controller's estimator switched ``on`` or off (None: as trained)."""
+    from mjx_grasp.config import EstimatorConfig
+
+    if on is None:
+        return cfg
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, estimator=EstimatorConfig(on, on)))
+
+
 def _check_sees_belt(source: pathlib.Path, cfg, what: str) -> None:
     """A moving belt needs a policy that observes it (the conveyor preset's)."""
     from mjx_grasp.cli import CliError
@@ -43,6 +52,7 @@ def reach(args: argparse.Namespace) -> dict:
     from mjx_grasp.reach import Spec
 
     cfg, actor = _load(args.policy)
+    cfg = _with_estimator(cfg, args.estimator)
     if args.belt_speed > 0:
         _check_sees_belt(args.policy, cfg, "--belt-speed")
     if args.belt_speed > 0 and not reach_lib.belt_moves(cfg.env):  # a stopped-belt config: let this one move
@@ -56,19 +66,26 @@ def reach(args: argparse.Namespace) -> dict:
               f"mean steps {steps} over {args.episodes} episodes")
     return {"success_rate": res["success_rate"], "ci95": res["ci95"], "mean_steps": res["mean_steps"],
             "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "obs_noise_m": args.obs_noise,
-            "delay": args.delay, "rule": args.rule, "seed": args.seed, "belt_speed": args.belt_speed}
+            "delay": args.delay, "rule": args.rule, "seed": args.seed, "belt_speed": args.belt_speed,
+            "estimator": _estimator_json(cfg)}
+
+
+def _estimator_json(cfg) -> dict:
+    return dataclasses.asdict(cfg.env.estimator)
 
 
 def robustness(args: argparse.Namespace) -> dict:
     from mjx_grasp.evaluation import robustness as table
 
     cfg, actor = _load(args.policy)
+    cfg = _with_estimator(cfg, args.estimator)
     rules = ("hold", "count") if args.rule == "both" else (args.rule,)
     rows = table(cfg, actor, args.episodes, args.seed, tuple(args.noises), rules=rules, target_noise=args.obs_noise,
                  delay=args.delay, ceiling=not args.no_ceiling)
     if not args.json:
         extra = (f", camera noise {1000 * args.obs_noise:g} mm" if args.obs_noise else "") + (
-            ", actions one step late" if args.delay else "")
+            ", actions one step late" if args.delay else "") + (
+            ", the controller's estimator on" if cfg.env.estimator.filter_camera else ", raw sensors")
         print(f"Table 3: success [95 % Wilson interval] and mean completion steps, {args.episodes} episodes per mode"
               f"{extra}; ceiling = the IK oracle under the same disturbances")
         cell = lambda e: f"{e['success_rate']:6.1%} [{e['ci95'][0]:5.1%}, {e['ci95'][1]:5.1%}] {_steps(e)}"
@@ -80,7 +97,7 @@ def robustness(args: argparse.Namespace) -> dict:
             if "ceiling" in r:
                 c = r["ceiling"]
                 print(f"{'':>5} | {'':>5} | {'ceiling':>7} | {cell(c['single']):>29} | {cell(c['dual']):>29} |")
-    return {"episodes": args.episodes, "seed": args.seed, "table": rows}
+    return {"episodes": args.episodes, "seed": args.seed, "estimator": _estimator_json(cfg), "table": rows}
 
 
 def _steps(e: dict) -> str:
@@ -133,6 +150,7 @@ def replay(args: argparse.Namespace) -> dict:
     if args.policy is None and args.reach == "policy":
         raise CliError("give a POLICY file or run directory (or --reach ik for the scripted diagnostic)")
     policy, trained = load_trained(args.policy) if args.policy is not None else (None, None)
+    env = _with_estimator(trained, args.estimator).env if trained is not None else EnvConfig()  # its reach rules
     if args.plots is not None:
         check_writable(args.plots, "--plots")
     if args.video is not None:
@@ -150,9 +168,9 @@ def replay(args: argparse.Namespace) -> dict:
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                           plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
                           obs_noise=args.obs_noise, delay=args.delay, belt_speed=args.belt_speed,
-                          env=trained.env if trained is not None else EnvConfig())  # the policy's own reach rules
+                          env=env)
     result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed,
-                  belt_speed=args.belt_speed)
+                  belt_speed=args.belt_speed, estimator=dataclasses.asdict(env.estimator))
     if video is not None:
         try:
             written = video.close()
@@ -198,6 +216,8 @@ def parser() -> argparse.ArgumentParser:
         sub.add_argument("--obs-noise", type=cli.finite_float(0.0, 0.1, "--obs-noise"), default=0.0, metavar="M",
                          help="camera error: sigma (m) of Gaussian noise on each observed target")
         sub.add_argument("--delay", action="store_true", help="execute every action one step late")
+        sub.add_argument("--estimator", action=argparse.BooleanOptionalAction, default=None,
+                         help="the controller's camera filter and latency predictor (default: as the policy was trained)")
     from mjx_grasp.modes import MODE_LABELS, Mode
     from mjx_grasp.objects import FOREIGN_KINDS
 

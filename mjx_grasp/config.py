@@ -106,6 +106,15 @@ class DisturbanceConfig:
         _check(0.0 <= self.delay_prob <= 1.0, f"env.disturbance.delay_prob must be in [0, 1], got {self.delay_prob}")
 
 
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """What the controller makes of its sensors before the policy sees them
+    (``mjx_grasp.estimator``); each part changes nothing without the disturbance it answers."""
+
+    filter_camera: bool = True  # average each target's camera frames since its task began (belt frame)
+    predict_latency: bool = True  # in a delayed episode, show the arm where the pending action leaves it
+
+
 # ---------------------------------------------------------------------------------- env -----
 @dataclass(frozen=True)
 class EnvConfig:
@@ -147,6 +156,7 @@ class EnvConfig:
     dynamic_substeps: int = 10  # mjx.step calls per env step in the dynamic mode
     reward: RewardConfig = field(default_factory=RewardConfig)  # the reward terms
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)  # noise and latency, per episode
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)  # the controller's answer to them
 
     def validate(self) -> None:
         _check(self.episode_length >= 1, f"env.episode_length must be >= 1, got {self.episode_length}")
@@ -490,6 +500,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
         env.setdefault("min_step_time", SERVO_CYCLE)
         env.setdefault("belt_lead_time", 1.0)
         env.setdefault("belt_tracking", False)  # before conveyor tracking: the policy chased the target
+        env.setdefault("estimator", {"filter_camera": False, "predict_latency": False})  # raw sensors
         reward = env.get("reward", {})
         if isinstance(reward, dict):
             reward.setdefault("completion_rule", "hold")

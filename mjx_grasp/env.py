@@ -158,5 +158,5 @@ class ReachEnv:
             data = data.replace(mocap_pos=data.mocap_pos.at[self.index.coal_mocap].set(task.coal_pos))
         data = self.physics(data, q)
         anchors, tcp, collided = self._read(data)
-        return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, jnp,
-                             out_of_area).replace(data=data, rng=keys.next, pending=pending, entered=entered)
+        return reach.advance(state.replace(task=task, pending=pending), q, anchors, tcp, collided, z_target, self.cfg,
+                             jnp, out_of_area).replace(data=data, rng=keys.next, entered=entered)

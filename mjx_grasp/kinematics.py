@@ -113,6 +113,27 @@ def forward_kinematics(q: np.ndarray, base: np.ndarray | None = None) -> tuple[n
     return anchors, tcp
 
 
+_ORIGIN_STACK = np.stack(_ORIGIN_TRANSFORMS)  # (6, 4, 4)
+_TCP_POINT = np.array([0.0, 0.0, TCP_OFFSET, 1.0])
+
+
+def chain_points(q: Any, xp: Any = np) -> tuple[Any, Any]:
+    """Joint anchors (..., 6, 3) and TCP (..., 3) of joint angles ``q`` (..., 6), arm base frame:
+    ``forward_kinematics`` batched and written for numpy or jax.numpy (``xp``), for a jitted step
+    that must know where a commanded pose puts the arm."""
+    c, s = xp.cos(q), xp.sin(q)
+    zero, one = xp.zeros_like(c), xp.ones_like(c)
+    rz = xp.stack([xp.stack([c, -s, zero, zero], -1), xp.stack([s, c, zero, zero], -1),
+                   xp.stack([zero, zero, one, zero], -1), xp.stack([zero, zero, zero, one], -1)], -2)  # (..., 6, 4, 4)
+    t = xp.broadcast_to(xp.eye(4, dtype=c.dtype), (*q.shape[:-1], 4, 4))
+    anchors = []
+    for i in range(6):  # the chain's six links (a static unroll, not a loop over data)
+        t = t @ xp.asarray(_ORIGIN_STACK[i], c.dtype)
+        anchors.append(t[..., :3, 3])
+        t = t @ rz[..., i, :, :]
+    return xp.stack(anchors, axis=-2), (t @ xp.asarray(_TCP_POINT, c.dtype))[..., :3]
+
+
 # --- analytic inverse kinematics with the tool pointing down ---------------------------------
 def tool_down_ik(p: Any, wrist3: Any = 0.0, xp: Any = np) -> tuple[Any, Any]:
     """Joint angles that put the TCP at ``p`` (..., 3; arm base frame) with the tool down.

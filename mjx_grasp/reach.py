@@ -11,7 +11,8 @@ Three backends run it: the MJX environment (``env.ReachEnv``), the classic twin
             arm's reachable area is missed                                        ``ride_belt``
   physics   the backend moves the arms and reports joint anchors, TCPs and collisions
   judge     distances, the completion rule, done and missed flags, reward terms, episode end,
-            and the observation, whose target carries the camera's error       ``advance``
+            and the observation, whose target carries the camera's error, as the
+            controller's estimator corrects it (``mjx_grasp.estimator``)        ``advance``
 
 These functions are the only definitions of those rules and of the disturbance model
 (``Levels``), so a rule changed here changes in every backend. Random numbers come in as
@@ -25,7 +26,7 @@ from typing import Any
 
 from flax import struct
 
-from mjx_grasp import kinematics, tasks
+from mjx_grasp import estimator, kinematics, tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.observation import observe
@@ -93,6 +94,7 @@ class State:
     disturbed: Any  # () bool: new episodes draw disturbances (the trainer's curriculum turns it on)
     belt_cap: Any  # () in [0, 1]: how much of the belt-speed range new episodes draw from (the curriculum)
     pending: Any  # (2, 6) the action received last step (executed now if the episode is delayed)
+    camera_mean: Any  # (2, 3) the camera filter's mean error of the frames so far (standard normals)
     collided: Any  # (2,) collision in the last step
     rng: Any  # this episode's random stream
     metrics: dict[str, Any]  # episode statistics, kept by wrappers.AutoReset ({} without it)
@@ -156,6 +158,8 @@ def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, lev
     zeros = xp.zeros(n)
     belt = xp.zeros(3, xp.float32) if belt is None else belt
     velocity = None if cfg is None else target_velocity(belt, cfg)
+    filtered = cfg is not None and cfg.estimator.filter_camera  # the first frame is the filter's first mean
+    camera_mean = z_target if filtered else xp.zeros((n, 3), xp.float32)
     obs = observe(anchors, tcp, observed_targets(task.targets, levels, z_target), done, xp, velocity)
     return State(q=q, obs=obs, final_obs=obs, reward=zeros, terms={k: zeros for k in term_names}, done=done,
                  failed=xp.zeros(n, bool), entered=xp.zeros(n, bool), was_active=xp.zeros(n, bool),
@@ -163,7 +167,8 @@ def initial_state(q: Any, anchors: Any, tcp: Any, task: Any, step_size: Any, lev
                  truncated=xp.array(False), task=task, hold=xp.zeros(n, xp.int32),
                  dist=xp.linalg.norm(task.targets - tcp, axis=-1), step_count=xp.array(0, xp.int32),
                  step_size=step_size, levels=levels, belt=belt, disturbed=xp.array(True), belt_cap=xp.array(1.0, xp.float32),
-                 pending=xp.zeros(q.shape, xp.float32), collided=xp.zeros(n, bool), rng=rng, metrics={}, data=data)
+                 pending=xp.zeros(q.shape, xp.float32), camera_mean=camera_mean, collided=xp.zeros(n, bool), rng=rng,
+                 metrics={}, data=data)
 
 
 def step_time(q_from: Any, q_to: Any, cfg: EnvConfig, xp: Any) -> Any:
@@ -236,19 +241,26 @@ def advance(state: State, q: Any, anchors: Any, tcp: Any, collided: Any, z_targe
     """The state after a step: ``q`` was commanded and the physics reached joint ``anchors``
     (2, 6, 3), ``tcp`` (2, 3) and ``collided`` (2,); ``z_target`` (2, 3) draws the camera's
     error of the next observation; ``out_of_area`` (2,) flags targets the belt carried out of
-    reach (``ride_belt``; None on a stopped belt)."""
+    reach (``ride_belt``; None on a stopped belt). ``state.pending`` is the action just
+    received, the one a delayed episode executes next."""
     active = ~state.done
     dist = xp.linalg.norm(state.task.targets - tcp, axis=-1)
     hold, done, missed, terms, r = judge(state.hold, state.done, dist, state.dist, collided, active, cfg.reward, xp,
                                          out_of_area)
-    obs = observe(anchors, tcp, observed_targets(state.task.targets, state.levels, z_target), done, xp,
-                  target_velocity(state.belt, cfg))
     steps = state.step_count + 1
+    camera_mean, camera = state.camera_mean, z_target
+    if cfg.estimator.filter_camera:
+        camera_mean = camera = estimator.average_frames(state.camera_mean, z_target, steps + 1)
+    if cfg.estimator.predict_latency:
+        q_next = command(q, state.pending, None, ~done, state.step_size, cfg, xp)
+        anchors, tcp = estimator.shown_pose(anchors, tcp, q, q_next, state.levels.delayed, xp)
+    obs = observe(anchors, tcp, observed_targets(state.task.targets, state.levels, camera), done, xp,
+                  target_velocity(state.belt, cfg))
     terminated = xp.all(done)
     truncated = (steps >= cfg.episode_length) & ~terminated
     return state.replace(q=q, obs=obs, final_obs=obs, reward=r, terms=terms, done=done, failed=state.failed | missed,
                          was_active=active, terminated=terminated, truncated=truncated, hold=hold, dist=dist,
-                         step_count=steps, collided=collided)
+                         step_count=steps, collided=collided, camera_mean=camera_mean)
 
 
 def succeeded(state: State, xp: Any) -> Any:

@@ -210,9 +210,10 @@ def read_checkpoint(run: RunDir) -> tuple[dict[str, np.ndarray], dict]:
 
 
 # Fields of the environments' state added since checkpoint version 1 was written (the moving
-# belt): a checkpoint without them is from a stopped belt, where zeros (no target missed or
-# entered, the belt at rest, no belt speeds to draw) are their values.
-ADDED_STATE_FIELDS = frozenset({".env.failed", ".env.entered", ".env.belt", ".env.belt_cap"})
+# belt, the camera filter): a checkpoint without them is from a stopped belt and raw sensors,
+# where zeros (no target missed or entered, the belt at rest, no belt speeds to draw, no
+# camera error averaged) are their values.
+ADDED_STATE_FIELDS = frozenset({".env.failed", ".env.entered", ".env.belt", ".env.belt_cap", ".env.camera_mean"})
 
 
 def restore(arrays: dict[str, np.ndarray], template: Any, path: pathlib.Path) -> Any:

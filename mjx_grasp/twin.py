@@ -100,5 +100,5 @@ class ClassicReachEnv:
         q, pending = reach.disturbed_command(state, np.asarray(action, float), noise, self.cfg, np)
         task, q, out_of_area, entered = reach.belt_step(state, q, self.cfg, self.scene, np)
         anchors, tcp, collided = self.physics(task, q)
-        return reach.advance(state.replace(task=task), q, anchors, tcp, collided, z_target, self.cfg, np,
-                             out_of_area).replace(pending=pending, entered=entered)
+        return reach.advance(state.replace(task=task, pending=pending), q, anchors, tcp, collided, z_target, self.cfg,
+                             np, out_of_area).replace(entered=entered)

@@ -214,6 +214,11 @@ def test_robustness_command_prints_the_table(quick_suite, capsys):
     assert [r["noise"] for r in table] == [0.01, 0.05, 0.1]
     assert table[-1]["paper_success_pct"] == {"single": 80.18, "dual": 90.14}
     assert all(r["single"]["episodes"] == 4 and r["dual"]["episodes"] == 4 for r in table)
+    assert eval_cli.main(["robustness", str(run), "--episodes", "4", "--noises", "0.05", "--obs-noise", "0.005",
+                          "--delay", "--no-estimator", "--json"]) == 0
+    raw = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert raw["estimator"] == {"filter_camera": False, "predict_latency": False}
+    assert raw["table"][0]["target_noise_m"] == 0.005 and raw["table"][0]["delay"]
 
 
 def test_experiments_refuses_bad_arguments(tmp_path, capsys):

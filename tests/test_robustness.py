@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from mjx_grasp import evaluation, kinematics, reach
-from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig, SceneConfig, TrainConfig
+from mjx_grasp.config import DisturbanceConfig, EnvConfig, EstimatorConfig, RewardConfig, SceneConfig, TrainConfig
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.modes import Mode
 from mjx_grasp.twin import ClassicReachEnv
 
 DR = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(0.002, 0.01), target_bias=(0.0, 0.02), delay_prob=0.3)
+RAW = EstimatorConfig(filter_camera=False, predict_latency=False)  # the sensors as they are, no estimator
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +39,8 @@ def test_episode_levels_follow_their_configured_ranges(dr_env):
 
 def test_a_step_applies_each_disturbance_with_its_level(dr_env):
     """Fixed levels (a Spec): the observed target's error and the executed action's noise have
-    the configured sigmas; a delayed episode executes the previous action."""
-    env = ReachEnv()
+    the configured sigmas; a delayed episode executes the previous action (raw sensors)."""
+    env = ReachEnv(EnvConfig(estimator=RAW))
     spec = reach.Spec(action_noise=0.05, target_noise=0.004, target_bias=0.0, delay_prob=0.0)
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
     s = jax.jit(jax.vmap(lambda k: env.reset(k, Mode.DUAL, spec)))(keys)
@@ -79,12 +80,21 @@ def test_no_disturbance_is_exactly_no_disturbance():
     off = run(env.reset(key, Mode.DUAL), acts)
     zero = run(env.reset(key, Mode.DUAL, reach.Spec()), acts)
     np.testing.assert_array_equal(np.asarray(off), np.asarray(zero))
+    raw = ReachEnv(EnvConfig(estimator=RAW))  # the estimator has nothing to correct: it changes no bit
+
+    def raw_body(s, a):
+        s = raw.step(s, a)
+        return s, s.obs
+
+    raw_obs = jax.jit(lambda s, a: jax.lax.scan(raw_body, s, a)[1])(raw.reset(key, Mode.DUAL), acts)
+    np.testing.assert_array_equal(np.asarray(off), np.asarray(raw_obs))
     s = jax.jit(env.step)(env.reset(key, Mode.DUAL), acts[0])
     np.testing.assert_array_equal(np.asarray(s.obs[:, 18:21]), np.asarray(s.task.targets - s.data.site_xpos[env.index.tcp_site]))
 
 
 def test_the_twin_has_the_same_disturbance_model():
-    twin = ClassicReachEnv(EnvConfig(disturbance=DisturbanceConfig(target_noise=(0.005, 0.005), delay_prob=1.0)))
+    twin = ClassicReachEnv(EnvConfig(disturbance=DisturbanceConfig(target_noise=(0.005, 0.005), delay_prob=1.0),
+                                     estimator=RAW))
     s = twin.reset(jax.random.PRNGKey(5), Mode.DUAL)
     errs = []
     for _ in range(200):
@@ -190,3 +200,57 @@ def test_before_the_curriculum_starts_a_disturbed_env_is_exactly_an_undisturbed_
 
     for x, y in zip(rollout(plain, True), rollout(dr, False)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+# ------------------------------------------------------------------------------ estimator ----
+def test_the_camera_filter_shrinks_the_error_as_one_over_root_frames():
+    """Averaging every frame of a still target: after n frames the observed target's error has
+    sigma / sqrt(n) (raw frames keep sigma), and in the twin the same; a calibration offset stays."""
+    sigma, bias = 0.005, 0.003
+    env = ReachEnv()  # the estimator is on by default
+    keys = jax.random.split(jax.random.PRNGKey(21), 1000)
+    spec = reach.Spec(target_noise=sigma, target_bias=bias)
+    s = jax.jit(jax.vmap(lambda k: env.reset(k, Mode.DUAL, spec)))(keys)
+    still = jnp.zeros((len(keys), 2, 6))
+    step = jax.jit(jax.vmap(env.step))
+    for _ in range(15):
+        s = step(s, still)
+    frames = 16
+    err = np.asarray(s.obs[..., 18:21]) - (np.asarray(s.task.targets) - _tcp(env, s))
+    offset = np.asarray(s.levels.target_offset)
+    np.testing.assert_allclose((err - offset).std(), sigma / np.sqrt(frames), rtol=0.05)
+    np.testing.assert_allclose(err.std(), np.sqrt(bias ** 2 + sigma ** 2 / frames), rtol=0.05)
+    twin = ClassicReachEnv(EnvConfig(disturbance=DisturbanceConfig(target_noise=(sigma, sigma))))
+    errs = []
+    for i in range(40):
+        t = twin.reset(jax.random.PRNGKey(100 + i), Mode.DUAL)
+        for _ in range(frames - 1):
+            t = twin.step(t, np.zeros((2, 6)))
+        errs.append(t.obs[:, 18:21] - (t.task.targets - twin.data.site_xpos[twin.index.tcp_site]))
+    assert abs(np.std(errs) - sigma / np.sqrt(frames)) < 0.25 * sigma / np.sqrt(frames)  # 240 draws
+
+
+def test_the_latency_predictor_shows_the_pose_the_pending_action_leaves():
+    """In a delayed episode without action noise, the pose the policy is shown after a step is
+    exactly the one the next step reaches (joint anchors and target - TCP: what the raw sensors
+    then report), in MJX and alike in the twin."""
+    spec, key = reach.Spec(delay_prob=1.0), jax.random.PRNGKey(22)
+    env, raw, twin = ReachEnv(), ReachEnv(EnvConfig(estimator=RAW)), ClassicReachEnv()
+    actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(23), (6, 2, 6), minval=-1, maxval=1))
+    s, r, t = env.reset(key, Mode.DUAL, spec), raw.reset(key, Mode.DUAL, spec), twin.reset(key, Mode.DUAL, spec)
+    step, raw_step = jax.jit(env.step), jax.jit(raw.step)
+    shown, reached = [], []
+    for a in actions:
+        s, r, t = step(s, a), raw_step(r, a), twin.step(t, a)
+        shown.append(np.asarray(s.obs)[:, :21])
+        reached.append(np.asarray(r.obs)[:, :21])
+        np.testing.assert_allclose(np.asarray(s.obs), t.obs, atol=2e-5)  # the twin predicts alike
+    np.testing.assert_allclose(np.stack(shown[:-1]), np.stack(reached[1:]), atol=2e-5)
+    assert np.abs(np.stack(shown) - np.stack(reached)).max() > 0.01  # it does show another pose than the one reached
+
+
+def test_old_policy_files_keep_their_raw_sensors():
+    from mjx_grasp.config import migrate
+
+    env = migrate({"env": {}})["env"]
+    assert env["estimator"] == {"filter_camera": False, "predict_latency": False}

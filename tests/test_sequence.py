@@ -16,7 +16,7 @@ import pytest
 
 import eval as eval_cli
 from mjx_grasp import kinematics, objects, pick_place
-from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig, TrainConfig
+from mjx_grasp.config import EnvConfig, EstimatorConfig, SceneConfig, SequenceConfig, TrainConfig
 from mjx_grasp.modes import Mode
 
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
@@ -295,16 +295,25 @@ class _Recorder:
 
 
 def test_the_replay_reach_observes_the_target_through_the_camera_error():
+    """Raw, each frame carries the camera's error; through the controller's camera filter the
+    policy sees the running mean of the same frames."""
     task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
-    world = pick_place.ReplayWorld(task)
-    tcp = world.data.site_xpos[world.index.tcp_site].copy()  # the arms hold their home pose throughout
-    policy = _Recorder()
-    reached, _ = pick_place.Episode(world, policy, SEQ, rng=np.random.default_rng(1), obs_noise=0.01).reach()
-    assert not reached
-    arm = task.arms[0]
-    err = np.array([o[18:21] for a, o in policy.seen if a == arm]) - (task.pregrasp[arm] - tcp[arm])
+    errors = {}
+    for filtered in (False, True):
+        env = dataclasses.replace(ENV, estimator=EstimatorConfig(filter_camera=filtered, predict_latency=False))
+        world = pick_place.ReplayWorld(task, env=env)
+        tcp = world.data.site_xpos[world.index.tcp_site].copy()  # the arms hold their home pose throughout
+        policy = _Recorder()
+        reached, _ = pick_place.Episode(world, policy, SEQ, rng=np.random.default_rng(1), obs_noise=0.01).reach()
+        assert not reached
+        arm = task.arms[0]
+        errors[filtered] = np.array([o[18:21] for a, o in policy.seen if a == arm]) - (task.pregrasp[arm] - tcp[arm])
+    err = errors[False]
     assert len(err) == ENV.episode_length
     assert abs(err.std() - 0.01) < 0.001 and np.abs(err.mean(0)).max() < 0.002
+    frames = np.arange(1, len(err) + 1)[:, None]
+    # (to the servos' micrometres of sway about the held pose, which the errors are taken against)
+    np.testing.assert_allclose(errors[True], np.cumsum(err, axis=0) / frames, atol=1e-5)
 
 
 # ----------------------------------------------------------------------- cycle time -----

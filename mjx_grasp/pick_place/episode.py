@@ -255,9 +255,9 @@ class Episode:
                 state = state.replace(task=state.task.replace(targets=targets))
                 out_of_area, entered = reach_core.area_exit(state.entered, targets, w.scene, np)
                 state = state.replace(entered=entered)
-            state = reach_core.advance(state, q, d.xanchor[w.index.arm_joint_ids].copy(),
+            state = reach_core.advance(state.replace(pending=pending), q, d.xanchor[w.index.arm_joint_ids].copy(),
                                        d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
-                                       np, out_of_area).replace(pending=pending)
+                                       np, out_of_area)
             if state.terminated:  # every targeted arm holds, or one missed its target
                 self.missed = bool(np.any(state.failed))
                 return not self.missed, k + 1
