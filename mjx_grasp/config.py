@@ -306,6 +306,11 @@ class TrainConfig:
     eval_episodes: int = 50  # per mode
     eval_noise: float = 0.01  # action noise of the training-time evaluation
     eval_seed: int = 12345  # the training-time evaluation's fixed episodes (picks the best policy)
+    # The best policy is the evaluation with the highest success at eval_noise; among equal ones,
+    # the highest success under this harder action noise on the same episodes (a second
+    # evaluation, its columns select_*), and among those the latest. 0: no second evaluation.
+    # Success at eval_noise saturates (100 % / 100 %) long before a policy stops improving.
+    select_noise: float = 0.05
     # The actor that the evaluation tests and the best policy keeps: "online" (the paper's), or
     # "target", its Polyak average (agent.tau) over the recent actor updates, which swings less
     # from one evaluation to the next (docs/measurements.md).
@@ -334,6 +339,7 @@ class TrainConfig:
         _check(0 <= self.belt_ramp[0] <= self.belt_ramp[1] <= 1,
                f"train.belt_ramp must be fractions 0 <= start <= end <= 1, got {self.belt_ramp}")
         _check(self.eval_episodes >= 1, "train.eval_episodes must be >= 1")
+        _check(0.0 <= self.select_noise <= 1.0, f"train.select_noise must be in [0, 1], got {self.select_noise}")
         _check(self.eval_every_env_steps >= 1, "train.eval_every_env_steps must be >= 1")
         _check(self.eval_actor in EVAL_ACTORS, f"train.eval_actor must be one of {EVAL_ACTORS}, got {self.eval_actor!r}")
         _check(self.num_devices >= 1, f"train.num_devices must be >= 1, got {self.num_devices}")
@@ -489,6 +495,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
         d.setdefault("disturbance_start", 0.0)
         d.setdefault("eval_actor", "online")
         d.setdefault("belt_ramp", [0.0, 0.0])
+        d.setdefault("select_noise", 0.0)  # before the tie-break: the first of the best evaluations
     env = d.get("env", {}) if isinstance(d, dict) else {}
     if isinstance(env, dict):
         if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level

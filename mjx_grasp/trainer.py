@@ -249,11 +249,17 @@ class Trainer:
         fastest belt the config trains on (the one the kept policy must cope with)."""
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
+        belt = self.cfg.env.belt_speed[1]
         out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                             Spec(action_noise=self.cfg.eval_noise, belt_speed=self.cfg.env.belt_speed[1]))
+                             Spec(action_noise=self.cfg.eval_noise, belt_speed=belt))
         res = {}
         for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
             succ, steps = out["success"][sl], out["steps"][sl]
             res[f"eval_{name}_success"] = succ.mean()
             res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
+        if self.cfg.select_noise > 0:  # the tie-break of the best policy, on the same episodes
+            hard = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
+                                  Spec(action_noise=self.cfg.select_noise, belt_speed=belt))
+            res["select_single_success"] = hard["success"][:e].mean()
+            res["select_dual_success"] = hard["success"][e:].mean()
         return res

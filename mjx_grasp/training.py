@@ -41,6 +41,19 @@ from mjx_grasp.rundir import (
 from mjx_grasp.trainer import Trainer, TrainingError
 
 EVAL_FIELDS = ["eval_single_success", "eval_single_steps", "eval_dual_success", "eval_dual_steps"]
+SELECT_FIELDS = ["select_single_success", "select_dual_success"]  # with TrainConfig.select_noise
+
+
+def eval_fields(cfg: TrainConfig) -> list[str]:
+    """The training-time evaluation's columns."""
+    return EVAL_FIELDS + (SELECT_FIELDS if cfg.select_noise > 0 else [])
+
+
+def selection_key(ev: dict[str, float]) -> tuple[float, float]:
+    """What makes one evaluation better than another for the best policy (``TrainConfig.select_noise``):
+    mean success at the evaluation noise, then under the selection noise."""
+    mean = lambda mode: 0.5 * (ev[f"{mode}_single_success"] + ev[f"{mode}_dual_success"])
+    return mean("eval"), mean("select") if "select_single_success" in ev else 0.0
 
 
 def metric_fields(cfg: TrainConfig) -> list[str]:
@@ -51,7 +64,7 @@ def metric_fields(cfg: TrainConfig) -> list[str]:
     belt = ["belt_cap"] if reach.belt_moves(cfg.env) else []  # the curriculum's column, on a moving belt only
     return (["iteration", "env_steps", "wall_s", "updates_per_s", "critic_loss", "actor_loss", "sigma", "step_size",
              *belt, "episodes", "train_success", "train_steps"] + [f"{k}_{a}" for k in per_arm for a in arms]
-            + EVAL_FIELDS)
+            + eval_fields(cfg))
 
 
 class Interrupted(Exception):
@@ -214,7 +227,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
     if jax.process_count() > 1:  # every host compiles first, then all start the collectives together
         iterate = trainer.iterate.lower(ts).compile()
         host_barrier("iteration-compiled")
-    logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *EVAL_FIELDS)]
+    logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *eval_fields(cfg))]
 
     def checkpoint() -> None:
         host = to_host(ts)  # a gather: every process takes part
@@ -246,9 +259,9 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                         ev = to_host(evaluate_compiled.result()(tested_actor(cfg, ts), step_size))
                     last_eval = {k: float(v) for k, v in ev.items()}
                     row.update(last_eval)
-                    score = 0.5 * (last_eval["eval_single_success"] + last_eval["eval_dual_success"])
-                    if score > best["score"]:
-                        best = {"score": score, "eval": dict(last_eval), "env_steps": env_steps}
+                    key = selection_key(last_eval)
+                    if best["eval"] is None or key >= selection_key(best["eval"]):  # the latest of equals
+                        best = {"score": key[0], "eval": dict(last_eval), "env_steps": env_steps}
                         with clock("best_policy"):
                             actor = to_host(tested_actor(cfg, ts))
                             if writes:

@@ -64,6 +64,20 @@ def test_run_directory_holds_every_artifact(full_run, cfg):
     header = rows[0].split(",")
     for term in ("distance", "add_0.01", "collision", "guidance", "done"):  # every reward term, per arm
         assert f"reward_{term}_arm1" in header and f"reward_{term}_arm2" in header
+    # the kept policy is the latest of the evaluations with the best (success, success under select_noise)
+    evals = [{k: float(v) for k, v in r.items() if v != ""} for r in rundir.read_metrics(run_dir)
+             if r["select_single_success"] != ""]
+    keys = [training.selection_key(e) for e in evals]
+    latest_best = max(range(len(keys)), key=lambda i: (keys[i], i))
+    assert summary["best"]["env_steps"] == int(evals[latest_best]["env_steps"])
+
+
+def test_the_best_policy_is_chosen_by_success_then_the_harder_noise():
+    ev = lambda e1, e2, s1, s2: {"eval_single_success": e1, "eval_dual_success": e2,
+                                 "select_single_success": s1, "select_dual_success": s2}
+    assert training.selection_key(ev(1.0, 1.0, 0.8, 0.9)) > training.selection_key(ev(1.0, 1.0, 0.9, 0.7))
+    assert training.selection_key(ev(1.0, 0.98, 1.0, 1.0)) < training.selection_key(ev(1.0, 1.0, 0.0, 0.0))
+    assert training.selection_key({"eval_single_success": 1.0, "eval_dual_success": 0.5}) == (0.75, 0.0)
 
 
 def test_the_run_accounts_for_its_wall_time(full_run, cfg):
