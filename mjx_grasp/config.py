@@ -306,10 +306,11 @@ class TrainConfig:
     eval_episodes: int = 50  # per mode
     eval_noise: float = 0.01  # action noise of the training-time evaluation
     eval_seed: int = 12345  # the training-time evaluation's fixed episodes (picks the best policy)
-    # The best policy is the evaluation with the highest success at eval_noise; among equal ones,
-    # the highest success under this harder action noise on the same episodes (a second
-    # evaluation, its columns select_*), and among those the latest. 0: no second evaluation.
-    # Success at eval_noise saturates (100 % / 100 %) long before a policy stops improving.
+    # The best policy is the evaluation with the highest success at eval_noise; among those that
+    # succeed in every episode (success no longer ranks them, and it saturates long before a
+    # policy stops improving), the highest success under this harder action noise on the same
+    # episodes (a second evaluation, columns select_*); among equals, the latest. 0: no second
+    # evaluation.
     select_noise: float = 0.05
     # The actor that the evaluation tests and the best policy keeps: "online" (the paper's), or
     # "target", its Polyak average (agent.tau) over the recent actor updates, which swings less

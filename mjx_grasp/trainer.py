@@ -246,7 +246,9 @@ class Trainer:
     # ------------------------------------------------------------------- evaluation ----
     def _evaluate(self, actor: Any, step_size: jax.Array) -> dict[str, jax.Array]:
         """Deterministic actor on the fixed test episodes of both modes, in one batch, on the
-        fastest belt the config trains on (the one the kept policy must cope with)."""
+        fastest belt the config trains on (the one the kept policy must cope with). With a
+        ``select_noise``, an actor that succeeds in every episode is tested on them again under
+        it (where success no longer ranks policies; NaN for one that does not)."""
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
         belt = self.cfg.env.belt_speed[1]
@@ -258,8 +260,12 @@ class Trainer:
             res[f"eval_{name}_success"] = succ.mean()
             res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
         if self.cfg.select_noise > 0:  # the tie-break of the best policy, on the same episodes
-            hard = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                                  Spec(action_noise=self.cfg.select_noise, belt_speed=belt))
-            res["select_single_success"] = hard["success"][:e].mean()
-            res["select_dual_success"] = hard["success"][e:].mean()
+            def select(_: Any) -> tuple[jax.Array, jax.Array]:
+                hard = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
+                                      Spec(action_noise=self.cfg.select_noise, belt_speed=belt))["success"]
+                return hard[:e].mean(), hard[e:].mean()
+
+            nan = jnp.full((), jnp.nan, jnp.float32)  # its cost only where it can decide something
+            res["select_single_success"], res["select_dual_success"] = jax.lax.cond(
+                jnp.all(out["success"]), select, lambda _: (nan, nan), None)
         return res

@@ -257,7 +257,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                     with clock("evaluate", keep_calls=True):
                         _, step_size = trainer.schedules(ts.env_steps)
                         ev = to_host(evaluate_compiled.result()(tested_actor(cfg, ts), step_size))
-                    last_eval = {k: float(v) for k, v in ev.items()}
+                    last_eval = {k: float(v) for k, v in ev.items() if np.isfinite(v)}  # NaN: not evaluated
                     row.update(last_eval)
                     key = selection_key(last_eval)
                     if best["eval"] is None or key >= selection_key(best["eval"]):  # the latest of equals

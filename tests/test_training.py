@@ -66,7 +66,10 @@ def test_run_directory_holds_every_artifact(full_run, cfg):
         assert f"reward_{term}_arm1" in header and f"reward_{term}_arm2" in header
     # the kept policy is the latest of the evaluations with the best (success, success under select_noise)
     evals = [{k: float(v) for k, v in r.items() if v != ""} for r in rundir.read_metrics(run_dir)
-             if r["select_single_success"] != ""]
+             if r["eval_single_success"] != ""]
+    for e in evals:  # the second evaluation runs exactly where the first one is perfect
+        perfect = e["eval_single_success"] == e["eval_dual_success"] == 1.0
+        assert ("select_single_success" in e) == perfect
     keys = [training.selection_key(e) for e in evals]
     latest_best = max(range(len(keys)), key=lambda i: (keys[i], i))
     assert summary["best"]["env_steps"] == int(evals[latest_best]["env_steps"])
