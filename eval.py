@@ -147,8 +147,9 @@ def replay(args: argparse.Namespace) -> dict:
     from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.rundir import check_writable, load_trained
 
-    if args.policy is None and args.reach == "policy":
-        raise CliError("give a POLICY file or run directory (or --reach ik for the scripted diagnostic)")
+    if args.policy is None and args.reach != "ik":
+        raise CliError(f"--reach {args.reach} needs a POLICY file or run directory (its step size and reach rules; "
+                       "--reach ik, the scripted diagnostic, needs none)")
     policy, trained = load_trained(args.policy) if args.policy is not None else (None, None)
     env = _with_estimator(trained, args.estimator).env if trained is not None else EnvConfig()  # its reach rules
     if args.plots is not None:
@@ -238,8 +239,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print only the JSON line")
     rp = sub.add_parser("replay", help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
     rp.add_argument("policy", type=pathlib.Path, nargs="?", help=policy_help)
-    rp.add_argument("--reach", choices=["policy", "ik"], default="policy",
-                    help="ik: a diagnostic that reaches the pre-grasp points by IK instead of the policy")
+    rp.add_argument("--reach", choices=["policy", "oracle", "ik"], default="policy",
+                    help="oracle: the ceiling's controller (the IK solution of the true points, every step, under "
+                         "the same noise) at the policy's step size; ik: a scripted diagnostic move, without noise")
     rp.add_argument("--object", choices=[*FOREIGN_KINDS, "mixed"], default="mixed")
     rp.add_argument("--episodes", type=cli.bounded_int(1, 100_000, "the episode count"), default=50)
     rp.add_argument("--seed", type=cli.seed, default=0)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import kinematics, reach
+from mjx_grasp import reach
 from mjx_grasp.modes import Mode
 
 Z95 = 1.959964
@@ -84,16 +84,7 @@ def oracle_act(env: Any) -> Callable[[Any], jax.Array]:
     reach it), allowing for the action still pending in a delayed episode. The action noise of
     the step it is in is what no policy can cancel."""
     bases = jnp.asarray(env.scene.arm_bases, jnp.float32)
-
-    def act(s: Any) -> jax.Array:
-        goal, _ = kinematics.tool_down_ik(s.task.targets - bases, 0.0, jnp)  # (B, 2, 6)
-        step = s.step_size[:, None, None]
-        pending = jnp.clip(s.pending, env.cfg.action_low, env.cfg.action_high)
-        start = s.q + jnp.where(s.levels.delayed[:, None, None], step * pending, 0.0)
-        a = jnp.clip((goal - start) / step, -1.0, 1.0)
-        return a.at[..., 3:].set(0.0)  # the wrist joints follow the pose constraint; wrist3 leaves the TCP
-
-    return act
+    return lambda s: reach.oracle_action(s, bases, env.cfg, jnp)
 
 
 def evaluate_actor(env: Any, agent: Any, actor: Any, modes: jax.Array, seed: int,

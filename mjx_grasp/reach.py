@@ -263,6 +263,21 @@ def advance(state: State, q: Any, anchors: Any, tcp: Any, collided: Any, z_targe
                          step_count=steps, collided=collided, camera_mean=camera_mean)
 
 
+ORACLE_JOINTS = (1.0, 1.0, 1.0, 0.0, 0.0, 0.0)  # the wrists follow the pose constraint; wrist 3 leaves the TCP
+
+
+def oracle_action(state: State, bases: Any, cfg: EnvConfig, xp: Any) -> Any:
+    """The ceiling's controller (``evaluation.oracle_act``, the replay's ``--reach oracle``):
+    the action (..., 2, 6) that commands the tool-down IK solution of the true targets, from
+    where the action still pending leaves the arms in a delayed episode. The action noise of
+    the step it is in is what no policy can cancel. ``bases`` (2, 3): the arms' base origins."""
+    goal, _ = kinematics.tool_down_ik(state.task.targets - bases, 0.0, xp)
+    step = xp.asarray(state.step_size)[..., None, None]
+    pending = xp.clip(state.pending, cfg.action_low, cfg.action_high)
+    start = state.q + xp.where(xp.asarray(state.levels.delayed)[..., None, None], step * pending, 0.0)
+    return xp.clip((goal - start) / step, -1.0, 1.0) * xp.asarray(ORACLE_JOINTS, goal.dtype)
+
+
 def succeeded(state: State, xp: Any) -> Any:
     """The episode ended with every targeted arm holding its target (none missed)."""
     return state.terminated & ~xp.any(state.failed, axis=-1)

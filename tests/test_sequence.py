@@ -316,6 +316,18 @@ def test_the_replay_reach_observes_the_target_through_the_camera_error():
     np.testing.assert_allclose(errors[True], np.cumsum(err, axis=0) / frames, atol=1e-5)
 
 
+def test_the_replay_oracle_reaches_and_holds_without_the_policy():
+    """``--reach oracle``: the ceiling's controller through the replay's reach step holds both
+    of a rod's grasp points as soon as it is there (50 steps plus the move), and is never asked
+    the policy (which would record what it was shown)."""
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(8), "rod")
+    policy = _Recorder()
+    reached, steps = pick_place.Episode(pick_place.ReplayWorld(task), policy, SEQ,
+                                        rng=np.random.default_rng(2)).reach(oracle=True)
+    assert reached and ENV.reward.done_hold_steps < steps < ENV.reward.done_hold_steps + 25
+    assert policy.seen == []
+
+
 # ----------------------------------------------------------------------- cycle time -----
 def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
     speed, accel = math.pi, 8.0

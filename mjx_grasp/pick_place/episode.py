@@ -39,6 +39,7 @@ OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "col
             "not_at_rest")
 INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
 IK_TRACK_STEP = 0.04  # s: a step of the IK reach's tracking on a moving belt (not blocking)
+REACHES = ("policy", "oracle", "ik")  # what drives the reach: the trained actors, the ceiling's controller, a scripted move
 WRIST3 = 5  # the joint index of wrist 3 (the flange's rotation about the tool axis)
 INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
 
@@ -205,9 +206,11 @@ class Episode:
             self.frame_callback(w.model, d)
 
     # -- the reach ------------------------------------------------------------------------
-    def reach(self) -> tuple[bool, int]:
+    def reach(self, oracle: bool = False) -> tuple[bool, int]:
         """The policy drives the arms to the pre-grasp points under the reaching step's rules
-        (``mjx_grasp.reach``, as in training); True once every targeted agent is done.
+        (``mjx_grasp.reach``, as in training); True once every targeted agent is done. With
+        ``oracle`` the ceiling's controller (``reach.oracle_action``: the IK solution of the
+        true points) acts instead of the policy, at its step size, under the same noise.
 
         The servos carry out each joint command (``control``); contacts are judged by the
         replay itself (any arm contact ends the episode), so the reach's reward is not used.
@@ -242,8 +245,9 @@ class Episode:
             active = ~state.done
             actions = np.zeros((N_AGENTS, ACT_SIZE), np.float32)
             noise = np.zeros((N_AGENTS, ACT_SIZE)) if self.noise > 0 else None
+            best = reach_core.oracle_action(state.replace(q=self.q_cmd), w.bases, env, np) if oracle else None
             for a in np.flatnonzero(active):  # done agents hold still: their actions are not asked for
-                actions[a] = self.policy.act(a, state.obs[a])
+                actions[a] = best[a] if oracle else self.policy.act(a, state.obs[a])
                 if noise is not None:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
             q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
@@ -337,7 +341,8 @@ class Episode:
         return False, 0
 
     def run(self, reach: str = "policy", plan_hook=None) -> EpisodeResult:
-        """The whole episode. ``reach``: "policy" (the trained actors) or "ik" (diagnostic).
+        """The whole episode. ``reach``: "policy" (the trained actors), "oracle" (the ceiling's
+        controller through the same reach step) or "ik" (a scripted move, diagnostic).
         ``plan_hook(plan) -> plan`` may edit the scripted plan (tests force failures with it)."""
         w, seq = self.world, self.seq
         task = w.task
@@ -351,7 +356,7 @@ class Episode:
                                  log=self.log)
 
         try:
-            reached, reach_steps = self.reach() if reach == "policy" else self.reach_by_ik()
+            reached, reach_steps = self.reach_by_ik() if reach == "ik" else self.reach(oracle=reach == "oracle")
         except FenceStop as e:
             return result("fence", len(self.log.phase), f"reach: {e}")
         if self.missed:
@@ -454,8 +459,8 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
     (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose by
     the MJX env's rule (``reach.upstream_shift``), led by the reach's ``env.belt_lead_time``
     and the approach's ``seq.approach_lead_time``, so it is gripped about at that pose."""
-    if reach not in ("policy", "ik"):
-        raise ValueError(f"reach must be 'policy' or 'ik', got {reach!r}")
+    if reach not in REACHES:
+        raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
     task, _ = sample_replay_task(rng, kind, scene, env, seq)
     if belt_speed > 0:
         has_target = np.isin(np.arange(N_AGENTS), task.arms)
