@@ -114,6 +114,12 @@ class EstimatorConfig:
     filter_camera: bool = True  # average each target's camera frames since its task began (belt frame)
     predict_latency: bool = True  # in a delayed episode, show the arm where the pending action leaves it
 
+    def needed(self, disturbance: DisturbanceConfig) -> EstimatorConfig:
+        """The parts that can change an observation of episodes drawn from ``disturbance`` (the
+        others are exact identities there): training leaves the rest out of its jitted step."""
+        return EstimatorConfig(filter_camera=self.filter_camera and disturbance.target_noise[1] > 0,
+                               predict_latency=self.predict_latency and disturbance.delay_prob > 0)
+
 
 # ---------------------------------------------------------------------------------- env -----
 @dataclass(frozen=True)

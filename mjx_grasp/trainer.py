@@ -6,6 +6,7 @@ With ``num_devices`` > 1 the same iteration runs data parallel under ``jax.shard
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from typing import Any
 
@@ -73,7 +74,9 @@ class Trainer:
         cfg.validate()
         self.cfg = cfg
         self.n_dev = cfg.num_devices
-        self.reach_env = ReachEnv(cfg.env)
+        # training draws only the config's disturbances (its evaluation: action noise alone), so
+        # the estimator's identities for the others stay out of the step
+        self.reach_env = ReachEnv(dataclasses.replace(cfg.env, estimator=cfg.env.estimator.needed(cfg.env.disturbance)))
         self.env = AutoReset(self.reach_env)
         buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
         self.replay = buf_cls(cfg.replay_capacity // self.n_dev, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)

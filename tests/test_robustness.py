@@ -254,3 +254,10 @@ def test_old_policy_files_keep_their_raw_sensors():
 
     env = migrate({"env": {}})["env"]
     assert env["estimator"] == {"filter_camera": False, "predict_latency": False}
+
+
+def test_training_leaves_out_the_estimator_parts_its_episodes_cannot_need():
+    assert EstimatorConfig().needed(DisturbanceConfig()) == RAW  # exact actuators: nothing to correct
+    assert EstimatorConfig().needed(DR) == EstimatorConfig()
+    assert RAW.needed(DR) == RAW
+    assert EstimatorConfig().needed(DisturbanceConfig(target_bias=(0.0, 0.01))) == RAW  # an offset is not filtered
