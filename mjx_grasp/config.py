@@ -316,7 +316,7 @@ class TrainConfig:
     # succeed in every episode (success no longer ranks them, and it saturates long before a
     # policy stops improving), the highest success under this harder action noise on the same
     # episodes (a second evaluation, columns select_*); among equals, the latest. 0: no second
-    # evaluation.
+    # evaluation, and the first of the best is kept (the rule before this one).
     select_noise: float = 0.05
     # The actor that the evaluation tests and the best policy keeps: "online" (the paper's), or
     # "target", its Polyak average (agent.tau) over the recent actor updates, which swings less

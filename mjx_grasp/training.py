@@ -260,7 +260,9 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                     last_eval = {k: float(v) for k, v in ev.items() if np.isfinite(v)}  # NaN: not evaluated
                     row.update(last_eval)
                     key = selection_key(last_eval)
-                    if best["eval"] is None or key >= selection_key(best["eval"]):  # the latest of equals
+                    held = selection_key(best["eval"]) if best["eval"] is not None else None
+                    # the latest of equals with a selection noise; without one, the first (as before it)
+                    if held is None or key > held or (cfg.select_noise > 0 and key == held):
                         best = {"score": key[0], "eval": dict(last_eval), "env_steps": env_steps}
                         with clock("best_policy"):
                             actor = to_host(tested_actor(cfg, ts))
