@@ -143,6 +143,7 @@ def replay(args: argparse.Namespace) -> dict:
         os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
     from mjx_grasp.cli import CliError, check_output_file, print_json
     from mjx_grasp.config import EnvConfig
+    from mjx_grasp.evaluation import with_rule
     from mjx_grasp.media import MediaError, VideoRecorder, check_video_output
     from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.rundir import check_writable, load_trained
@@ -151,7 +152,11 @@ def replay(args: argparse.Namespace) -> dict:
         raise CliError(f"--reach {args.reach} needs a POLICY file or run directory (its step size and reach rules; "
                        "--reach ik, the scripted diagnostic, needs none)")
     policy, trained = load_trained(args.policy) if args.policy is not None else (None, None)
-    env = _with_estimator(trained, args.estimator).env if trained is not None else EnvConfig()  # its reach rules
+    env = EnvConfig()  # the scripted diagnostic's (no policy): the default reach rules
+    if trained is not None:  # the policy's own reach rules, with the overrides asked for
+        env = with_rule(_with_estimator(trained, args.estimator), args.rule).env
+    elif args.rule is not None:
+        env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, completion_rule=args.rule))
     if args.plots is not None:
         check_writable(args.plots, "--plots")
     if args.video is not None:
@@ -171,7 +176,8 @@ def replay(args: argparse.Namespace) -> dict:
                           obs_noise=args.obs_noise, delay=args.delay, belt_speed=args.belt_speed,
                           env=env)
     result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed,
-                  belt_speed=args.belt_speed, estimator=dataclasses.asdict(env.estimator))
+                  belt_speed=args.belt_speed, estimator=dataclasses.asdict(env.estimator),
+                  rule=env.reward.completion_rule)
     if video is not None:
         try:
             written = video.close()
@@ -246,6 +252,8 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", type=cli.bounded_int(1, 100_000, "the episode count"), default=50)
     rp.add_argument("--seed", type=cli.seed, default=0)
     rp.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the policy's actions")
+    rp.add_argument("--rule", choices=COMPLETION_RULES, default=None,
+                    help="the reach's completion rule (default: the policy's, normally hold)")
     disturbances(rp, action=False)
     rp.add_argument("--belt-speed", type=cli.belt_speed, default=0.0,
                     help="m/s: the belt runs and carries the object and the coal (a conveyor-preset policy sees it)")

@@ -328,6 +328,20 @@ def test_the_replay_oracle_reaches_and_holds_without_the_policy():
     assert policy.seen == []
 
 
+def test_the_replay_reach_judges_by_the_configured_completion_rule():
+    """Under noise 0.1 the same reach (same random numbers: the runs agree until one ends)
+    completes under ``count`` (Eq. 19) no later than under ``hold``, which it may never meet."""
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
+    out = {}
+    for rule in ("hold", "count"):
+        env = dataclasses.replace(ENV, reward=dataclasses.replace(ENV.reward, completion_rule=rule))
+        out[rule] = pick_place.Episode(pick_place.ReplayWorld(task, env=env), _Recorder(), SEQ, noise=0.1,
+                                       rng=np.random.default_rng(4)).reach(oracle=True)
+    (held, hold_steps), (counted, count_steps) = out["hold"], out["count"]
+    assert counted and count_steps >= ENV.reward.done_hold_steps
+    assert not held or count_steps <= hold_steps  # 50 steps in a row, at noise 0.1, come later if at all
+
+
 # ----------------------------------------------------------------------- cycle time -----
 def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
     speed, accel = math.pi, 8.0
