@@ -67,11 +67,7 @@ def reach(args: argparse.Namespace) -> dict:
     return {"success_rate": res["success_rate"], "ci95": res["ci95"], "mean_steps": res["mean_steps"],
             "episodes": args.episodes, "mode": args.mode, "noise": args.noise, "obs_noise_m": args.obs_noise,
             "delay": args.delay, "rule": args.rule, "seed": args.seed, "belt_speed": args.belt_speed,
-            "estimator": _estimator_json(cfg)}
-
-
-def _estimator_json(cfg) -> dict:
-    return dataclasses.asdict(cfg.env.estimator)
+            "estimator": dataclasses.asdict(cfg.env.estimator)}
 
 
 def robustness(args: argparse.Namespace) -> dict:
@@ -97,7 +93,8 @@ def robustness(args: argparse.Namespace) -> dict:
             if "ceiling" in r:
                 c = r["ceiling"]
                 print(f"{'':>5} | {'':>5} | {'ceiling':>7} | {cell(c['single']):>29} | {cell(c['dual']):>29} |")
-    return {"episodes": args.episodes, "seed": args.seed, "estimator": _estimator_json(cfg), "table": rows}
+    return {"episodes": args.episodes, "seed": args.seed, "estimator": dataclasses.asdict(cfg.env.estimator),
+            "table": rows}
 
 
 def _steps(e: dict) -> str:
@@ -142,7 +139,7 @@ def replay(args: argparse.Namespace) -> dict:
     if args.video is not None:
         os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
     from mjx_grasp.cli import CliError, check_output_file, print_json
-    from mjx_grasp.config import EnvConfig
+    from mjx_grasp.config import TrainConfig
     from mjx_grasp.evaluation import with_rule
     from mjx_grasp.media import MediaError, VideoRecorder, check_video_output
     from mjx_grasp.pick_place.suite import replay_suite
@@ -152,11 +149,8 @@ def replay(args: argparse.Namespace) -> dict:
         raise CliError(f"--reach {args.reach} needs a POLICY file or run directory (its step size and reach rules; "
                        "--reach ik, the scripted diagnostic, needs none)")
     policy, trained = load_trained(args.policy) if args.policy is not None else (None, None)
-    env = EnvConfig()  # the scripted diagnostic's (no policy): the default reach rules
-    if trained is not None:  # the policy's own reach rules, with the overrides asked for
-        env = with_rule(_with_estimator(trained, args.estimator), args.rule).env
-    elif args.rule is not None:
-        env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, completion_rule=args.rule))
+    # the policy's own reach rules (the defaults for the scripted diagnostic), with the overrides asked for
+    env = with_rule(_with_estimator(trained or TrainConfig(), args.estimator), args.rule).env
     if args.plots is not None:
         check_writable(args.plots, "--plots")
     if args.video is not None:

@@ -255,8 +255,9 @@ class Trainer:
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
         belt = self.cfg.env.belt_speed[1]
-        out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                             Spec(action_noise=self.cfg.eval_noise, belt_speed=belt))
+        run = lambda noise: evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
+                                           Spec(action_noise=noise, belt_speed=belt))
+        out = run(self.cfg.eval_noise)
         res = {}
         for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
             succ, steps = out["success"][sl], out["steps"][sl]
@@ -264,8 +265,7 @@ class Trainer:
             res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
         if self.cfg.select_noise > 0:  # the tie-break of the best policy, on the same episodes
             def select(_: Any) -> tuple[jax.Array, jax.Array]:
-                hard = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                                      Spec(action_noise=self.cfg.select_noise, belt_speed=belt))["success"]
+                hard = run(self.cfg.select_noise)["success"]
                 return hard[:e].mean(), hard[e:].mean()
 
             nan = jnp.full((), jnp.nan, jnp.float32)  # its cost only where it can decide something

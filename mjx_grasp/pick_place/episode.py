@@ -245,12 +245,13 @@ class Episode:
             active = ~state.done
             actions = np.zeros((N_AGENTS, ACT_SIZE), np.float32)
             noise = np.zeros((N_AGENTS, ACT_SIZE)) if self.noise > 0 else None
-            best = reach_core.oracle_action(state.replace(q=self.q_cmd), w.bases, env, np) if oracle else None
+            commanded = state.replace(q=self.q_cmd)  # the controller's command, where the servos head
+            best = reach_core.oracle_action(commanded, w.bases, env, np) if oracle else None
             for a in np.flatnonzero(active):  # done agents hold still: their actions are not asked for
                 actions[a] = best[a] if oracle else self.policy.act(a, state.obs[a])
                 if noise is not None:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
-            q, pending = reach_core.disturbed_command(state.replace(q=self.q_cmd), actions, noise, env, np)
+            q, pending = reach_core.disturbed_command(commanded, actions, noise, env, np)
             q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
             self.control(q, self.finger_cmd, "reach", ride=has_target if tracking else None)
             out_of_area = None
