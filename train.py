@@ -1,6 +1,6 @@
 """Train both CR5 arms to reach their pre-grasp points with MATD3 / MADDPG.
 
-    python train.py                                   # the cpu preset (about 4 minutes on 2 cores)
+    python train.py                                   # the cpu preset (about 3.5 minutes on 2 cores)
     python train.py --preset conveyor                 # the same on a moving belt (0 to 0.2 m/s)
     python train.py --preset smoke --run-dir runs/smoke
     python train.py --resume runs/cpu                 # continue a run (also after Ctrl-C or a kill)

@@ -300,9 +300,13 @@ class TrainConfig:
     updates_per_iter: int = 16  # gradient updates per iteration (the update-to-data ratio)
     replay_capacity: int = 20_000  # transitions (the total over devices)
     warmup_env_steps: int = 5_000  # uniform random actions first, no updates
-    explore_noise: tuple[float, float] = (0.5, 0.2)  # exploration sigma, linear decay over training
+    explore_noise: tuple[float, float] = (0.5, 0.2)  # exploration sigma, linear decay over the schedule
     step_size_schedule: tuple[float, float] = (0.2, 0.1)  # rad per unit action, before and after the switch
-    step_size_switch: float = 0.5  # fraction of training (the paper: episode 300 of 600)
+    step_size_switch: float = 0.5  # fraction of the schedule (the paper: episode 300 of 600)
+    # The env steps over which the exploration noise decays and in which the step-size switch
+    # lies (its fractions); the run's end if sooner, or if 0. Beyond it, training goes on at the
+    # final values.
+    schedule_env_steps: int = 0
     disturbance_start: float = 0.0  # fraction of training after which episodes draw env.disturbance
     # The moving belt's curriculum: between these fractions of training the top of the belt
     # speeds that new episodes draw rises linearly from env.belt_speed's low end to its high
@@ -342,6 +346,7 @@ class TrainConfig:
                f"train.replay_capacity ({self.replay_capacity}) must hold one iteration's "
                f"{self.num_envs * self.steps_per_iter} transitions")
         _check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
+        _check(self.schedule_env_steps >= 0, f"train.schedule_env_steps must be >= 0, got {self.schedule_env_steps}")
         _check(0 <= self.disturbance_start <= 1, "train.disturbance_start must be in [0, 1]")
         _check(0 <= self.belt_ramp[0] <= self.belt_ramp[1] <= 1,
                f"train.belt_ramp must be fractions 0 <= start <= end <= 1, got {self.belt_ramp}")
@@ -361,6 +366,11 @@ class TrainConfig:
     @property
     def env_steps_per_iter(self) -> int:
         return self.num_envs * self.steps_per_iter
+
+    @property
+    def schedule_steps(self) -> int:
+        """The env steps of the exploration and step-size schedules (``schedule_env_steps``)."""
+        return min(self.schedule_env_steps or self.total_env_steps, self.total_env_steps)
 
     @property
     def iterations(self) -> int:
@@ -384,25 +394,33 @@ def preset(name: str) -> TrainConfig:
     """The named schedules (docs/measurements.md, "Presets", says how they were chosen).
 
     cpu: the default, the fastest route to a good policy on a laptop CPU: data is cheap and
-    updates are dear, so 32 envs x 8 steps feed 16 updates per iteration; a 2e5 replay; faster
-    targets (tau 5e-3) and learning rates (1e-3), less exploration noise, the finer step size
-    from 10 % of training on, and the Polyak-averaged actor as the tested and kept policy,
-    evaluated every 12,800 env steps (about 7 s).
-    conveyor: the cpu schedule on a moving belt: each episode's belt runs at a speed drawn from
-    [0, top], the top rising from 0 to CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run;
-    the policy sees the target's velocity; a target carried out of reach ends that arm's task,
-    unpaid (docs/conveyor.md says why, and how the top speed was found).
+    updates are dear, so 32 envs x 8 steps feed 8 updates per iteration; a 2e5 replay; faster
+    targets (tau 2e-3) and learning rates (1e-3), less exploration noise, the finer step size
+    from 40 k env steps on, the schedules over 400 k env steps and 200 k more at their final
+    values (where the policy keeps gaining under noise), the Polyak-averaged actor as the
+    tested and kept policy, evaluated every 12,800 env steps (about 3 s), and more single-arm
+    tasks in the training mix (p_dual 0.3: a lone arm's targets are the harder ones and the
+    last to pass the bar).
+    conveyor: the session-6 cpu schedule (16 updates per iteration, tau 5e-3, p_dual 0.5, the
+    schedules over the whole run: its policy was found and measured on it) on a moving belt:
+    each episode's belt runs at a speed drawn from [0, top], the top rising from 0 to
+    CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run; the policy sees the target's
+    velocity; a target carried out of reach ends that arm's task, unpaid (docs/conveyor.md says
+    why, and how the top speed was found).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
-        return TrainConfig(total_env_steps=400_000, replay_capacity=200_000, explore_noise=(0.3, 0.1),
-                           step_size_switch=0.1, eval_every_env_steps=12_800, eval_actor="target",
-                           agent=AgentConfig(tau=0.005, actor_lr=1e-3, critic_lr=1e-3))
+        return TrainConfig(total_env_steps=600_000, schedule_env_steps=400_000, updates_per_iter=8,
+                           replay_capacity=200_000, explore_noise=(0.3, 0.1), step_size_switch=0.1,
+                           eval_every_env_steps=12_800, eval_actor="target", env=EnvConfig(p_dual=0.3),
+                           agent=AgentConfig(tau=0.002, actor_lr=1e-3, critic_lr=1e-3))
     if name == "conveyor":
         cpu = preset("cpu")
-        moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True)
-        return dataclasses.replace(cpu, env=moving, total_env_steps=CONVEYOR_ENV_STEPS, belt_ramp=CONVEYOR_RAMP)
+        moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True, p_dual=0.5)
+        return dataclasses.replace(cpu, env=moving, total_env_steps=CONVEYOR_ENV_STEPS, belt_ramp=CONVEYOR_RAMP,
+                                   schedule_env_steps=0, updates_per_iter=16,
+                                   agent=dataclasses.replace(cpu.agent, tau=0.005))
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,
                            warmup_env_steps=256, eval_every_env_steps=5_000, checkpoint_every_iters=20)
@@ -503,6 +521,7 @@ def migrate(data: dict[str, Any]) -> dict[str, Any]:
         d.setdefault("eval_actor", "online")
         d.setdefault("belt_ramp", [0.0, 0.0])
         d.setdefault("select_noise", 0.0)  # before the tie-break: the first of the best evaluations
+        d.setdefault("schedule_env_steps", 0)  # before it: the schedules spanned the whole run
     env = d.get("env", {}) if isinstance(d, dict) else {}
     if isinstance(env, dict):
         if "action_noise" in env and "disturbance" not in env:  # 0.1.0: one fixed action-noise level

@@ -7,7 +7,9 @@ With ``num_devices`` > 1 the same iteration runs data parallel under ``jax.shard
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -17,7 +19,7 @@ from flax import struct
 
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
-from mjx_grasp.distributed import DATA_AXIS, commit, place
+from mjx_grasp.distributed import DATA_AXIS, commit, place, to_host
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
@@ -50,6 +52,15 @@ def belt_cap(cfg: TrainConfig, env_steps: jax.Array) -> jax.Array:
     if end <= start:
         return jnp.where(frac >= start, 1.0, 0.0).astype(jnp.float32)
     return jnp.clip((frac - start) / (end - start), 0.0, 1.0).astype(jnp.float32)
+
+
+def schedules(cfg: TrainConfig, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Exploration sigma and joint step size after ``env_steps``: the sigma decays linearly over
+    ``cfg.schedule_steps`` and the step size switches at its ``step_size_switch``; both hold after it."""
+    frac = jnp.clip(jnp.asarray(env_steps).astype(jnp.float32) / cfg.schedule_steps, 0.0, 1.0)
+    n0, n1 = cfg.explore_noise
+    s0, s1 = cfg.step_size_schedule
+    return n0 + frac * (n1 - n0), jnp.where(frac < cfg.step_size_switch, s0, s1)
 
 
 def to_transition(state: State, action: jax.Array, stepped: State) -> Transition:
@@ -104,7 +115,7 @@ class Trainer:
             state_sharding = self.sharding_prefix()
             self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
                                    out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
-        self.evaluate = jax.jit(self._evaluate)
+        self._evaluate_at = jax.jit(self._evaluate)
         # the initial state's parts, jitted: run eagerly, each of their primitives compiles on its
         # own (19 s of a 54 s start, measured: docs/measurements.md)
         on = cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
@@ -114,16 +125,22 @@ class Trainer:
         self._compiled: dict[Any, Any] = {}
         self._compile_lock = threading.Lock()
 
-    def compiled_evaluate(self, actor: Any, step_size: Any) -> Any:
-        """``evaluate`` compiled ahead of time for arguments shaped like these (arrays or
-        ``jax.ShapeDtypeStruct``), once per trainer; callable from any thread."""
+    def compiled_evaluate(self, actor: Any, step_size: Any) -> Callable[[Any, Any], dict[str, jax.Array]]:
+        """``evaluate`` with its program compiled ahead of time for arguments shaped like these
+        (arrays or ``jax.ShapeDtypeStruct``), once per trainer; callable from any thread."""
+        noise = jax.ShapeDtypeStruct((), jnp.float32, sharding=getattr(step_size, "sharding", None))
         leaves = jax.tree_util.tree_leaves((actor, step_size))
         key = (jax.tree_util.tree_structure((actor, step_size)),
                tuple((x.shape, str(x.dtype), x.sharding) for x in leaves))
         with self._compile_lock:
             if key not in self._compiled:
-                self._compiled[key] = self.evaluate.lower(actor, step_size).compile()
-            return self._compiled[key]
+                self._compiled[key] = self._evaluate_at.lower(actor, step_size, noise).compile()
+            program = self._compiled[key]
+        return functools.partial(self._evaluate_with, program)
+
+    def evaluate(self, actor: Any, step_size: Any) -> dict[str, jax.Array]:
+        """The training-time evaluation of ``actor`` (``_evaluate_with``), compiled on first use."""
+        return self._evaluate_with(self._evaluate_at, actor, step_size)
 
     def partition_specs(self) -> TrainState:
         """How each part of the state lies on the mesh: parameters and counters replicated,
@@ -166,13 +183,6 @@ class Trainer:
                         frames_sampled=jnp.zeros((), jnp.float32))
         return self.put(jax.device_get(ts))
 
-    def schedules(self, env_steps: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Exploration sigma and joint step size at this point of training."""
-        frac = jnp.clip(env_steps.astype(jnp.float32) / self.cfg.total_env_steps, 0.0, 1.0)
-        n0, n1 = self.cfg.explore_noise
-        s0, s1 = self.cfg.step_size_schedule
-        return n0 + frac * (n1 - n0), jnp.where(frac < self.cfg.step_size_switch, s0, s1)
-
     def disturbed(self, env_steps: jax.Array) -> jax.Array:
         """Whether new episodes draw disturbances yet (the curriculum: the task first, then its errors)."""
         return env_steps.astype(jnp.float32) >= self.cfg.disturbance_start * self.cfg.total_env_steps
@@ -184,7 +194,7 @@ class Trainer:
         if self.n_dev > 1:  # this device's replay slice and random stream
             ts = ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
         total = self.agent._across  # sums over the devices (identity on one)
-        sigma, step_size = self.schedules(ts.env_steps)
+        sigma, step_size = schedules(cfg, ts.env_steps)
         cap = belt_cap(cfg, ts.env_steps)
         k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
         env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size),
@@ -247,28 +257,30 @@ class Trainer:
         return ts, stats
 
     # ------------------------------------------------------------------- evaluation ----
-    def _evaluate(self, actor: Any, step_size: jax.Array) -> dict[str, jax.Array]:
-        """Deterministic actor on the fixed test episodes of both modes, in one batch, on the
-        fastest belt the config trains on (the one the kept policy must cope with). With a
-        ``select_noise``, an actor that succeeds in every episode is tested on them again under
-        it (where success no longer ranks policies; NaN for one that does not)."""
+    def _evaluate_with(self, program: Any, actor: Any, step_size: Any) -> dict[str, jax.Array]:
+        """Success and steps per mode at ``eval_noise``. With a ``select_noise``, an actor that
+        succeeds in every episode is tested on them again under it (``select_*``: where success
+        no longer ranks policies). One program serves both noises: the noise is its argument."""
+        at = getattr(step_size, "sharding", None)  # the compiled program wants its arguments where step_size is
+        noise = lambda value: np.float32(value) if at is None else jax.device_put(np.float32(value), at)
+        res = {f"eval_{k}": v for k, v in program(actor, step_size, noise(self.cfg.eval_noise)).items()}
+        perfect = to_host((res["eval_single_success"], res["eval_dual_success"]))  # the same on every process
+        if self.cfg.select_noise > 0 and float(perfect[0]) == float(perfect[1]) == 1.0:
+            hard = program(actor, step_size, noise(self.cfg.select_noise))
+            res["select_single_success"], res["select_dual_success"] = hard["single_success"], hard["dual_success"]
+        return res
+
+    def _evaluate(self, actor: Any, step_size: jax.Array, noise: jax.Array) -> dict[str, jax.Array]:
+        """Deterministic actor on the fixed test episodes of both modes, in one batch, under
+        action noise ``noise``, on the fastest belt the config trains on (the one the kept policy
+        must cope with): success and mean completion steps (of the successes) per mode."""
         e = self.cfg.eval_episodes
         modes = jnp.concatenate([jnp.full(e, Mode.SINGLE), jnp.full(e, Mode.DUAL)])
-        belt = self.cfg.env.belt_speed[1]
-        run = lambda noise: evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
-                                           Spec(action_noise=noise, belt_speed=belt))
-        out = run(self.cfg.eval_noise)
+        out = evaluate_actor(self.reach_env, self.agent, actor, modes, self.cfg.eval_seed, step_size,
+                             Spec(action_noise=noise, belt_speed=self.cfg.env.belt_speed[1]))
         res = {}
         for name, sl in (("single", slice(0, e)), ("dual", slice(e, 2 * e))):
             succ, steps = out["success"][sl], out["steps"][sl]
-            res[f"eval_{name}_success"] = succ.mean()
-            res[f"eval_{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
-        if self.cfg.select_noise > 0:  # the tie-break of the best policy, on the same episodes
-            def select(_: Any) -> tuple[jax.Array, jax.Array]:
-                hard = run(self.cfg.select_noise)["success"]
-                return hard[:e].mean(), hard[e:].mean()
-
-            nan = jnp.full((), jnp.nan, jnp.float32)  # its cost only where it can decide something
-            res["select_single_success"], res["select_dual_success"] = jax.lax.cond(
-                jnp.all(out["success"]), select, lambda _: (nan, nan), None)
+            res[f"{name}_success"] = succ.mean()
+            res[f"{name}_steps"] = jnp.sum(jnp.where(succ, steps, 0)) / jnp.maximum(succ.sum(), 1)
         return res

@@ -38,7 +38,7 @@ from mjx_grasp.rundir import (
     start_metrics,
     write_config,
 )
-from mjx_grasp.trainer import Trainer, TrainingError
+from mjx_grasp.trainer import Trainer, TrainingError, schedules
 
 EVAL_FIELDS = ["eval_single_success", "eval_single_steps", "eval_dual_success", "eval_dual_steps"]
 SELECT_FIELDS = ["select_single_success", "select_dual_success"]  # with TrainConfig.select_noise
@@ -217,7 +217,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
     # the evaluation compiles in a thread while the first iteration compiles and runs (XLA
     # compiles outside the GIL, on the other core): the first evaluation then finds it ready
     # (measured: its ~8 s of lowering and compile no longer show in its first call)
-    step_size0 = trainer.schedules(ts.env_steps)[1]
+    step_size0 = schedules(cfg, ts.env_steps)[1]
     shapes = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.weak_type),
         (tested_actor(cfg, ts), step_size0))
@@ -255,9 +255,9 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                        **{k: float(stats[k]) for k in logged}}
                 if (it + 1) % evals_every == 0 or it + 1 == n_iters:
                     with clock("evaluate", keep_calls=True):
-                        _, step_size = trainer.schedules(ts.env_steps)
+                        _, step_size = schedules(cfg, ts.env_steps)
                         ev = to_host(evaluate_compiled.result()(tested_actor(cfg, ts), step_size))
-                    last_eval = {k: float(v) for k, v in ev.items() if np.isfinite(v)}  # NaN: not evaluated
+                    last_eval = {k: float(v) for k, v in ev.items()}
                     row.update(last_eval)
                     key = selection_key(last_eval)
                     held = selection_key(best["eval"]) if best["eval"] is not None else None

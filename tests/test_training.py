@@ -16,7 +16,7 @@ import train as train_cli
 from mjx_grasp import rundir, training
 from mjx_grasp.config import ConfigError, migrate, preset, to_json
 from mjx_grasp.rundir import RunDir, RunDirError, load_checkpoint, read_config
-from mjx_grasp.trainer import Trainer, TrainingError
+from mjx_grasp.trainer import Trainer, TrainingError, schedules
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +113,24 @@ def test_the_tested_actor_is_the_configured_one(cfg, trainer):
         dataclasses.replace(cfg, eval_actor="average").validate()
     older = {k: v for k, v in json.loads(to_json(cfg)).items() if k != "eval_actor"}  # a file of before
     assert migrate(older)["eval_actor"] == "online"  # what those runs tested and kept
+
+
+def test_the_schedules_end_at_their_horizon_and_hold_after_it(cfg):
+    n0, n1 = cfg.explore_noise
+    s0, s1 = cfg.step_size_schedule
+    horizon = cfg.total_env_steps // 2
+    short = schedules(dataclasses.replace(cfg, schedule_env_steps=horizon), [0, horizon // 2, horizon, cfg.total_env_steps])
+    whole = schedules(cfg, [0, horizon, cfg.total_env_steps])
+    np.testing.assert_allclose(short[0], [n0, (n0 + n1) / 2, n1, n1], rtol=1e-6)  # decays twice as fast, then holds
+    np.testing.assert_allclose(whole[0], [n0, (n0 + n1) / 2, n1], rtol=1e-6)
+    assert 0.0 < cfg.step_size_switch <= 0.5  # the switch lies in the first half of the horizon
+    np.testing.assert_array_equal(short[1], np.float32([s0, s1, s1, s1]))
+    # a horizon past the run's end (a shortened run of a preset) ends with the run
+    assert dataclasses.replace(cfg, schedule_env_steps=10 * cfg.total_env_steps).schedule_steps == cfg.total_env_steps
+    with pytest.raises(ConfigError, match="schedule_env_steps"):
+        dataclasses.replace(cfg, schedule_env_steps=-1).validate()
+    older = {k: v for k, v in json.loads(to_json(cfg)).items() if k != "schedule_env_steps"}
+    assert migrate(older)["schedule_env_steps"] == 0  # those runs' schedules spanned the whole run
 
 
 def test_a_run_of_an_earlier_version_reads_at_its_old_behaviour(cfg, tmp_path):
