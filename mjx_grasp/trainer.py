@@ -262,7 +262,7 @@ class Trainer:
         succeeds in every episode is tested on them again under it (``select_*``: where success
         no longer ranks policies). One program serves both noises: the noise is its argument."""
         at = getattr(step_size, "sharding", None)  # the compiled program wants its arguments where step_size is
-        noise = lambda value: np.float32(value) if at is None else jax.device_put(np.float32(value), at)
+        noise = lambda value: jax.device_put(np.float32(value), at)
         res = {f"eval_{k}": v for k, v in program(actor, step_size, noise(self.cfg.eval_noise)).items()}
         perfect = to_host((res["eval_single_success"], res["eval_dual_success"]))  # the same on every process
         if self.cfg.select_noise > 0 and float(perfect[0]) == float(perfect[1]) == 1.0:
