@@ -5,6 +5,7 @@
     python eval.py experiments --suite compare --seeds 5 --out results/compare
     python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
     python eval.py belt POLICY --speeds 0.05 0.1 0.2 --episodes 50 --seed 0 --out DIR [--workers 2]
+    python eval.py conveyor POLICY --belt-speed 0.1 --rate 4 --minutes 10 --seed 0 --json [--plots DIR] [--video FILE]
     python eval.py export POLICY --out policy.npz [--onnx policy.onnx]
 
 POLICY is a run directory (its best policy) or an exported policy file (.npz); both are
@@ -206,6 +207,57 @@ def belt(args: argparse.Namespace) -> dict:
     return {**result, "written": written}
 
 
+def conveyor(args: argparse.Namespace) -> dict:
+    import os
+
+    if args.video is not None:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
+    from mjx_grasp.cell.report import CellVideo
+    from mjx_grasp.cell.run import run_conveyor
+    from mjx_grasp.cli import CliError, check_output_file, print_json
+    from mjx_grasp.config import CellConfig
+    from mjx_grasp.media import MediaError, check_video_output
+    from mjx_grasp.rundir import check_writable, load_trained
+
+    policy, trained = load_trained(args.policy)  # checked in full before the run
+    _check_sees_belt(args.policy, trained, "the conveyor")
+    cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
+                     mix=tuple(args.mix) if args.mix else CellConfig().mix)
+    cfg.validate()
+    plots = ("conveyor_timeline.png", "conveyor_throughput.png")
+    if args.plots is not None:
+        check_writable(args.plots, "--plots")
+        taken = [n for n in plots if (args.plots / n).exists()]
+        if taken and not args.overwrite:
+            raise CliError(f"{args.plots / taken[0]} exists; choose another --plots or pass --overwrite")
+    if args.video is not None:
+        check_output_file(args.video, "--video")
+        if args.video.exists() and not args.overwrite:
+            raise CliError(f"{args.video} exists; choose another --video or pass --overwrite")
+        check_video_output(640, 480)  # the renderer and the encoder work here
+    video = CellVideo(args.video) if args.video is not None else None
+
+    def show(line: dict) -> None:
+        if args.json:
+            print_json(line)
+        else:
+            print(f"object {line['object']:3d} {line['kind']:<9} seen as {line['detected_class'] or '-':<6} "
+                  f"arms {line['arms'] or '-'}  {line['outcome']:<7} {line['reason']}", flush=True)
+
+    try:
+        summary, written = run_conveyor(policy, cfg, args.seed, trained.env, noise=args.noise, reach=args.reach,
+                                        plots_dir=args.plots, video=video, on_object=show, progress=not args.json)
+    except MediaError as e:
+        raise CliError(str(e)) from None
+    if not args.json:
+        print(f"removed {summary['removed']} of {summary['objects']} ({summary['removal_rate']:.1%}); "
+              f"{summary['picks_per_minute']} picks/min; {summary['arm_arm_contacts']} arm-arm contacts; "
+              f"wall {summary['wall_s']} s ({summary['wall_s_per_simulated_minute']} s per simulated minute)")
+        for path in written:
+            print(f"wrote {path}")
+    return {**summary, "written": written}
+
+
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
     from mjx_grasp.config import COMPLETION_RULES
@@ -269,6 +321,24 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1,
                     help="processes that run the (speed, kind) cells side by side")
     bs.add_argument("--json", action="store_true", help="print only the JSON line")
+    cv = sub.add_parser("conveyor", help="the cell on a running belt: a stream of objects, the camera, the dispatcher")
+    cv.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    cv.add_argument("--belt-speed", type=cli.belt_speed, default=0.1, help="m/s (default 0.1)")
+    cv.add_argument("--rate", type=cli.finite_float(0.01, 600.0, "--rate"), default=4.0,
+                    help="foreign objects per minute, arriving at random (default 4)")
+    cv.add_argument("--minutes", type=cli.finite_float(0.01, 24 * 60.0, "--minutes"), default=10.0,
+                    help="simulated minutes of arrivals (default 10); the run then lets the last object pass")
+    cv.add_argument("--mix", type=cli.mix_entry, nargs="+", default=None, metavar="KIND=WEIGHT",
+                    help=f"the kinds that arrive and their weights, from {', '.join(FOREIGN_KINDS)} (default: all, even)")
+    cv.add_argument("--seed", type=cli.seed, default=0)
+    cv.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the policy's actions")
+    cv.add_argument("--reach", choices=["policy", "oracle"], default="policy",
+                    help="oracle: the reach's ceiling controller (the IK of the camera's points) instead of the policy")
+    cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
+    cv.add_argument("--plots", type=pathlib.Path, default=None, help="folder for the timeline and throughput PNGs")
+    cv.add_argument("--video", type=pathlib.Path, default=None,
+                    help="MP4 of the overhead and side views, 4 times faster than the cell (needs EGL or OSMesa)")
+    cv.add_argument("--overwrite", action="store_true", help="replace plots or a video already there")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
     rb.add_argument("policy", type=pathlib.Path, help=policy_help)
     rb.add_argument("--episodes", type=cli.episodes, default=50)
@@ -307,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_grasp.trainer import TrainingError
 
     command = {"reach": reach, "robustness": robustness, "experiments": experiments, "replay": replay,
-               "belt": belt, "export": export}[args.cmd]
+               "belt": belt, "conveyor": conveyor, "export": export}[args.cmd]
     try:
         result = command(args)
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:

@@ -67,6 +67,22 @@ def plain(obj: Any) -> Any:
     return obj
 
 
+def mix_entry(text: str) -> tuple[str, float]:
+    """``KIND=WEIGHT`` of ``eval.py conveyor --mix`` (a kind alone weighs 1)."""
+    from mjx_grasp.objects import FOREIGN_KINDS
+
+    kind, _, weight = text.partition("=")
+    if kind not in FOREIGN_KINDS:
+        raise argparse.ArgumentTypeError(f"unknown kind {kind!r} in --mix; choose from {', '.join(FOREIGN_KINDS)}")
+    try:
+        value = float(weight) if weight else 1.0
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--mix {text!r}: the weight must be a number") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"--mix {text!r}: the weight must be >= 0")
+    return kind, value
+
+
 def print_json(obj: Any) -> None:
     print(json.dumps(plain(obj), allow_nan=False), flush=True)
 

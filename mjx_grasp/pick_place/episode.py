@@ -94,6 +94,55 @@ class EpisodeResult:
                 "cycle_time_s": None if self.cycle_time is None else round(self.cycle_time, 2)}
 
 
+class Setpoints:
+    """The servo set-points of one commanded move, physics step by physics step.
+
+    A reach step (``duration`` None) follows the CR5's point-to-point profile and then may wait
+    to settle; a scripted step ramps linearly over its ``duration``. ``ride`` (2,) flags the
+    arms whose set-points ride a running belt (conveyor tracking), settling included. The
+    replay's episode and the conveyor cell's arms both run their moves through this."""
+
+    def __init__(self, q_from: np.ndarray, q_cmd: np.ndarray, env: EnvConfig, seq: SequenceConfig, dt: float,
+                 belt_speed: float, settle: bool, duration: float | None = None, ride: np.ndarray | None = None) -> None:
+        if duration is None:  # the env's step: a point-to-point move at the CR5's limits, then the wait to settle
+            seconds = float(reach_core.step_time(q_from, q_cmd, env, np))
+            move = float(np.abs(q_cmd - q_from)[:, :WRIST3].max())
+        else:  # a scripted step: one piece of a segment whose time law the plan made
+            seconds, move = duration, 0.0
+        self.ramp = max(1, round(seconds / dt))
+        delta = (q_cmd - q_from).ravel()
+        steps = np.arange(1, self.ramp + 1)
+        if move > 0.0:  # the set-point follows the move's velocity profile, at rest at both ends
+            self.fraction, rate = kinematics.move_profile(dt * steps, move)
+            self.velocity = delta[None] * rate[:, None]
+        else:  # a linear ramp at one speed, up to its last physics step
+            self.fraction = steps / self.ramp
+            self.velocity = np.where((steps < self.ramp)[:, None], delta[None] / (self.ramp * dt), 0.0)
+        self.q_from, self.q_cmd, self.dt, self.ride, self.settle = q_from, q_cmd, dt, ride, settle
+        self.tolerance = seq.settle_tolerance
+        self.substeps = seq.max_substeps if settle else self.ramp
+        self.belt = np.array([0.0, belt_speed, 0.0])
+        self.goal = self.previous = q_from
+
+    def at(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The set-point (2, 6) and its velocity (12,) at physics step ``n`` (from 1)."""
+        along, feed = (self.fraction[n - 1], self.velocity[n - 1]) if n <= self.ramp else (1.0, 0.0)
+        point = self.q_from + (self.q_cmd - self.q_from) * along
+        self.goal = self.q_cmd
+        if self.ride is not None:  # the set-point rides the belt: its speed is the feed-forward now
+            point = self.goal = reach_core.track_belt(point, self.belt * (n * self.dt), self.ride, np)
+            feed, self.previous = ((point - self.previous) / self.dt).ravel(), point
+        return point, feed
+
+    def settled(self, n: int, q: np.ndarray, rows: np.ndarray | None = None) -> bool:
+        """A settling move is done once the ramp is over and the joints (the ``rows`` arms'
+        of ``q`` (12,), all by default) are within the tolerance (checked every 5th step)."""
+        if not (self.settle and n >= self.ramp and n % 5 == 0):
+            return False
+        err = np.abs(q.reshape(-1, 6) - self.goal.reshape(-1, 6))
+        return bool(np.max(err if rows is None else err[rows]) < self.tolerance)
+
+
 class FenceStop(Exception):
     """The safety check refused a command (joint limits or the arms too close)."""
 
@@ -146,41 +195,11 @@ class Episode:
         q_from = self.q_cmd
         self.q_cmd = q_cmd.copy()
         self.finger_cmd = np.asarray(fingers, float).copy()
-        d.ctrl[w.index.finger_act[:, 0]] = self.finger_cmd
-        d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
-        arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
         settle = phase == "reach" if settle is None else settle
-        dt = w.model.opt.timestep
-        if duration is None:  # the env's step: a point-to-point move at the CR5's limits, then the wait to settle
-            seconds = float(reach_core.step_time(q_from, q_cmd, self.world.env, np))
-            move = float(np.abs(q_cmd - q_from)[:, :WRIST3].max())
-        else:  # a scripted step: one piece of a segment whose time law the plan made
-            seconds, move = duration, 0.0
-        ramp = max(1, round(seconds / dt))
-        delta = (q_cmd - q_from).ravel()
-        steps = np.arange(1, ramp + 1)
-        if move > 0.0:  # the set-point follows the move's velocity profile, at rest at both ends
-            fraction, rate = kinematics.move_profile(dt * steps, move)
-            velocity = delta[None] * rate[:, None]
-        else:  # a linear ramp at one speed, up to its last physics step
-            fraction = steps / ramp
-            velocity = np.where((steps < ramp)[:, None], delta[None] / (ramp * dt), 0.0)
+        move = Setpoints(q_from, q_cmd, self.world.env, self.seq, w.model.opt.timestep, w.belt_speed, settle,
+                         duration, ride)
         t_start = d.time
-        belt = np.array([0.0, w.belt_speed, 0.0])
-        previous = goal = q_from
-        for n in range(1, (self.seq.max_substeps if settle else ramp) + 1):
-            along, feed = (fraction[n - 1], velocity[n - 1]) if n <= ramp else (1.0, 0.0)
-            point = q_from + (q_cmd - q_from) * along
-            goal = self.q_cmd
-            if ride is not None:  # the set-point rides the belt: its speed is the feed-forward now
-                point = goal = reach_core.track_belt(point, belt * (n * dt), ride, np)
-                feed, previous = ((point - previous) / dt).ravel(), point
-            # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
-            d.ctrl[arm_act] = point.ravel() + w.servo_lead * feed + self.integral.ravel()
-            mujoco.mj_step(w.model, d)
-            if (settle and n >= ramp and n % 5 == 0
-                    and np.max(np.abs(d.qpos[arm_qpos] - goal.ravel())) < self.seq.settle_tolerance):
-                break
+        goal = self._move(move)
         if ride is not None:
             self.q_cmd = goal.copy()  # where the tracking has taken the command
         self.sim_time = d.time
@@ -204,6 +223,21 @@ class Episode:
         self.log.object_pos.append(d.xpos[w.object_body].copy())
         if self.frame_callback is not None:
             self.frame_callback(w.model, d)
+
+    def _move(self, move: Setpoints) -> np.ndarray:
+        """Run the physics through one commanded move (both arms); returns its final goal."""
+        w, d = self.world, self.world.data
+        d.ctrl[w.index.finger_act[:, 0]] = self.finger_cmd
+        d.ctrl[w.index.finger_act[:, 1]] = self.finger_cmd
+        arm_qpos, arm_act = w.index.arm_qpos.ravel(), w.index.arm_act.ravel()
+        for n in range(1, move.substeps + 1):
+            point, feed = move.at(n)
+            # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
+            d.ctrl[arm_act] = point.ravel() + w.servo_lead * feed + self.integral.ravel()
+            mujoco.mj_step(w.model, d)
+            if move.settled(n, d.qpos[arm_qpos]):
+                break
+        return move.goal
 
     # -- the reach ------------------------------------------------------------------------
     def reach(self, oracle: bool = False) -> tuple[bool, int]:
@@ -290,6 +324,14 @@ class Episode:
         rot = d.xmat[w.object_body].reshape(3, 3) @ self.object_rot0.T
         return (points - self.object_pos0) @ rot.T + d.xpos[w.object_body]
 
+    def _reanchor(self) -> None:
+        """The task's grasp and pre-grasp points moved to where the object is now, and the
+        object's pose now the reference of ``_on_object``."""
+        w, task = self.world, self.world.task
+        task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
+        self.object_pos0 = w.data.xpos[w.object_body].copy()
+        self.object_rot0 = w.data.xmat[w.object_body].reshape(3, 3).copy()
+
     def _track(self, q_plan: np.ndarray, shift: np.ndarray) -> np.ndarray:
         """The planned joint targets (2, 6) with the gripping TCPs moved by ``shift`` (3,) m, the
         fingers' world yaw kept: the approach follows the object on a moving belt, and what
@@ -368,9 +410,7 @@ class Episode:
             return result("collision", reach_steps, self.collisions[0])
         moving = w.belt_speed > 0
         if moving:  # plan the approach to where the object is now; it follows the belt from here
-            task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
-            self.object_pos0 = w.data.xpos[w.object_body].copy()
-            self.object_rot0 = w.data.xmat[w.object_body].reshape(3, 3).copy()
+            self._reanchor()
         t_plan = w.data.time
         plan = make_plan(w, self.q_cmd.copy(), seq)
         if plan is None:
@@ -435,13 +475,14 @@ class Episode:
         outcome, detail = self.judge_placement()
         return result(outcome, reach_steps, detail)
 
-    def judge_placement(self) -> tuple[str, str]:
-        """Inside the placement area's rim, resting on its table, and still."""
+    def judge_placement(self, obj=None) -> tuple[str, str]:
+        """Inside the placement area's rim, resting on its table, and still (the hull of
+        ``obj``, by default the task's object)."""
         w, d, scene = self.world, self.world.data, self.world.scene
-        t = w.task.target
+        obj = obj if obj is not None else w.task.target.obj
         rot = d.xmat[w.object_body].reshape(3, 3)
-        v = t.obj.mesh.vertices @ rot.T + d.xpos[w.object_body]
-        if not w.inside_placement(d, margin=-1e-3):
+        v = obj.mesh.vertices @ rot.T + d.xpos[w.object_body]
+        if not w.inside_placement(d, margin=-1e-3, obj=obj):
             return "missed_placement", f"object at {np.round(d.xpos[w.object_body], 3).tolist()}"
         if abs(v[:, 2].min() - scene.belt_top) > 0.01:
             return "missed_placement", f"object bottom {v[:, 2].min():.3f} m, table top {scene.belt_top:.3f} m"

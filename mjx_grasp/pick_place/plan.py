@@ -70,7 +70,7 @@ def wrist3_branches(r0: float, yaw: float) -> np.ndarray:
     return base + ks * math.pi
 
 
-def _ik_path(points: np.ndarray, base: np.ndarray, q_prev: np.ndarray, yaw: float | None = None) -> np.ndarray:
+def ik_path(points: np.ndarray, base: np.ndarray, q_prev: np.ndarray, yaw: float | None = None) -> np.ndarray:
     """Tool-down IK along (K, 3) world points, continuous in every joint.
 
     ``yaw`` keeps the fingers' world direction fixed, on the wrist3 branch continuous with
@@ -202,7 +202,7 @@ class _Script:
              yaw: dict[int, float]) -> None:
         """Each gripping arm's TCP in n steps along a straight line from its row of ``start``
         (2, 3) to that of ``end``, the fingers along ``yaw[arm]``."""
-        self.add(phase, {a: _ik_path(lerp(start[a], end[a], n), self.world.bases[a], self.last(a), yaw[a])
+        self.add(phase, {a: ik_path(lerp(start[a], end[a], n), self.world.bases[a], self.last(a), yaw[a])
                          for a in self.arms}, fingers)
 
     def hold(self, phase: str, n: int, fingers: float | np.ndarray) -> None:
@@ -266,13 +266,13 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
 
 
 def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
-           place_dy: float = 0.0) -> int:
+           place_shift: tuple[float, float] = (0.0, 0.0)) -> int:
     """Lift from the TCP points ``grasp`` (2, 3), transfer (to the mirror point, moved
-    ``place_dy`` along y), place, release, retreat and settle; returns the first step after the release."""
+    ``place_shift`` in x and y), place, release, retreat and settle; returns the first step after the release."""
     n = seq.interp_steps
     top = _raised(grasp, seq.lift_height)
     script.line("lift", grasp, top, n, FINGERS_CLOSED, yaw)
-    ends = _transfer(script, top, yaw, n, place_dy)
+    ends = _transfer(script, top, yaw, n, place_shift)
     low = ends.copy()
     low[:, 2] = grasp[:, 2] + seq.place_clearance
     # a base rotation turned the fingers with it: keep their yaw from here on
@@ -285,26 +285,35 @@ def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: Seque
     return attached_until
 
 
-def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0) -> Plan | None:
+def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
+                    footprint: np.ndarray | None = None) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
     place and release; None if infeasible. On a moving belt the object is gripped where the
     belt took it, so the carry is planned then, not at the reach's end (``LANDING_OFFSETS``
-    are the landings tried in turn)."""
+    are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
+    controller believes them (default: its hull where the world has it); given, the landing is
+    also moved across (x) to keep them inside the placement area (an object anywhere across
+    the belt), where by default only its y is kept inside."""
     script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
     # the belt may have carried the object past the placement area's ends: land it inside them
     d, s = world.data, world.scene
-    y = (world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])[:, 1]
-    y = y + offset
+    points = footprint if footprint is not None else (
+        world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])
+    y = points[:, 1] + offset
     room = PLACEMENT_RIM_WALL + PLACEMENT_PLAN_MARGIN
     dy = offset + max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
+    dx = 0.0
+    if footprint is not None:  # the landing mirrors x about the arms' base line
+        x = -points[:, 0]
+        dx = max(0.0, s.placement_x[0] + room - x.min()) + min(0.0, s.placement_x[1] - room - x.max())
     if world.task.dual:  # a rod lands centred as the sampler centres it, where both arms reach it
         centre = float(grasp[:, 1].mean())
         dy = float(np.clip(centre + offset, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
     try:
-        attached_until = _carry(script, grasp, yaw, seq, dy)
+        attached_until = _carry(script, grasp, yaw, seq, (dx, dy))
     except Unreachable:
         return None
     return script.finish(0, attached_until)
@@ -317,22 +326,23 @@ def _align(script: _Script, wrist3: dict[int, float], n: int) -> dict[int, np.nd
     for a in script.arms:
         q_branch = script.last(a).copy()
         q_branch[5] = wrist3[a]  # picks the branch; the move itself starts at the reached pose
-        goal = _ik_path(task.pregrasp[a][None], script.world.bases[a], q_branch, task.finger_yaw)[0]
+        goal = ik_path(task.pregrasp[a][None], script.world.bases[a], q_branch, task.finger_yaw)[0]
         moves[a] = lerp(script.last(a), goal, n)
     return moves
 
 
-def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int, dy: float = 0.0) -> np.ndarray:
+def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int,
+              shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """Carry the object in n steps from above the belt to above the mirror of its position
-    (x -> -x; then ``dy`` along y) in the placement area; returns where the TCPs end (2, 3)."""
+    (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs end (2, 3)."""
     if script.world.task.dual:
-        ends = _lock_step_ends(top) + np.array([0.0, dy, 0.0])
+        ends = _lock_step_ends(top) + np.array([shift[0], shift[1], 0.0])
         script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
-    path = _base_rotation(a, base, top[a], n, dy)
-    script.add("transfer", {a: _ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
+    path = _base_rotation(a, base, top[a], n, shift)
+    script.add("transfer", {a: ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
     ends = top.copy()
     ends[a] = path[-1]
     return ends
@@ -345,13 +355,14 @@ def _lock_step_ends(top: np.ndarray) -> np.ndarray:
     return top + shift
 
 
-def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int, dy: float = 0.0) -> np.ndarray:
+def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int,
+                   shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """One arm: n TCP points (n, 3) swinging about the arm's base at constant height from
-    ``start`` to its mirror point (x -> -x, then ``dy`` along y), on the side away from the other
-    arm; the radius changes linearly if ``dy`` moves the end (else it stays constant)."""
+    ``start`` to its mirror point (x -> -x, then moved by ``shift`` in x and y), on the side away
+    from the other arm; the radius changes linearly if ``shift`` moves the end (else it stays constant)."""
     rel = start - base
     radius, phi0 = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
-    end = np.array([-rel[0], rel[1] + dy])
+    end = np.array([-rel[0] + shift[0], rel[1] + shift[1]])
     radius1, phi1 = math.hypot(*end), math.atan2(end[1], end[0])  # the (moved) mirror point, same height
     # arm 1 (y < 0) swings clockwise, arm 2 anticlockwise
     if arm == 0:
@@ -364,12 +375,14 @@ def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int, dy: fl
 
 
 # ------------------------------------------------------------------------ the plan's sweep -----
-def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData | None = None) -> bool:
+def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData | None = None,
+                  attach: bool = True) -> bool:
     """Kinematic sweep of the scripted part with the object attached to the gripper:
     no arm contact with anything but the held object, no object contact with the platform,
     the coal or the placement rim on the way, and a landing inside the placement area.
     The object sits in the gripper as the task places it, or as it is in ``attached_pose``
-    (the data of a grip already made)."""
+    (the data of a grip already made). Without ``attach`` only the arms are swept (the
+    object stays where it is; its landing is the caller's to check)."""
     m, d, index = world.model, world.scratch, world.index
     t = world.task.target
     lead = world.task.arms[0]
@@ -388,7 +401,7 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
     for k in range(len(plan.q)):
         d.qpos[qpos] = plan.q[k].ravel()
         d.qpos[index.finger_qpos] = plan.fingers[k][:, None]
-        if plan.attached_from <= k < plan.attached_until:
+        if attach and plan.attached_from <= k < plan.attached_until:
             mujoco.mj_kinematics(m, d)
             pose = site_pose(d, index.tcp_site[lead]) @ rel
             quat = np.zeros(4)
@@ -398,6 +411,8 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
         mujoco.mj_collision(m, d)
         if world.arm_collisions(d, fingers_on_object=plan.phase[k] >= PHASES.index("descend")):
             return False
+        if not attach:
+            continue
         if k == plan.attached_until - 1 and not world.inside_placement(d, margin=PLACEMENT_PLAN_MARGIN):
             return False  # it would land on the rim or outside
         if plan.attached_from + 1 <= k < plan.attached_until - 1:

@@ -58,7 +58,7 @@ class ReplayTask:
         return Mode.DUAL if self.dual else Mode.SINGLE
 
 
-def _lay_on_belt(obj: objects.ForeignObject, xy: np.ndarray, yaw: float, top: float) -> Placed:
+def lay_on_belt(obj: objects.ForeignObject, xy: np.ndarray, yaw: float, top: float) -> Placed:
     rot = objects.rest_rotation(obj, yaw)
     z = top - float((obj.mesh.vertices @ rot.T)[:, 2].min())
     return Placed(obj=obj, pos=np.array([xy[0], xy[1], z]), rot=rot, yaw=yaw)
@@ -111,7 +111,7 @@ def draw_coal(rng: np.random.Generator, target: Placed, keep_clear: np.ndarray, 
     for _ in range(20 * n):
         if len(lumps) == n:
             break
-        lump = _lay_on_belt(objects.make_coal(rng), rng.uniform([scene.belt_x[0], scene.belt_y[0]],
+        lump = lay_on_belt(objects.make_coal(rng), rng.uniform([scene.belt_x[0], scene.belt_y[0]],
                                                                 [scene.belt_x[1], scene.belt_y[1]]),
                             float(rng.uniform(-math.pi, math.pi)), scene.belt_top)
         lo, hi = lump.aabb()
@@ -140,36 +140,45 @@ def propose_task(rng: np.random.Generator, kind: str, scene: SceneConfig, env: E
                  seq: SequenceConfig) -> ReplayTask | None:
     """One random pose of a new ``kind`` object with its grasp points; None if it does not fit."""
     obj = objects.make_object(kind, rng)
-    bases = np.array(scene.arm_bases)
     if obj.grasp == Mode.SINGLE:
         arm = int(rng.integers(0, 2))
         (x0, x1), (y0, y1) = scene_lib.arm_area(scene, arm)
-        placed = _lay_on_belt(obj, rng.uniform([x0, y0], [x1, y1]), float(rng.uniform(-math.pi, math.pi)), scene.belt_top)
-        if not _on_belt(*placed.aabb(), scene):
-            return None
-        z = grasp_height(placed, scene, seq)
-        grasp = np.zeros((2, 3))
-        grasp[arm] = [*grip_centre(placed), z]
+        placed = lay_on_belt(obj, rng.uniform([x0, y0], [x1, y1]), float(rng.uniform(-math.pi, math.pi)), scene.belt_top)
         arms: tuple[int, ...] = (arm,)
     else:
         centre = np.array([rng.uniform(scene.belt_x[0] + 0.1, scene.belt_x[1] - 0.1), rng.uniform(-0.1, 0.1)])
         yaw = math.pi / 2 + float(rng.uniform(-env.rod_max_angle, env.rod_max_angle))
-        placed = _lay_on_belt(obj, centre, yaw, scene.belt_top)
-        if not _on_belt(*placed.aabb(), scene):
-            return None
-        z = grasp_height(placed, scene, seq)
-        # sample_replay_task tries the listed separations in turn; start with the widest that fits the rod
-        sep = min(max(seq.rod_separations), obj.mbb.extents[0] - 2 * seq.rod_end_margin)
-        grasp = rod_points(placed, sep, z)
+        placed = lay_on_belt(obj, centre, yaw, scene.belt_top)
         arms = (0, 1)
+    if not _on_belt(*placed.aabb(), scene):
+        return None
+    return grasp_task(placed, arms, scene, env, seq)
+
+
+def grasp_task(placed: Placed, arms: tuple[int, ...], scene: SceneConfig, env: EnvConfig, seq: SequenceConfig,
+               separation: float | None = None, check_reach: bool = True) -> ReplayTask | None:
+    """The task of taking ``placed`` with ``arms``: grasp points (one arm across the width at
+    the centre; two arms ``separation`` apart along a rod, by default the widest listed that
+    fits) and pre-grasp points above them; None if a pre-grasp point is out of its arm's reach
+    (``check_reach``; a moving belt may bring it into reach later)."""
+    bases = np.array(scene.arm_bases)
+    z = grasp_height(placed, scene, seq)
+    grasp = np.zeros((2, 3))
+    if len(arms) == 1:
+        grasp[arms[0]] = [*grip_centre(placed), z]
+    else:
+        # sample_replay_task tries the listed separations in turn; start with the widest that fits the rod
+        sep = separation if separation is not None else min(max(seq.rod_separations),
+                                                            placed.obj.mbb.extents[0] - 2 * seq.rod_end_margin)
+        grasp = rod_points(placed, sep, z)
     z_pre = pregrasp_height(placed, z, scene, env, seq)
     pregrasp = grasp.copy()
     pregrasp[:, 2] = z_pre
-    for a in arms:
+    for a in arms if check_reach else ():
         _, ok = kinematics.tool_down_ik(pregrasp[a] - bases[a])
         if not ok or np.linalg.norm(pregrasp[a] - bases[a]) > scene.max_reach:
             return None
-    return ReplayTask(target=placed, coal=[], arms=arms, grasp=grasp, pregrasp=pregrasp,
+    return ReplayTask(target=placed, coal=[], arms=tuple(arms), grasp=grasp, pregrasp=pregrasp,
                       finger_yaw=float(kinematics.wrap_angle(placed.yaw + math.pi / 2)))
 
 

@@ -63,20 +63,30 @@ class ReplayWorld:
         # the keyframe stores the old qpos size: rewrite it with the belt's joint and the object's free joint
         key.qpos = qpos0 + [*t.pos, *t.quat]
         key.ctrl = ctrl0
-        self.model = spec.compile()
+        self._bind(spec.compile(), "object")
         m = self.model
+        mujoco.mj_resetDataKeyframe(m, self.data, 0)
+        if self.belt_speed > 0:  # running from the start, with the object riding it
+            self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
+            self.data.qvel[self.belt_dof] = self.belt_speed
+            dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
+            self.data.qvel[dof + 1] = self.belt_speed
+        mujoco.mj_forward(m, self.data)
+
+    def _bind(self, model: mujoco.MjModel, object_name: str) -> None:
+        """Look up, once, what the episode needs of a compiled replay model: its data, a
+        scratch copy, the arms' ids and servo gains, and the focused object ``object_name``."""
+        m = self.model = model
         self.data = mujoco.MjData(m)
         self.scratch = mujoco.MjData(m)  # for the planner's sweep and the fence's look-ahead
         self.index = scene_lib.SceneIndex.of(m)
-        self.bases = np.array(scene.arm_bases)
-        self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
+        self.bases = np.array(self.scene.arm_bases)
+        self.home_q = np.tile(kinematics.apply_tool_down(np.array(self.env.home_pose)), (N_AGENTS, 1))
 
         def gid(name: str) -> int:
             return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
 
-        self.object_geom = gid("object")
-        self.object_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
-        self.object_qpos = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
+        self.focus(object_name)
         self.finger_geoms = np.array([[gid(f"{p}finger_left"), gid(f"{p}finger_right")] for p in scene_lib.ARM_PREFIXES])
         self.arm_collision_geoms = [
             np.array([g for g in range(m.ngeom) if self.index.geom_arm[g] == a and m.geom_contype[g] | m.geom_conaffinity[g]])
@@ -87,13 +97,15 @@ class ReplayWorld:
         self.servo_lead = self._servo_kv / self._servo_kp  # kv / kp of each arm joint's position servo
         self._stiffness = 1.0
         self.belt_dof = None
-        mujoco.mj_resetDataKeyframe(m, self.data, 0)
-        if self.belt_speed > 0:  # running from the start, with the object riding it
-            self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
-            self.data.qvel[self.belt_dof] = self.belt_speed
-            dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
-            self.data.qvel[dof + 1] = self.belt_speed
-        mujoco.mj_forward(m, self.data)
+        self.watched_arms = (0, 1)  # whose contacts ``arm_collisions`` reports (a cell's pick: its own arms')
+
+    def focus(self, object_name: str) -> None:
+        """Point the object queries (contacts, holding, placement) at the free body ``object_name``
+        (its body, geom and joint share the name)."""
+        m = self.model
+        self.object_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, object_name)
+        self.object_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, object_name)
+        self.object_qpos = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, object_name)]
 
     def set_servo_stiffness(self, scale: float) -> None:
         """Every arm servo's kp times ``scale`` (kv by its square root: the damping ratio stays)."""
@@ -125,7 +137,7 @@ class ReplayWorld:
                 continue
             g1, g2 = int(c.geom1), int(c.geom2)
             a1, a2 = arm_of[g1], arm_of[g2]
-            if a1 < 0 and a2 < 0:
+            if (a1 < 0 and a2 < 0) or (a1 not in self.watched_arms and a2 not in self.watched_arms):
                 continue
             other = g2 if a1 >= 0 else g1
             mine = g1 if a1 >= 0 else g2
@@ -167,20 +179,21 @@ class ReplayWorld:
                 best = min(best, mujoco.mj_geomDistance(m, d, int(g1), int(g2), best, None))
         return best
 
-    def inside_placement(self, d: mujoco.MjData, margin: float = 0.0) -> bool:
-        """The object's hull lies within the placement area's rim (footprint only)."""
+    def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj: objects.ForeignObject | None = None) -> bool:
+        """The object's hull (``obj``'s, by default the task's) lies within the placement
+        area's rim (footprint only)."""
         rot = d.xmat[self.object_body].reshape(3, 3)
-        v = self.task.target.obj.mesh.vertices @ rot.T + d.xpos[self.object_body]
-        s = self.scene
-        rim = PLACEMENT_RIM_WALL + margin
-        return bool(v[:, 0].min() >= s.placement_x[0] + rim and v[:, 0].max() <= s.placement_x[1] - rim
-                    and v[:, 1].min() >= s.belt_y[0] + rim and v[:, 1].max() <= s.belt_y[1] - rim)
+        mesh = (obj if obj is not None else self.task.target.obj).mesh
+        return inside_placement_area(mesh.vertices @ rot.T + d.xpos[self.object_body], self.scene, margin)
 
 
-def _driven_belt(spec: mujoco.MjSpec, scene: SceneConfig) -> mujoco.MjsBody:
+def _driven_belt(spec: mujoco.MjSpec, scene: SceneConfig, upstream: float = BELT_UPSTREAM,
+                 segment: float | None = None) -> mujoco.MjsBody:
     """Replace the scene's static belt slab by one on a y-slide joint with a velocity servo
-    (``BELT_JOINT``, actuator ``belt_drive``), reaching ``BELT_UPSTREAM`` m further upstream;
-    returns its body (the coal's parent). The arms keep meeting the static belt-top plane."""
+    (``BELT_JOINT``, actuator ``belt_drive``), reaching ``upstream`` m further upstream;
+    returns its body (the coal's parent). The arms keep meeting the static belt-top plane.
+    ``segment`` (m) splits a long slab into boxes of at most that length, end to end (one
+    box hundreds of metres long would make contacts on it imprecise)."""
     static = spec.geom("belt")
     size, pos, rgba = list(static.size), list(static.pos), list(static.rgba)
     contype, conaffinity = static.contype, static.conaffinity
@@ -189,13 +202,25 @@ def _driven_belt(spec: mujoco.MjSpec, scene: SceneConfig) -> mujoco.MjsBody:
     static.name = "belt_static"
     slab = spec.worldbody.add_body(name="belt_slab")
     slab.add_joint(name=BELT_JOINT, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0])
-    size[1] += BELT_UPSTREAM / 2
-    pos[1] -= BELT_UPSTREAM / 2
-    g = slab.add_geom(name="belt", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=rgba)
-    g.contype, g.conaffinity = contype, conaffinity
+    y_lo, y_hi = pos[1] - size[1] - upstream, pos[1] + size[1]
+    pieces = 1 if segment is None else max(1, int(np.ceil((y_hi - y_lo) / segment)))
+    edges = np.linspace(y_lo, y_hi, pieces + 1)
+    for i in range(pieces):
+        half = [size[0], (edges[i + 1] - edges[i]) / 2, size[2]]
+        centre = [pos[0], (edges[i + 1] + edges[i]) / 2, pos[2]]
+        g = slab.add_geom(name="belt" if i == 0 else f"belt{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half, pos=centre,
+                          rgba=rgba)
+        g.contype, g.conaffinity = contype, conaffinity
     drive = spec.add_actuator(name="belt_drive", target=BELT_JOINT, trntype=mujoco.mjtTrn.mjTRN_JOINT)
     drive.set_to_velocity(kv=BELT_DRIVE_GAIN)
     return slab
+
+
+def inside_placement_area(points: np.ndarray, scene: SceneConfig, margin: float = 0.0) -> bool:
+    """Whether world points (n, 3) lie, in x and y, inside the placement area's rim by ``margin``."""
+    rim = PLACEMENT_RIM_WALL + margin
+    return bool(points[:, 0].min() >= scene.placement_x[0] + rim and points[:, 0].max() <= scene.placement_x[1] - rim
+                and points[:, 1].min() >= scene.belt_y[0] + rim and points[:, 1].max() <= scene.belt_y[1] - rim)
 
 
 def site_pose(d: mujoco.MjData, site: int) -> np.ndarray:

@@ -1,0 +1,255 @@
+"""One pick in the conveyor cell: the replay's episode (``pick_place.Episode``: the policy's
+reach, the scripted approach, grip, carry and place, the fence) run on a moving stream with
+the other arm busy with picks of its own.
+
+The episode's logic is the replay's, unchanged; what differs is where it looks and how its
+moves reach the servos:
+
+- **From the camera.** The task (grasp and pre-grasp points) is planned from the detected box,
+  and until the grip the object is believed to be where the belt has carried that detection
+  (the belt's speed is known: its drive's encoder); the true pose is never read. After the
+  grip, the carry's landing is checked with the detected box carried by the gripper.
+- **Shared time.** The episode runs as a coroutine of the cell's loop (a thread that runs only
+  while the loop waits for it): each commanded move is handed to the loop, which steps the
+  physics for both arms' moves at once (``Setpoints``) and hands control back when this move
+  is done. Its own arms' commands are its; the other arm's rows follow that arm.
+- **The fence waits.** A single-arm command that would bring the arms within the fence's margin
+  waits for the other arm (in steps of ``WAIT_STEP``) for up to ``CellConfig.fence_wait``
+  seconds before the pick is given up; a two-arm pick's own fence stop is immediate, as in the
+  replay.
+- **Back home.** After its episode the arm returns to the home pose (the reach's start), raised
+  first if it is low, at the CR5's limits.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import kinematics
+from mjx_grasp.config import SequenceConfig
+from mjx_grasp.observation import N_AGENTS
+from mjx_grasp.pick_place.episode import Episode, EpisodeResult, FenceStop, Setpoints
+from mjx_grasp.pick_place.plan import (
+    LANDING_OFFSETS,
+    PHASES,
+    PLACEMENT_PLAN_MARGIN,
+    Unreachable,
+    ik_path,
+    lerp,
+    make_carry_plan,
+    plan_is_clear,
+    step_durations,
+)
+from mjx_grasp.pick_place.world import FINGERS_OPEN, inside_placement_area, site_pose
+
+WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
+RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
+RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
+RETURN_STEPS = 20  # waypoints of each stretch of the way home
+
+
+class Cancelled(BaseException):
+    """The cell's run ended while this pick was under way (not an outcome: the thread stops)."""
+
+
+class CellPick(Episode):
+    """The replay's episode as one arm's (or both arms') pick in the cell; see the module."""
+
+    def __init__(self, cell, world, index: int, arms: tuple[int, ...], planned_at: float, policy,
+                 seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy") -> None:
+        super().__init__(world, policy, seq, noise, rng)
+        self.cell, self.index, self.arms, self.reach_mode = cell, index, tuple(arms), reach
+        self.others = [a for a in range(N_AGENTS) if a not in self.arms]
+        self.q_cmd = cell.commands.copy()
+        self.finger_cmd = cell.fingers.copy()
+        self.planned_at = planned_at  # the task's points are where the belt had the object then
+        self.move: Setpoints | None = None
+        self.n = 0
+        self.result: EpisodeResult | None = None
+        self.error: BaseException | None = None
+        self.return_time = 0.0
+        self.wait_time = 0.0
+        self.started = float(world.data.time)
+        self.finished: float | None = None
+        self.cancelled = False
+        self.stuck: str | None = None  # why the arm could not get home (it is then out of service)
+        self._to_pick, self._to_cell = threading.Semaphore(0), threading.Semaphore(0)
+        self._thread = threading.Thread(target=self._main, daemon=True)
+        self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
+
+    # -- the coroutine ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Run the pick until its first move is handed over (or it ends)."""
+        self._thread.start()
+        self._to_cell.acquire()
+
+    def resume(self) -> None:
+        """The current move is done: run the pick until it hands over the next (or ends)."""
+        self._to_pick.release()
+        self._to_cell.acquire()
+
+    def cancel(self) -> None:
+        self.cancelled = True
+        if self._thread.is_alive():
+            self._to_pick.release()
+            self._thread.join()
+
+    @property
+    def done(self) -> bool:
+        return self.finished is not None
+
+    def _main(self) -> None:
+        try:
+            self._reanchor()  # the detection's points, where the belt has them now
+            self.result = self.run(self.reach_mode)
+            self.world.set_servo_stiffness(1.0)  # a two-arm pick that ended mid-carry leaves them soft
+            try:
+                self._go_home()
+            except FenceStop as e:
+                self.stuck = f"return home: {e}"
+        except Cancelled:
+            return
+        except BaseException as e:  # noqa: BLE001 - handed to the cell's loop, which raises it
+            self.error = e
+        self.finished = float(self.world.data.time)
+        self.move = None
+        self._to_cell.release()
+
+    def _move(self, move: Setpoints) -> np.ndarray:
+        """Hand the move to the cell's loop; come back when it is done."""
+        w, d = self.world, self.world.data
+        for a in self.arms:
+            d.ctrl[w.index.finger_act[a]] = self.finger_cmd[a]
+        self.cell.commands[list(self.arms)] = move.q_cmd[list(self.arms)]
+        self.cell.fingers[list(self.arms)] = self.finger_cmd[list(self.arms)]
+        self.move, self.n = move, 0
+        self._to_cell.release()
+        self._to_pick.acquire()
+        if self.cancelled:
+            raise Cancelled
+        goal = move.goal
+        self.cell.commands[list(self.arms)] = goal[list(self.arms)]
+        return goal
+
+    # -- the episode's hooks ----------------------------------------------------------------
+    def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None,
+                settle: bool | None = None, ride: np.ndarray | None = None) -> None:
+        """The episode's control step with the other arm's rows taken from that arm."""
+        q_cmd, fingers = q_cmd.copy(), np.asarray(fingers, float).copy()
+        q_cmd[self.others] = self.q_cmd[self.others] = self.cell.commands[self.others]
+        fingers[self.others] = self.cell.fingers[self.others]
+        super().control(q_cmd, fingers, phase, duration, settle, ride)
+
+    def fence(self, q_cmd: np.ndarray) -> None:
+        for a in self.arms:
+            if not kinematics.within_limits(q_cmd[a]):
+                raise FenceStop(f"arm{a + 1} command leaves its joint limits")
+        waited = 0.0
+        while True:
+            q = self.cell.commands.copy()
+            q[list(self.arms)] = q_cmd[list(self.arms)]
+            dist = self.world.arm_distance(q, self.seq.fence_margin)
+            if dist >= self.seq.fence_margin:
+                return
+            if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
+                raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
+            self._hold(WAIT_STEP)
+            waited += WAIT_STEP
+            self.wait_time += WAIT_STEP
+
+    def _hold(self, seconds: float) -> None:
+        w = self.world
+        self._move(Setpoints(self.q_cmd, self.q_cmd, w.env, self.seq, w.model.opt.timestep, w.belt_speed, False,
+                             seconds))
+
+    def _on_object(self, points: np.ndarray) -> np.ndarray:
+        """Where the belt has carried points planned at ``planned_at`` (the camera's belief)."""
+        return points + np.array([0.0, self.world.belt_speed * (self.world.data.time - self.planned_at), 0.0])
+
+    def _reanchor(self) -> None:
+        task = self.world.task
+        task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
+        task.target.pos = self._on_object(task.target.pos[None])[0]
+        self.planned_at = float(self.world.data.time)
+
+    def _believed_box(self) -> np.ndarray:
+        """The detected box's corners (8, 3), where the belt has carried it by now."""
+        t = self.world.task.target
+        return self._on_object(t.obj.mesh.vertices @ t.rot.T + t.pos)
+
+    def _carry_plan(self):
+        """As the replay's, from the camera's box: the landing's footprint is the detected box
+        carried by the lead gripper, the sweep is of the arms (the object's true shape is
+        not known to the controller)."""
+        w, d = self.world, self.world.data
+        lead = w.task.arms[0]
+        box = self._believed_box()
+        tcp_now = site_pose(d, w.index.tcp_site[lead])
+        in_tcp = np.linalg.inv(tcp_now) @ np.c_[box, np.ones(len(box))].T
+        for offset in LANDING_OFFSETS:
+            plan = make_carry_plan(w, self.q_cmd.copy(), self.seq, offset, footprint=box)
+            if plan is None:
+                continue
+            release = plan.attached_until - 1
+            w.scratch.qpos[:] = d.qpos
+            w.scratch.qpos[w.index.arm_qpos.ravel()] = plan.q[release].ravel()
+            mujoco.mj_kinematics(w.model, w.scratch)
+            landed = (site_pose(w.scratch, w.index.tcp_site[lead]) @ in_tcp)[:3].T
+            if inside_placement_area(landed, w.scene, PLACEMENT_PLAN_MARGIN) and plan_is_clear(w, plan, attach=False):
+                self.carry = plan
+                return plan
+        return None
+
+    def judge_placement(self, obj=None) -> tuple[str, str]:
+        """Judged on the object's true hull (the scoring, not the controller)."""
+        return super().judge_placement(self.cell.stream.arrivals[self.index].placed.obj)
+
+    # -- after the episode ------------------------------------------------------------------
+    def _go_home(self) -> None:
+        """Back to the home pose, fingers open, at the CR5's limits: the gripper up first if it
+        is low, then a joint move home, which swings an arm back the way its transfer came. A
+        two-arm pick that placed its object first goes back along its transfer, both arms in
+        lock step (their bases turned inwards to carry it: swung home from the placement area
+        they would pass through each other), then sends its arms home one after the other,
+        each under the fence."""
+        w = self.world
+        t0 = float(w.data.time)
+        fingers = self.finger_cmd.copy()
+        fingers[list(self.arms)] = FINGERS_OPEN
+        self.finger_cmd = fingers
+        behind = all(w.tcp_of(a, self.q_cmd[a])[0] < w.bases[a][0] for a in self.arms)  # over the placement side
+        if len(self.arms) == N_AGENTS and behind and self.carry is not None:
+            # the transfer's joint path backwards, from above the landing to above the belt
+            transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
+            back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
+            self._run_path(np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]]), fingers)
+        for a in self.arms:
+            q = self.q_cmd.copy()
+            p = w.tcp_of(a, q[a])
+            if p[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT:
+                path = q[None].repeat(RETURN_STEPS, 0)
+                try:
+                    path[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
+                    self._run_path(path, fingers)
+                except Unreachable:
+                    pass  # straight to the joint move
+            q = self.q_cmd.copy()
+            home = q.copy()
+            home[a] = w.home_q[a]
+            self._run_path(lerp(q, home, RETURN_STEPS), fingers)
+        self.return_time = float(w.data.time) - t0
+
+    def _run_path(self, path: np.ndarray, fingers: np.ndarray) -> None:
+        """Joint targets (K, 2, 6) for this pick's arms, timed by the scripted segments' law."""
+        w = self.world
+        seconds = step_durations(path, np.repeat(fingers[None], len(path), 0), self.q_cmd, fingers, self.seq)
+        for q_k, dt_k in zip(path, seconds):
+            q_k = q_k.copy()
+            q_k[self.others] = self.cell.commands[self.others]
+            self.fence(q_k)
+            move = Setpoints(self.q_cmd, q_k, w.env, self.seq, w.model.opt.timestep, w.belt_speed, False, float(dt_k))
+            self.q_cmd = q_k
+            self._move(move)

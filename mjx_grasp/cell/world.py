@@ -1,0 +1,129 @@
+"""The conveyor cell's MuJoCo world: the replay scene with a long driven belt, the overhead
+camera, every foreign object of the stream, and the coal along the belt.
+
+All of the stream's objects are in the model from the start, as free bodies waiting off the
+scene (no contacts, no gravity) until their arrival time, when the feeder lays them on the
+running belt at the feed line with the belt's velocity; from there they ride it by friction.
+An object placed by an arm is cleared from the placement table once its pick has ended (a
+chute or a worker empties the bin), and one that leaves downstream, or falls off the belt,
+is taken out of the simulation the same way. The coal lumps are fixed to the belt slab.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import mujoco
+import numpy as np
+
+from mjx_grasp import scene as scene_lib
+from mjx_grasp.cell.camera import add_camera
+from mjx_grasp.cell.stream import Stream
+from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig
+from mjx_grasp.pick_place.world import (
+    BELT_JOINT,
+    OBJECT_CONAFFINITY,
+    OBJECT_CONDIM,
+    REPLAY_NOSLIP_ITERATIONS,
+    ReplayWorld,
+    _driven_belt,
+)
+
+BELT_SEGMENT = 4.0  # m: the long slab is boxes of at most this length
+WAITING_POS = (3.0, 0.0, -5.0)  # where objects wait before they arrive and after they are gone
+KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "long_wood": (0.7, 0.5, 0.28, 1.0),
+             "rod": (0.45, 0.47, 0.5, 1.0)}
+
+
+def object_name(i: int) -> str:
+    return f"obj{i}"
+
+
+class CellWorld(ReplayWorld):
+    """The cell's model and data; ``view(i, task)`` is the replay-world face of object ``i``
+    that one pick's episode and planner work with (same model and data)."""
+
+    def __init__(self, stream: Stream, cell: CellConfig, scene: SceneConfig = SceneConfig(),
+                 env: EnvConfig = EnvConfig()) -> None:
+        if not stream.arrivals:
+            raise ValueError("the stream has no arrivals: raise the rate or the minutes")
+        self.stream, self.cell, self.scene, self.env = stream, cell, scene, env
+        self.belt_speed = float(cell.belt_speed)
+        self.task = None
+        spec = scene_lib.build_spec(scene, env)
+        spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
+        upstream = (scene.belt_y[0] - cell.feed_y) + self.belt_speed * stream.horizon + 1.0
+        slab = _driven_belt(spec, scene, upstream=upstream, segment=BELT_SEGMENT)
+        add_camera(spec, cell.camera)
+        key = spec.keys[0]
+        qpos0, ctrl0 = list(key.qpos) + [0.0], list(key.ctrl) + [self.belt_speed]
+        for a in stream.arrivals:
+            name = object_name(a.index)
+            spec.add_mesh(name=name, uservert=np.asarray(a.placed.obj.mesh.vertices, float).ravel().tolist())
+            body = spec.worldbody.add_body(name=name, pos=list(WAITING_POS), gravcomp=1.0)
+            body.add_freejoint(name=name)
+            g = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, density=a.placed.obj.density,
+                              rgba=list(KIND_RGBA[a.kind]), friction=[1.0, 0.02, 0.001])
+            g.contype, g.conaffinity, g.condim = 0, 0, OBJECT_CONDIM
+            qpos0 += [*WAITING_POS, *a.placed.quat]
+        for j, obj in enumerate(stream.coal_meshes):
+            spec.add_mesh(name=f"coalmesh{j}", uservert=np.asarray(obj.mesh.vertices, float).ravel().tolist())
+        for i, lump in enumerate(stream.coal):
+            g = slab.add_geom(name=f"coal_lump{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"coalmesh{lump.mesh}",
+                              pos=list(lump.placed.pos), quat=list(lump.placed.quat), rgba=[0.06, 0.06, 0.07, 1.0],
+                              density=stream.coal_meshes[lump.mesh].density)
+            g.contype, g.conaffinity = scene_lib.COAL_BIT, scene_lib.OBJECT_BIT
+        key.qpos, key.ctrl = qpos0, ctrl0
+        self._bind(spec.compile(), object_name(0))
+        m, d = self.model, self.data
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        self.belt_dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
+        self.belt_qpos = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, BELT_JOINT)]
+        d.qvel[self.belt_dof] = self.belt_speed
+        self.geoms = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, object_name(a.index)) for a in stream.arrivals],
+                              int)
+        self.bodies = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, object_name(a.index))
+                                for a in stream.arrivals], int)
+        jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, object_name(a.index)) for a in stream.arrivals]
+        self.qpos_adr, self.dof_adr = m.jnt_qposadr[jnt], m.jnt_dofadr[jnt]
+        self.arm_geoms = np.flatnonzero(self.index.geom_arm >= 0)
+        mujoco.mj_forward(m, d)
+
+    def view(self, i: int, task, arms: tuple[int, ...]) -> ReplayWorld:
+        """Object ``i`` as a pick's world: the replay world's queries pointed at it, its task
+        the one planned from the camera, and arm contacts watched for ``arms`` only."""
+        v = copy.copy(self)
+        v.focus(object_name(i))
+        v.task, v.watched_arms = task, tuple(arms)
+        return v
+
+    def feed(self, i: int) -> None:
+        """Lay object ``i`` on the running belt at its arrival pose, moving with the belt."""
+        m, d, a = self.model, self.data, self.stream.arrivals[i]
+        g, b = self.geoms[i], self.bodies[i]
+        # the broadphase filters bodies by the union of their geoms' bits first: both change
+        m.geom_contype[g] = m.body_contype[b] = scene_lib.OBJECT_BIT
+        m.geom_conaffinity[g] = m.body_conaffinity[b] = OBJECT_CONAFFINITY
+        m.body_gravcomp[b] = 0.0
+        q, v = self.qpos_adr[i], self.dof_adr[i]
+        d.qpos[q: q + 3] = a.placed.pos + np.array([0.0, 0.0, 1e-3])
+        d.qpos[q + 3: q + 7] = a.placed.quat
+        d.qvel[v: v + 6] = [0.0, self.belt_speed, 0.0, 0.0, 0.0, 0.0]
+
+    def remove(self, i: int) -> None:
+        """Take object ``i`` out of the scene (picked and cleared, gone downstream, or fallen)."""
+        m, d = self.model, self.data
+        g, b = self.geoms[i], self.bodies[i]
+        m.geom_contype[g] = m.geom_conaffinity[g] = m.body_contype[b] = m.body_conaffinity[b] = 0
+        m.body_gravcomp[b] = 1.0
+        q, v = self.qpos_adr[i], self.dof_adr[i]
+        d.qpos[q: q + 3] = WAITING_POS
+        d.qvel[v: v + 6] = 0.0
+
+    def pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Object ``i``'s true position (3,) and rotation (3, 3) (ground truth, for scoring)."""
+        q = self.qpos_adr[i]  # from the joint, so an object fed this step is where it was laid
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, self.data.qpos[q + 3: q + 7])
+        return self.data.qpos[q: q + 3].copy(), rot.reshape(3, 3)

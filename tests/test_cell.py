@@ -1,0 +1,345 @@
+"""Conveyor operation: the stream's arrivals, the camera's detections against the truth on
+rendered frames, the dispatcher's choices on hand-made queues, and short runs of the cell."""
+
+import json
+import math
+import os
+import pathlib
+
+import numpy as np
+import pytest
+from scipy import stats
+
+import eval as eval_cli
+from mjx_grasp import objects
+from mjx_grasp.cell import dispatch
+from mjx_grasp.cell.camera import back_project, box_of_points, min_area_rectangle, true_box
+from mjx_grasp.cell.stream import Arrival, Stream, arrival_times, draw_kinds, draw_stream
+from mjx_grasp.config import CameraConfig, CellConfig, ConfigError, EnvConfig, SceneConfig
+from mjx_grasp.modes import Mode
+from mjx_grasp.pick_place.tasks import lay_on_belt
+from mjx_grasp.policy import load_policy
+from mjx_grasp.rundir import load_trained
+
+SCENE = SceneConfig()
+CONVEYOR_POLICY = pathlib.Path(__file__).resolve().parents[1] / "docs" / "belt_sweep" / "conveyor_s0.npz"
+
+
+def _need_rendering() -> None:
+    """The cell's camera renders with MuJoCo's offscreen renderer: skip without one (CI has it)."""
+    import mujoco
+
+    from mjx_grasp import scene
+
+    try:
+        mujoco.Renderer(scene.load_model(), 32, 32).close()
+    except Exception:
+        if os.environ.get("MJX_GRASP_REQUIRE_GL"):
+            pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
+        pytest.skip("no offscreen rendering here")
+
+
+# ----------------------------------------------------------------------------- arrivals -----
+def test_arrivals_are_a_poisson_stream_at_the_rate():
+    rng = np.random.default_rng(0)
+    rate, minutes = 6.0, 2000.0
+    times = arrival_times(rng, rate, minutes)
+    assert np.all(np.diff(times) > 0) and times[-1] < 60 * minutes
+    # the count: Poisson with mean rate * minutes (12,000; sd 110)
+    assert abs(len(times) - rate * minutes) < 4 * math.sqrt(rate * minutes)
+    gaps = np.diff(np.r_[0.0, times])
+    assert gaps.mean() == pytest.approx(60 / rate, rel=0.03)
+    assert gaps.std() / gaps.mean() == pytest.approx(1.0, abs=0.04)  # exponential: the CV is 1
+    assert stats.kstest(gaps, "expon", args=(0, 60 / rate)).pvalue > 0.01
+    # counts per minute: Poisson, so variance = mean
+    per_minute = np.bincount((times // 60).astype(int), minlength=int(minutes))
+    assert per_minute.var() / per_minute.mean() == pytest.approx(1.0, abs=0.08)
+
+
+def test_kinds_follow_the_mix():
+    rng = np.random.default_rng(1)
+    mix = (("gangue", 3.0), ("rod", 1.0), ("wood", 0.0))
+    kinds = draw_kinds(rng, 20_000, mix)
+    counts = [kinds.count(k) for k in ("gangue", "rod", "wood")]
+    assert counts[2] == 0
+    assert stats.chisquare(counts[:2], [15_000, 5_000]).pvalue > 0.01
+
+
+def test_a_stream_lands_its_objects_on_the_belt_clear_of_each_other_and_of_the_coal():
+    cell = CellConfig(rate=20.0, minutes=2.0)
+    stream = draw_stream(np.random.default_rng(2), cell, SCENE, EnvConfig())
+    assert len(stream.arrivals) > 20
+    v = cell.belt_speed
+    boxes = []
+    for a in stream.arrivals:
+        lo, hi = a.placed.aabb()
+        assert a.placed.pos[1] == pytest.approx(cell.feed_y)  # at the feed line when it lands
+        assert lo[0] >= SCENE.belt_x[0] and hi[0] <= SCENE.belt_x[1]
+        assert lo[2] == pytest.approx(SCENE.belt_top, abs=1e-9)  # lying on the belt
+        boxes.append((lo - [0, v * a.time, 0], hi - [0, v * a.time, 0]))  # in the slab's frame
+    for i, (lo, hi) in enumerate(boxes):  # no two overlap where they lie on the slab
+        for lo2, hi2 in boxes[i + 1: i + 5]:
+            assert not (np.all(lo[:2] <= hi2[:2]) and np.all(hi[:2] >= lo2[:2]))
+        for lump in stream.coal:
+            clo, chi = lump.placed.aabb()
+            assert not (np.all(clo[:2] <= hi[:2] + cell.coal_clearance - 1e-9)
+                        and np.all(chi[:2] >= lo[:2] - cell.coal_clearance + 1e-9))
+    assert stream.horizon >= 60 * cell.minutes + (cell.exit_y - cell.feed_y) / v
+
+
+def test_cell_config_refuses_bad_values():
+    for bad, message in [(dict(belt_speed=0.0), "belt_speed"), (dict(rate=-1.0), "rate"),
+                         (dict(mix=(("coal", 1.0),)), "unknown kind"), (dict(mix=(("rod", 1.0), ("rod", 2.0))), "twice"),
+                         (dict(camera=CameraConfig(fps=0.0)), "fps")]:
+        with pytest.raises(ConfigError, match=message):
+            CellConfig(**bad).validate()
+
+
+# ------------------------------------------------------------------------------- camera -----
+def test_the_minimum_area_rectangle_of_a_turned_rectangle_is_itself():
+    rng = np.random.default_rng(3)
+    yaw, centre, size = 0.6, np.array([0.7, -0.2]), (0.3, 0.08)
+    u, w = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
+    corners = np.array([centre + s * size[0] / 2 * u + t * size[1] / 2 * w for s in (-1, 1) for t in (-1, 1)])
+    inside = centre + rng.uniform(-0.5, 0.5, (200, 1)) * size[0] * u + rng.uniform(-0.5, 0.5, (200, 1)) * size[1] * w
+    c, long_side, short_side, found = min_area_rectangle(np.r_[corners, inside])
+    np.testing.assert_allclose(c, centre, atol=1e-9)
+    assert (long_side, short_side) == pytest.approx(size, abs=1e-9)
+    assert found == pytest.approx(yaw, abs=1e-9)
+
+
+def test_back_projection_inverts_the_pinhole_camera():
+    cfg = CameraConfig()
+    cam_pos = np.array(cfg.pos)
+    cam_mat = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # xyaxes (0,1,0), (-1,0,0)
+    world = np.array([[0.5, -0.3, -0.22], [0.8, 0.9, -0.1]])
+    local = (world - cam_pos) @ cam_mat  # into the camera's frame
+    depth = -local[:, 2]
+    f = 0.5 * cfg.height / math.tan(math.radians(cfg.fovy) / 2)
+    cols = local[:, 0] / depth * f + cfg.width / 2 - 0.5
+    rows = -local[:, 1] / depth * f + cfg.height / 2 - 0.5
+    np.testing.assert_allclose(back_project(rows, cols, depth, cam_pos, cam_mat, cfg), world, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def still_scene():
+    """Three objects lying still on a stopped stretch of the cell's belt, the arms at home
+    (clear of the grippers, which hang over the belt at x = 0.65 m)."""
+    _need_rendering()
+    from mjx_grasp.cell.camera import Camera
+    from mjx_grasp.cell.world import CellWorld
+
+    rng = np.random.default_rng(5)
+    placed = [lay_on_belt(objects.make_gangue(rng), np.array([0.55, -0.9]), 0.3, SCENE.belt_top),
+              lay_on_belt(objects.make_wood(rng), np.array([0.5, -0.3]), -1.0, SCENE.belt_top),
+              lay_on_belt(objects.make_rod(rng), np.array([0.82, 0.0]), math.pi / 2 + 0.1, SCENE.belt_top)]
+    stream = Stream(arrivals=[Arrival(index=i, time=0.0, placed=p) for i, p in enumerate(placed)], coal_meshes=[],
+                    coal=[], horizon=1.0)
+    world = CellWorld(stream, CellConfig(), SCENE, EnvConfig())
+    for i in range(len(placed)):
+        world.feed(i)
+    world.data.qvel[:] = 0.0  # held still: the belt's drive is not stepped here
+    import mujoco
+
+    mujoco.mj_forward(world.model, world.data)
+    camera = Camera(world.model, CameraConfig(depth_noise=0.0), SCENE, world.geoms, world.arm_geoms,
+                    np.random.default_rng(0))
+    yield world, camera, placed
+    camera.close()
+
+
+def test_the_camera_sees_the_belt_at_its_height(still_scene):
+    world, camera, _ = still_scene
+    depth, ids = camera.render(world.data)
+    belt = np.isin(ids, [g for g in range(world.model.ngeom) if world.model.geom(g).name.startswith("belt")])
+    rows, cols = np.nonzero(belt)
+    cam = camera.cam
+    points = back_project(rows, cols, depth[rows, cols], world.data.cam_xpos[cam], world.data.cam_xmat[cam].reshape(3, 3),
+                          camera.cfg)
+    assert len(points) > 10_000
+    np.testing.assert_allclose(points[:, 2], SCENE.belt_top, atol=2e-3)  # the slab's top, back-projected
+    assert points[:, 0].min() >= SCENE.belt_x[0] - 5e-3 and points[:, 0].max() <= SCENE.belt_x[1] + 5e-3
+
+
+def test_detections_match_the_true_boxes_and_classes(still_scene):
+    world, camera, placed = still_scene
+    found = {world.geoms.tolist().index(d.geom): d for d in camera.detect(world.data)}
+    assert sorted(found) == [0, 1, 2] and all(d.complete for d in found.values())
+    for i, p in enumerate(placed):
+        d = found[i]
+        centre, yaw, extents = true_box(p.obj, p.pos, p.rot, SCENE.belt_top)
+        assert np.linalg.norm(d.centre[:2] - centre[:2]) < 6e-3  # a few pixels of 4 mm
+        assert abs(2 * (d.centre[2] - SCENE.belt_top) - 2 * (centre[2] - SCENE.belt_top)) < 6e-3
+        assert d.mode == p.obj.grasp
+    rod = found[2]
+    assert rod.mode == Mode.DUAL and rod.shape == objects.Shape.ROD
+    assert abs(((rod.yaw - (math.pi / 2 + 0.1)) + math.pi / 2) % math.pi - math.pi / 2) < math.radians(1.0)
+    assert found[0].mode == Mode.SINGLE
+
+
+def test_an_object_under_an_arm_is_not_a_complete_view(still_scene):
+    world, camera, placed = still_scene
+    import mujoco
+
+    d = world.data
+    saved = d.qpos.copy()
+    try:  # arm 1's gripper on the line of sight from the gangue to the camera, 25 cm up
+        from mjx_grasp import kinematics
+
+        ray = np.array(camera.cfg.pos) - placed[0].pos
+        q, ok = kinematics.tool_down_ik(placed[0].pos + ray * 0.25 / ray[2] - np.array(SCENE.arm_bases[0]))
+        assert ok
+        d.qpos[world.index.arm_qpos[0]] = q
+        mujoco.mj_forward(world.model, d)
+        seen = {world.geoms.tolist().index(x.geom): x for x in camera.detect(d)}
+        assert 0 not in seen or not seen[0].complete
+        assert seen[1].complete and seen[2].complete
+    finally:
+        d.qpos[:] = saved
+        mujoco.mj_forward(world.model, d)
+
+
+def test_box_of_points_stands_on_the_belt():
+    pts = np.array([[0, 0, -0.12], [0.2, 0, -0.12], [0.2, 0.05, -0.12], [0, 0.05, -0.12]], float)
+    centre, yaw, extents = box_of_points(pts, -0.22)
+    np.testing.assert_allclose(centre, [0.1, 0.025, -0.17], atol=1e-12)
+    np.testing.assert_allclose(extents, [0.2, 0.1, 0.05], atol=1e-12)
+    assert yaw == pytest.approx(0.0)
+
+
+# --------------------------------------------------------------------------- dispatcher -----
+CELL = CellConfig(reach_lead=2.0, block_cycle=9.0)
+
+
+def _c(key: int, arms: tuple[int, ...], opens: float, closes: float) -> dispatch.Candidate:
+    return dispatch.Candidate(key=key, arms=arms, window=dispatch.Window(opens, closes))
+
+
+def test_an_object_about_to_leave_goes_first():
+    queue = [_c(1, (0,), 0.0, 12.0), _c(2, (0,), 0.0, 5.0), _c(3, (0,), 0.0, 8.0)]
+    assert dispatch.choose(queue, (0,), now=1.0, cell=CELL) == [(2, (0,))]
+
+
+def test_a_block_whose_window_has_too_little_left_is_not_started():
+    queue = [_c(1, (0,), 0.0, 2.5), _c(2, (0,), 4.0, 9.0)]  # 1.5 s left < reach_lead; the other not open yet
+    assert dispatch.choose(queue, (0,), now=1.0, cell=CELL) == []
+
+
+def test_a_rod_takes_both_arms_and_blocks_wait_for_it():
+    rod = _c(7, (0, 1), 0.0, 9.0)
+    later_block = _c(1, (0,), 0.0, 15.0)
+    assert dispatch.choose([later_block, rod], (0, 1), now=1.0, cell=CELL) == [(7, (0, 1))]
+    # one arm busy: the rod cannot start, and a block that would outlast its window must not either
+    assert dispatch.choose([later_block, rod], (0,), now=1.0, cell=CELL) == []
+    # a rod still far upstream (its window opens after a block's cycle) reserves nothing
+    far_rod = _c(7, (0, 1), 20.0, 26.0)
+    assert dispatch.choose([later_block, far_rod], (0,), now=1.0, cell=CELL) == [(1, (0,))]
+    # a block more urgent than the rod goes first
+    urgent = _c(2, (0,), 0.0, 6.0)
+    assert dispatch.choose([urgent, rod], (0,), now=1.0, cell=CELL) == [(2, (0,))]
+
+
+def test_free_arms_get_the_most_urgent_blocks_each():
+    queue = [_c(1, (0,), 0.0, 10.0), _c(1, (1,), 8.0, 16.0), _c(2, (0,), 0.0, 6.0), _c(3, (1,), 0.0, 7.0)]
+    assert sorted(dispatch.choose(queue, (0, 1), now=1.0, cell=CELL)) == [(2, (0,)), (3, (1,))]
+    # one object never goes to two arms at once, even if both could take it now
+    twice = [_c(4, (0,), 0.0, 10.0), _c(4, (1,), 0.0, 12.0)]
+    assert len(dispatch.choose(twice, (0, 1), now=1.0, cell=CELL)) == 1
+
+
+def test_a_window_is_when_the_belt_carries_the_point_through_the_arms_area():
+    from mjx_grasp import reach
+
+    v = 0.1
+    point = np.array([[0.65, -1.0, SCENE.belt_top + 0.15], [0.0, 0.0, 0.0]])
+    win = dispatch.window(point, (0,), at=2.0, speed=v, scene=SCENE)
+    # independent check on a fine grid of times: inside exactly within [opens, closes]
+    for t in np.arange(2.0, 25.0, 0.05):
+        moved = point + np.array([0.0, v * (t - 2.0), 0.0])
+        inside = bool(reach.in_reach_area(moved, SCENE, np)[0])
+        if win.opens + 0.11 < t < win.closes - 0.11:
+            assert inside
+        elif t < win.opens - 0.11 or t > win.closes + 0.11:
+            assert not inside
+    assert win.opens == pytest.approx(2.0 + (SCENE.belt_y[0] + 1.0) / v, abs=0.11)  # enters at the belt's end
+    # arm 1's tool-down workspace reaches over the belt's middle: the window closes past y = 0
+    assert win.closes > 2.0 + 1.0 / v
+
+
+# ------------------------------------------------------------------------------ the cell -----
+@pytest.fixture(scope="module")
+def conveyor_policy():
+    return load_policy(CONVEYOR_POLICY), load_trained(CONVEYOR_POLICY)[1]
+
+
+@pytest.mark.long
+def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
+    """Two blocks and a rod, far enough apart for the arms, come past: all three are removed,
+    the rod by both arms, with no arm-arm contact."""
+    _need_rendering()
+    from mjx_grasp.cell.report import summarize
+    from mjx_grasp.cell.run import Cell
+
+    policy, trained = conveyor_policy
+    rng = np.random.default_rng(11)
+    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0)
+    kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_rod, 0.65, math.pi / 2), (objects.make_wood, 0.7, -0.5)]
+    arrivals = []
+    for i, (make, x, yaw) in enumerate(kinds):
+        placed = lay_on_belt(make(rng), np.array([x, cell_cfg.feed_y]), yaw, SCENE.belt_top)
+        arrivals.append(Arrival(index=i, time=1.0 + 16.0 * i, placed=placed))
+    stream = draw_stream(np.random.default_rng(12), cell_cfg, SCENE, trained.env)
+    stream = Stream(arrivals=arrivals, coal_meshes=stream.coal_meshes, coal=[c for c in stream.coal
+                    if abs(c.placed.pos[1] - cell_cfg.feed_y) > 4.0], horizon=1.0 + 16.0 * 2 + 26.0)
+    cell = Cell(policy, cell_cfg, seed=3, env=trained.env, stream=stream)
+    records = cell.run()
+    summary = summarize(cell)
+    assert [r.outcome for r in records] == ["removed"] * 3, [r.line() for r in records]
+    assert records[1].attempts[-1].arms == (0, 1)  # the rod by both arms
+    assert records[0].detected_mode == "single" and records[1].detected_mode == "dual"
+    assert summary["arm_arm_contacts"] == 0 and summary["removal_rate"] == 1.0
+    assert summary["localisation_error_mm"]["max"] < 15.0
+    assert 0 < summary["arm_utilisation"]["arm1"] < 1 and summary["picks_per_minute"] > 0
+
+
+def test_the_conveyor_command_refuses_a_stopped_belt_policy_and_bad_input(tmp_path, capsys):
+    stopped = tmp_path / "stopped.npz"
+    import jax
+
+    from mjx_grasp import export
+    from mjx_grasp.agents import MultiAgentTD3
+    from mjx_grasp.config import TrainConfig, to_dict
+
+    cfg = TrainConfig()
+    export.write_policy(stopped, MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor, to_dict(cfg), {"score": 0.0})
+    assert eval_cli.main(["conveyor", str(stopped), "--minutes", "0.1"]) == 2
+    assert "stopped belt" in capsys.readouterr().err
+    assert eval_cli.main(["conveyor", str(tmp_path / "missing.npz")]) == 2
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        eval_cli.main(["conveyor", str(CONVEYOR_POLICY), "--mix", "coal=1"])
+    assert "unknown kind" in capsys.readouterr().err
+    plots = tmp_path / "plots"
+    plots.mkdir()
+    (plots / "conveyor_timeline.png").write_bytes(b"mine")
+    assert eval_cli.main(["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.1", "--plots", str(plots)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (plots / "conveyor_timeline.png").read_bytes() == b"mine"  # nothing of the user's is lost
+
+
+@pytest.mark.long
+def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsys):
+    _need_rendering()
+    plots = tmp_path / "plots"
+    args = ["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.4", "--rate", "6", "--seed", "9", "--json",
+            "--mix", "gangue", "wood=2", "--plots", str(plots)]
+    assert eval_cli.main(args) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    summary, objects_ = lines[-1], lines[:-1]
+    assert summary["objects"] == len(objects_) >= 1
+    assert {o["kind"] for o in objects_} <= {"gangue", "wood"}
+    assert summary["removed"] == sum(o["outcome"] == "removed" for o in objects_)
+    assert sum(summary["missed"].values()) == summary["objects"] - summary["removed"]
+    assert summary["wall_s_per_simulated_minute"] > 0 and summary["camera_frames"] > 0
+    assert sorted(p.name for p in plots.iterdir()) == ["conveyor_throughput.png", "conveyor_timeline.png"]
+    assert summary["arm_arm_contacts"] == 0
