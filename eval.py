@@ -6,6 +6,7 @@
     python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
     python eval.py belt POLICY --speeds 0.05 0.1 0.2 --episodes 50 --seed 0 --out DIR [--workers 2]
     python eval.py conveyor POLICY --belt-speed 0.1 --rate 4 --minutes 10 --seed 0 --json [--plots DIR] [--video FILE]
+    python eval.py conveyor-sweep POLICY --rates 2 4 8 12 16 20 --minutes 10 --seed 0 --out DIR [--workers 2]
     python eval.py export POLICY --out policy.npz [--onnx policy.onnx]
 
 POLICY is a run directory (its best policy) or an exported policy file (.npz); both are
@@ -258,6 +259,25 @@ def conveyor(args: argparse.Namespace) -> dict:
     return {**summary, "written": written}
 
 
+def conveyor_sweep(args: argparse.Namespace) -> dict:
+    from mjx_grasp.cell.sweep import SWEEP_FILES, conveyor_sweep, sweep_markdown, write_sweep
+    from mjx_grasp.cli import CliError
+    from mjx_grasp.rundir import check_writable, load_trained
+
+    _, trained = load_trained(args.policy)  # checked in full before any run
+    _check_sees_belt(args.policy, trained, "the conveyor")
+    check_writable(args.out, "--out")
+    taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
+    if taken and not args.overwrite:
+        raise CliError(f"{args.out / taken[0]} exists; choose another --out or pass --overwrite")
+    result = conveyor_sweep(args.policy, args.rates, args.minutes, args.belt_speed, args.seed, args.workers,
+                            progress=not args.json)
+    written = write_sweep(result, args.out)
+    if not args.json:
+        print(sweep_markdown(result), end="")
+    return {**result, "written": written}
+
+
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
     from mjx_grasp.config import COMPLETION_RULES
@@ -339,6 +359,17 @@ def parser() -> argparse.ArgumentParser:
     cv.add_argument("--video", type=pathlib.Path, default=None,
                     help="MP4 of the overhead and side views, 4 times faster than the cell (needs EGL or OSMesa)")
     cv.add_argument("--overwrite", action="store_true", help="replace plots or a video already there")
+    cs = sub.add_parser("conveyor-sweep", help="the conveyor's removal rate against the arrival rate")
+    cs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    cs.add_argument("--rates", type=cli.finite_float(0.01, 600.0, "--rates"), nargs="+", default=[2, 4, 6, 8, 12, 16, 20],
+                    metavar="R", help="arrivals per minute, one run each (default 2 4 6 8 12 16 20)")
+    cs.add_argument("--minutes", type=cli.finite_float(0.01, 24 * 60.0, "--minutes"), default=10.0)
+    cs.add_argument("--belt-speed", type=cli.belt_speed, default=0.1)
+    cs.add_argument("--seed", type=cli.seed, default=0)
+    cs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1)
+    cs.add_argument("--out", type=pathlib.Path, required=True, help="folder for conveyor_sweep.{json,md,png}")
+    cs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
+    cs.add_argument("--json", action="store_true", help="print only the JSON line")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
     rb.add_argument("policy", type=pathlib.Path, help=policy_help)
     rb.add_argument("--episodes", type=cli.episodes, default=50)
@@ -377,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_grasp.trainer import TrainingError
 
     command = {"reach": reach, "robustness": robustness, "experiments": experiments, "replay": replay,
-               "belt": belt, "conveyor": conveyor, "export": export}[args.cmd]
+               "belt": belt, "conveyor": conveyor, "conveyor-sweep": conveyor_sweep,
+               "export": export}[args.cmd]
     try:
         result = command(args)
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import threading
 
-import mujoco
 import numpy as np
 
 from mjx_grasp import kinematics
@@ -35,15 +34,16 @@ from mjx_grasp.pick_place.episode import Episode, EpisodeResult, FenceStop, Setp
 from mjx_grasp.pick_place.plan import (
     LANDING_OFFSETS,
     PHASES,
-    PLACEMENT_PLAN_MARGIN,
     Unreachable,
     ik_path,
     lerp,
     make_carry_plan,
+    make_plan,
     plan_is_clear,
     step_durations,
 )
-from mjx_grasp.pick_place.world import FINGERS_OPEN, inside_placement_area, site_pose
+from mjx_grasp.pick_place.tasks import Placed
+from mjx_grasp.pick_place.world import FINGERS_OPEN
 
 WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
 RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
@@ -175,30 +175,38 @@ class CellPick(Episode):
         task.target.pos = self._on_object(task.target.pos[None])[0]
         self.planned_at = float(self.world.data.time)
 
-    def _believed_box(self) -> np.ndarray:
-        """The detected box's corners (8, 3), where the belt has carried it by now."""
+    def _believed(self) -> Placed:
+        """The detected box where the belt has carried it by now."""
         t = self.world.task.target
-        return self._on_object(t.obj.mesh.vertices @ t.rot.T + t.pos)
+        return Placed(obj=t.obj, pos=self._on_object(t.pos[None])[0], rot=t.rot, yaw=t.yaw)
+
+    def _clear(self, plan) -> bool:
+        """The plan swept with the detected box in the grippers: no arm touches anything else
+        (a neighbour on the belt, coal, the other arm), the box touches nothing on the way,
+        and it lands inside the placement area."""
+        with self.cell.world.probing(self.world, self._believed()) as probe:
+            return plan_is_clear(probe, plan)
+
+    def _first_plan(self):
+        """As the replay's, with the landing kept inside the placement area for the detected
+        box (an object may lie anywhere across the belt), and swept with it."""
+        box = self._believed()
+        plan = make_plan(self.world, self.q_cmd.copy(), self.seq, footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+        if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
+            plan = make_plan(self.world, self.q_cmd.copy(), self.seq)
+        if plan is not None and not self._clear(plan):
+            raise FenceStop("the sequence from the reached pose would touch something (swept with the detected box)")
+        return plan
 
     def _carry_plan(self):
-        """As the replay's, from the camera's box: the landing's footprint is the detected box
-        carried by the lead gripper, the sweep is of the arms (the object's true shape is
-        not known to the controller)."""
-        w, d = self.world, self.world.data
-        lead = w.task.arms[0]
-        box = self._believed_box()
-        tcp_now = site_pose(d, w.index.tcp_site[lead])
-        in_tcp = np.linalg.inv(tcp_now) @ np.c_[box, np.ones(len(box))].T
+        """As the replay's, from the camera's box: the landing keeps the detected box inside the
+        placement area, and the sweep carries the box (the object's true shape is not the
+        controller's to know)."""
+        box = self._believed()
         for offset in LANDING_OFFSETS:
-            plan = make_carry_plan(w, self.q_cmd.copy(), self.seq, offset, footprint=box)
-            if plan is None:
-                continue
-            release = plan.attached_until - 1
-            w.scratch.qpos[:] = d.qpos
-            w.scratch.qpos[w.index.arm_qpos.ravel()] = plan.q[release].ravel()
-            mujoco.mj_kinematics(w.model, w.scratch)
-            landed = (site_pose(w.scratch, w.index.tcp_site[lead]) @ in_tcp)[:3].T
-            if inside_placement_area(landed, w.scene, PLACEMENT_PLAN_MARGIN) and plan_is_clear(w, plan, attach=False):
+            plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset,
+                                   footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+            if plan is not None and self._clear(plan):
                 self.carry = plan
                 return plan
         return None

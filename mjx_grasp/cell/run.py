@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from mjx_grasp import objects
+from mjx_grasp import kinematics, objects
 from mjx_grasp.cell import dispatch
 from mjx_grasp.cell.camera import Camera, Detection, true_box
 from mjx_grasp.cell.pick import CellPick
@@ -28,6 +28,7 @@ from mjx_grasp.cell.world import CellWorld
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import N_AGENTS
+from mjx_grasp.pick_place.plan import make_plan
 from mjx_grasp.pick_place.tasks import Placed, ReplayTask, grasp_task, rod_separations
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 
@@ -35,6 +36,7 @@ DISPATCH_PERIOD = 0.1  # s between the dispatcher's decisions
 RETIRE_PERIOD = 0.1  # s between checks for objects that left the belt
 CONTACT_CHECK = 5  # physics steps between arm-arm contact checks
 FELL_BELOW = 0.05  # m below the belt top: an object this low has fallen off
+ROD_BAND_STEP = 0.05  # m of belt between the positions a rod's carry is tried at
 
 
 @dataclass
@@ -133,7 +135,8 @@ class Cell:
         self.out_of_service: dict[int, str] = {}
         self.arm_contacts: list[tuple[float, str]] = []
         self.wall_time = 0.0
-        self._tasks: dict[tuple, ReplayTask | None] = {}
+        self._tasks: dict[tuple, tuple[ReplayTask, dispatch.Window] | None] = {}
+        self.planned: dict[int, Detection] = {}  # the view each object's next pick is planned from
 
     # -- perception -----------------------------------------------------------------------
     def _look(self) -> None:
@@ -158,34 +161,92 @@ class Cell:
                     rec.yaw_error = _yaw_gap(det.yaw, yaw)
 
     # -- the dispatcher -------------------------------------------------------------------
-    def _task(self, i: int, det: Detection, arms: tuple[int, ...]) -> ReplayTask | None:
+    def _plan_basis(self, i: int, det: Detection, arms: tuple[int, ...]) -> tuple[ReplayTask, dispatch.Window] | None:
+        """The task (grasp and pre-grasp points) and the start window of object ``i`` for
+        ``arms``, from the detection ``det`` (computed once per view the object is planned from).
+
+        A block's window is when its pre-grasp point is in the arm's area. For a rod the
+        lock-step carry also limits where along the belt it can be gripped (the TCPs' straight
+        transfer passes each arm's base at the distance of its grasp point from the base's line,
+        and too near it there is no tool-down pose); each listed grasp separation is tried over
+        the belt's travel (``ROD_BAND_STEP``) for a whole feasible sequence from the pre-grasp
+        poses, the widest band is kept, and the rod's window is the part of its reach window
+        from which a pick, ``reach_lead`` seconds to the grip, grips inside that band."""
         key = (i, det.time, arms)
-        if key not in self._tasks:
-            placed = detected_placed(det, self.scene.belt_top)
-            task = None
-            if len(arms) == 1:
-                task = grasp_task(placed, arms, self.scene, self.env, self.seq, check_reach=False)
-            else:
-                for sep in rod_separations(placed, self.seq):
-                    task = grasp_task(placed, arms, self.scene, self.env, self.seq, separation=sep, check_reach=False)
-                    if task is not None:
-                        break
-            self._tasks[key] = task
-        return self._tasks[key]
+        if key in self._tasks:
+            return self._tasks[key]
+        placed = detected_placed(det, self.scene.belt_top)
+        v = self.cfg.belt_speed
+        out = None
+        if len(arms) == 1:
+            task = grasp_task(placed, arms, self.scene, self.env, self.seq, check_reach=False)
+            if task is not None:
+                win = dispatch.window(task.pregrasp, arms, det.time, v, self.scene)
+                out = (task, win) if win is not None else None
+        else:
+            best = None
+            for sep in rod_separations(placed, self.seq):
+                task = grasp_task(placed, arms, self.scene, self.env, self.seq, separation=sep, check_reach=False)
+                reach = None if task is None else dispatch.window(task.pregrasp, arms, det.time, v, self.scene)
+                if reach is None:
+                    continue
+                # the grip falls between the window's opening plus the lead and its close
+                band = self._rod_band(i, task, (reach.opens - det.time + self.cfg.reach_lead) * v,
+                                      (reach.closes - det.time) * v)
+                if band is None:
+                    continue
+                win = dispatch.Window(max(reach.opens, det.time + band[0] / v - self.cfg.reach_lead),
+                                      min(reach.closes, det.time + band[1] / v))
+                if win.opens < win.closes and (best is None or win.closes - win.opens > best[1].closes - best[1].opens):
+                    best = (task, win)
+            out = best
+        self._tasks[key] = out
+        return out
+
+    def _rod_band(self, i: int, task: ReplayTask, start: float, stop: float) -> tuple[float, float] | None:
+        """The belt travel (m from the task's position, between ``start`` and ``stop``) over
+        which a rod's whole sequence is feasible from its pre-grasp poses: the first run of
+        feasible positions, ``ROD_BAND_STEP`` apart."""
+        w = self.world
+        feasible = []
+        for shift in np.arange(start, stop + 1e-9, ROD_BAND_STEP):
+            if feasible and feasible[-1] is False and any(feasible):
+                break  # the first run has ended
+            moved = copy.deepcopy(task)
+            dy = np.array([0.0, shift, 0.0])
+            moved.grasp, moved.pregrasp = task.grasp + dy, task.pregrasp + dy
+            moved.target.pos = task.target.pos + dy
+            q = w.home_q.copy()
+            ok = True
+            for a in task.arms:
+                q_a, reachable = kinematics.tool_down_ik(moved.pregrasp[a] - w.bases[a])
+                ok &= bool(reachable)
+                q[a] = kinematics.unwrap_near(q_a, w.home_q[a]) if reachable else q[a]
+            if ok:
+                box = moved.target
+                ok = make_plan(w.view(i, moved, task.arms), q, self.seq,
+                               footprint=box.obj.mesh.vertices @ box.rot.T + box.pos) is not None
+            feasible.append(bool(ok))
+        feasible = np.array(feasible, bool)
+        if not feasible.any():
+            return None
+        first = int(np.argmax(feasible))
+        run = feasible[first:]
+        last = first + (int(np.argmin(run)) if not run.all() else len(run)) - 1
+        return start + first * ROD_BAND_STEP, start + last * ROD_BAND_STEP
 
     def candidates(self) -> list[tuple[dispatch.Candidate, ReplayTask, Detection]]:
-        busy = {i for j in self.jobs.values() for i in [j.index]}
+        busy = {j.index for j in self.jobs.values()}
         out = []
         for i, det in self.tracks.items():
             if i in busy:
                 continue
+            det = self.planned.setdefault(i, det)  # planned from its first complete view since the last attempt
             options = [(a,) for a in range(N_AGENTS)] if det.mode == Mode.SINGLE else [(0, 1)]
             for arms in options:
-                task = self._task(i, det, arms)
-                if task is None:
-                    continue
-                win = dispatch.window(task.pregrasp, arms, det.time, self.cfg.belt_speed, self.scene)
-                if win is not None:
+                basis = self._plan_basis(i, det, arms)
+                if basis is not None:
+                    task, win = basis
                     out.append((dispatch.Candidate(key=i, arms=arms, window=win), task, det))
         return out
 
@@ -221,6 +282,7 @@ class Cell:
             for a in pick.arms:
                 self.out_of_service[a] = pick.stuck
         self.finished_jobs.append(pick)
+        self.planned.pop(pick.index, None)  # a retry is planned from a new view
         rec = self.records[pick.index]
         att = rec.attempts[-1]
         res = pick.result

@@ -11,7 +11,9 @@ is taken out of the simulation the same way. The coal lumps are fixed to the bel
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -31,6 +33,7 @@ from mjx_grasp.pick_place.world import (
 
 BELT_SEGMENT = 4.0  # m: the long slab is boxes of at most this length
 WAITING_POS = (3.0, 0.0, -5.0)  # where objects wait before they arrive and after they are gone
+PROBE = "probe"  # the box body the planner sweeps in place of a detected object
 KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "long_wood": (0.7, 0.5, 0.28, 1.0),
              "rod": (0.45, 0.47, 0.5, 1.0)}
 
@@ -67,6 +70,13 @@ class CellWorld(ReplayWorld):
                               rgba=list(KIND_RGBA[a.kind]), friction=[1.0, 0.02, 0.001])
             g.contype, g.conaffinity, g.condim = 0, 0, OBJECT_CONDIM
             qpos0 += [*WAITING_POS, *a.placed.quat]
+        # the planner's stand-in for a detected box: swept with the grippers, never simulated
+        probe = spec.worldbody.add_body(name=PROBE, pos=list(WAITING_POS), gravcomp=1.0)
+        probe.add_freejoint(name=PROBE)
+        g = probe.add_geom(name=PROBE, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.01, 0.01], rgba=[0, 0, 0, 0],
+                           group=4)
+        g.contype, g.conaffinity = 0, 0
+        qpos0 += [*WAITING_POS, 1.0, 0.0, 0.0, 0.0]
         for j, obj in enumerate(stream.coal_meshes):
             spec.add_mesh(name=f"coalmesh{j}", uservert=np.asarray(obj.mesh.vertices, float).ravel().tolist())
         for i, lump in enumerate(stream.coal):
@@ -97,6 +107,29 @@ class CellWorld(ReplayWorld):
         v.focus(object_name(i))
         v.task, v.watched_arms = task, tuple(arms)
         return v
+
+    @contextlib.contextmanager
+    def probing(self, view: ReplayWorld, box) -> Iterator[ReplayWorld]:
+        """A pick's view whose object is the detected box ``box`` (a ``Placed`` whose mesh is
+        the box), for the planner's sweeps: the probe body takes the box's size and contacts
+        for the duration, and the real object is left out of the sweep (its true shape is not
+        the controller's to know)."""
+        m = self.model
+        pv = copy.copy(view)
+        pv.focus(PROBE)
+        pv.task = copy.copy(view.task)
+        pv.task.target = box
+        pv.sweep_hidden = (view.object_qpos,)
+        g, b = pv.object_geom, pv.object_body
+        m.geom_size[g] = np.asarray(box.obj.mbb.extents) / 2
+        m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
+        m.geom_aabb[g] = np.r_[np.zeros(3), m.geom_size[g]]
+        m.geom_contype[g] = m.body_contype[b] = scene_lib.OBJECT_BIT
+        m.geom_conaffinity[g] = m.body_conaffinity[b] = OBJECT_CONAFFINITY
+        try:
+            yield pv
+        finally:
+            m.geom_contype[g] = m.body_contype[b] = m.geom_conaffinity[g] = m.body_conaffinity[b] = 0
 
     def feed(self, i: int) -> None:
         """Lay object ``i`` on the running belt at its arrival pose, moving with the belt."""

@@ -302,6 +302,11 @@ class Episode:
                 return not self.missed, k + 1
         return False, env.episode_length
 
+    def _first_plan(self) -> Plan | None:
+        """The scripted sequence from the reached pose (on a moving belt its carry is planned
+        again at the grip)."""
+        return make_plan(self.world, self.q_cmd.copy(), self.seq)
+
     def _carry_plan(self) -> Plan | None:
         """The first feasible, collision-free carry from the grip, over ``LANDING_OFFSETS``."""
         for offset in LANDING_OFFSETS:
@@ -412,7 +417,10 @@ class Episode:
         if moving:  # plan the approach to where the object is now; it follows the belt from here
             self._reanchor()
         t_plan = w.data.time
-        plan = make_plan(w, self.q_cmd.copy(), seq)
+        try:
+            plan = self._first_plan()
+        except FenceStop as e:
+            return result("fence", reach_steps, f"plan: {e}")
         if plan is None:
             return result("fence", reach_steps, "no joint-limit-safe plan from the reached pose")
         if plan_hook is not None:

@@ -41,6 +41,8 @@ ROD_CENTRE_Y = 0.1  # m: a rod's grasp points straddle y = 0 at most this far of
 LANDING_OFFSETS = (0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3)
 CARRY_PHASES = ("lift", "transfer", "place")  # the object rides in the fingers (the carry speed limits)
 GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
+LANDING_SLACK = 0.01  # m inside the sweep's margin that a landing moved across the belt keeps
+SWEEP_HIDDEN_AT = (0.0, 0.0, -50.0)  # where a sweep puts the bodies it leaves out
 
 
 @dataclass
@@ -231,25 +233,31 @@ def grasp_wrist3_options(world: ReplayWorld, q: np.ndarray) -> dict[int, np.ndar
     return options
 
 
-def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig) -> Plan | None:
+def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
+              footprint: np.ndarray | None = None) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
-    that keep the whole sequence inside the joint limits."""
+    that keep the whole sequence inside the joint limits. By default the object lands at the
+    mirror of its grasp; with ``footprint`` (its points (n, 3) as the controller believes them)
+    the landing moves as ``landing_shift`` keeps them inside the placement area."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
+    shift = (0.0, 0.0) if footprint is None else landing_shift(world, world.task.grasp, footprint, across=True)
     options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
-            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)))
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift)
         except Unreachable:
             continue
     return None
 
 
-def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float]) -> Plan:
-    """The plan with the given wrist3 angle per gripping arm at the align move; raises Unreachable."""
+def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
+               shift: tuple[float, float] = (0.0, 0.0)) -> Plan:
+    """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
+    by ``shift``; raises Unreachable."""
     task = world.task
     script = _Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
@@ -261,7 +269,7 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
     script.hold("grip", GRIP_CLOSE_STEPS + waiting, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, GRIP_CLOSE_STEPS),
                                                         np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq)
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift)
     return script.finish(attached_from, attached_until)
 
 
@@ -285,6 +293,46 @@ def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: Seque
     return attached_until
 
 
+def landing_shift(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray, offset: float = 0.0,
+                  across: bool = False) -> tuple[float, float]:
+    """How far (x, y) the carry's landing moves from the mirror of the grasp points (2, 3) so
+    that the held object's points (n, 3) land inside the placement area: along y by ``offset``
+    and back inside its ends. A rod lands centred, as the replay's sampler centres it, where
+    both arms reach it. With ``across`` (the conveyor cell: an object anywhere across the belt,
+    a rod anywhere along its window) the landing is also moved in x, and a rod is moved only as
+    far as its ends need, like a block (the offsets tried in turn move it further)."""
+    s = world.scene
+    room = PLACEMENT_RIM_WALL + PLACEMENT_PLAN_MARGIN
+    dx = 0.0
+    if across:  # where the transfer to the plain mirror would put the points, then fit in x and y
+        landed = _mirrored(world, grasp, points)
+        # a little more room: the fit is made before the shift turns a one-arm transfer a little more
+        room += LANDING_SLACK
+        x, y = landed[:, 0], landed[:, 1] + offset
+        dx = max(0.0, s.placement_x[0] + room - x.min()) + min(0.0, s.placement_x[1] - room - x.max())
+    else:
+        y = points[:, 1] + offset
+    dy = offset + max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
+    if world.task.dual and not across:
+        centre = float(grasp[list(world.task.arms), 1].mean())
+        dy = float(np.clip(centre + offset, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
+    return dx, dy
+
+
+def _mirrored(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Points (n, 3) held at the grasp points (2, 3), where the unshifted transfer lands them:
+    two arms translate them (the grasp centre's x to -x); one arm turns them about its base
+    with the flange (wrist 3 is held), the TCP going to its mirror point."""
+    if world.task.dual:
+        return points + np.array([-(grasp[0, 0] + grasp[1, 0]), 0.0, 0.0])
+    a = world.task.arms[0]
+    rel = grasp[a] - world.bases[a]
+    turn = math.atan2(rel[1], -rel[0]) - math.atan2(rel[1], rel[0])
+    c, s_ = math.cos(turn), math.sin(turn)
+    rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    return (points - grasp[a]) @ rot.T + world.bases[a] + rel * np.array([-1.0, 1.0, 1.0])
+
+
 def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
                     footprint: np.ndarray | None = None) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
@@ -293,27 +341,16 @@ def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, 
     belt took it, so the carry is planned then, not at the reach's end (``LANDING_OFFSETS``
     are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
     controller believes them (default: its hull where the world has it); given, the landing is
-    also moved across (x) to keep them inside the placement area (an object anywhere across
-    the belt), where by default only its y is kept inside."""
+    also moved across (``landing_shift``)."""
     script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
     # the belt may have carried the object past the placement area's ends: land it inside them
-    d, s = world.data, world.scene
+    d = world.data
     points = footprint if footprint is not None else (
         world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])
-    y = points[:, 1] + offset
-    room = PLACEMENT_RIM_WALL + PLACEMENT_PLAN_MARGIN
-    dy = offset + max(0.0, s.belt_y[0] + room - y.min()) + min(0.0, s.belt_y[1] - room - y.max())
-    dx = 0.0
-    if footprint is not None:  # the landing mirrors x about the arms' base line
-        x = -points[:, 0]
-        dx = max(0.0, s.placement_x[0] + room - x.min()) + min(0.0, s.placement_x[1] - room - x.max())
-    if world.task.dual:  # a rod lands centred as the sampler centres it, where both arms reach it
-        centre = float(grasp[:, 1].mean())
-        dy = float(np.clip(centre + offset, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centre
     try:
-        attached_until = _carry(script, grasp, yaw, seq, (dx, dy))
+        attached_until = _carry(script, grasp, yaw, seq, landing_shift(world, grasp, points, offset, footprint is not None))
     except Unreachable:
         return None
     return script.finish(0, attached_until)
@@ -337,7 +374,20 @@ def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int,
     (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs end (2, 3)."""
     if script.world.task.dual:
         ends = _lock_step_ends(top) + np.array([shift[0], shift[1], 0.0])
-        script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
+        start_y, end_y = top[:, 1].mean(), ends[:, 1].mean()
+        if max(abs(start_y), abs(end_y)) <= ROD_CENTRE_Y:
+            script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
+            return ends
+        # a rod off the middle: the straight line would take a TCP past its arm's base, where
+        # there is no tool-down pose; it moves to the middle first, crosses, then to its landing
+        centred_y = float(np.clip(start_y, -ROD_CENTRE_Y, ROD_CENTRE_Y))
+        a = top - np.array([0.0, start_y - centred_y, 0.0])
+        b = _lock_step_ends(a) + np.array([shift[0], 0.0, 0.0])
+        b[:, 1] += float(np.clip(end_y, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centred_y
+        for start, end in ((top, a), (a, b), (b, ends)):
+            if np.abs(end - start).max() > 1e-9:
+                steps = max(2, round(n * float(np.abs(end - start).max()) / float(np.abs(ends - top).max() + 1e-9)))
+                script.line("transfer", start, end, steps, FINGERS_CLOSED, yaw)
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
@@ -387,6 +437,8 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
     t = world.task.target
     lead = world.task.arms[0]
     d.qpos[:] = world.data.qpos
+    for adr in world.sweep_hidden:  # free bodies the sweep leaves out (far below the scene)
+        d.qpos[adr: adr + 3] = SWEEP_HIDDEN_AT
     d.qpos[index.arm_qpos.ravel()] = plan.q[plan.attached_from].ravel()
     mujoco.mj_kinematics(m, d)
     tcp0 = site_pose(d, index.tcp_site[lead])

@@ -98,6 +98,7 @@ class ReplayWorld:
         self._stiffness = 1.0
         self.belt_dof = None
         self.watched_arms = (0, 1)  # whose contacts ``arm_collisions`` reports (a cell's pick: its own arms')
+        self.sweep_hidden: tuple[int, ...] = ()  # qpos addresses of free bodies a plan's sweep leaves out
 
     def focus(self, object_name: str) -> None:
         """Point the object queries (contacts, holding, placement) at the free body ``object_name``
