@@ -330,9 +330,9 @@ def test_the_conveyor_command_refuses_a_stopped_belt_policy_and_bad_input(tmp_pa
 @pytest.mark.long
 def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsys):
     _need_rendering()
-    plots = tmp_path / "plots"
+    plots, video = tmp_path / "plots", tmp_path / "cell.mp4"
     args = ["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.4", "--rate", "6", "--seed", "9", "--json",
-            "--mix", "gangue", "wood=2", "--plots", str(plots)]
+            "--mix", "gangue", "wood=2", "--plots", str(plots), "--video", str(video)]
     assert eval_cli.main(args) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
     summary, objects_ = lines[-1], lines[:-1]
@@ -343,3 +343,5 @@ def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsy
     assert summary["wall_s_per_simulated_minute"] > 0 and summary["camera_frames"] > 0
     assert sorted(p.name for p in plots.iterdir()) == ["conveyor_throughput.png", "conveyor_timeline.png"]
     assert summary["arm_arm_contacts"] == 0
+    assert video.stat().st_size > 10_000 and str(video) in summary["written"]
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]  # no partial file left

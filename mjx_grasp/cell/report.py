@@ -106,8 +106,9 @@ def summarize(cell) -> dict[str, Any]:
     }
 
 
-def plot_timeline(cell, path: pathlib.Path) -> pathlib.Path:
-    """Per arm: what it did when (idle is blank), with each object's arrival and departure."""
+def plot_timeline(cell, path: pathlib.Path, row_seconds: float = 150.0) -> pathlib.Path:
+    """Per arm: what it did when (idle is blank), with each object's arrival and departure; one
+    row of ``row_seconds`` simulated seconds under the other."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,23 +118,30 @@ def plot_timeline(cell, path: pathlib.Path) -> pathlib.Path:
     from mjx_grasp.media import save_figure
 
     sim = float(cell.world.data.time)
-    fig, ax = plt.subplots(figsize=(max(8.0, min(40.0, sim / 15)), 3.2))
-    for a, iv in activity_intervals(cell).items():
-        for s, e, act in iv:
-            ax.broken_barh([(s, e - s)], (N_AGENTS - a - 0.4, 0.8), color=ACTIVITY_COLOURS[act], lw=0)
-    for r in cell.records:
-        colour = "#2ca02c" if r.outcome == "removed" else "#d62728"
-        ax.plot([r.arrival], [0.15], marker="v", color="k", ms=4)
-        if r.left is not None:
-            ax.plot([r.left], [0.15], marker="o" if r.outcome == "removed" else "x", color=colour, ms=5)
-    ax.set_yticks([2, 1, 0.15], ["arm 1", "arm 2", "objects"])
-    ax.set_ylim(-0.2, 2.6)
-    ax.set_xlim(0, sim)
-    ax.set_xlabel("simulated time (s)")
-    ax.set_title(f"belt {cell.cfg.belt_speed} m/s, {cell.cfg.rate:g} objects/min: "
-                 "arrivals (v), removed (o), missed (x)")
+    rows = max(1, int(np.ceil(sim / row_seconds)))
+    fig, axes = plt.subplots(rows, 1, figsize=(14, 0.4 + 1.5 * rows), squeeze=False)
+    intervals = activity_intervals(cell)
+    for r, ax in enumerate(axes[:, 0]):
+        t0, t1 = r * row_seconds, min(sim, (r + 1) * row_seconds)
+        for a, iv in intervals.items():
+            for s, e, act in iv:
+                if e > t0 and s < t1:
+                    ax.broken_barh([(s, e - s)], (N_AGENTS - a - 0.4, 0.8), color=ACTIVITY_COLOURS[act], lw=0)
+        for rec in cell.records:
+            if t0 <= rec.arrival < t1:
+                ax.plot([rec.arrival], [0.1], marker="v", color="k", ms=4, ls="")
+            if rec.left is not None and t0 <= rec.left < t1:
+                removed = rec.outcome == "removed"
+                ax.plot([rec.left], [0.1], marker="o" if removed else "x", color="#2ca02c" if removed else "#d62728",
+                        ms=5, ls="")
+        ax.set_yticks([2, 1, 0.1], ["arm 1", "arm 2", "objects"])
+        ax.set_ylim(-0.3, 2.6)
+        ax.set_xlim(t0, t0 + row_seconds)
+    axes[-1, 0].set_xlabel("simulated time (s)")
+    axes[0, 0].set_title(f"belt {cell.cfg.belt_speed} m/s, {cell.cfg.rate:g} objects/min: arrivals (v), "
+                         "removed (o), missed (x)", loc="left")
     handles = [Patch(color=ACTIVITY_COLOURS[k], label=k) for k in ACTIVITIES]
-    ax.legend(handles=handles, loc="upper right", ncol=len(ACTIVITIES), fontsize=8)
+    fig.legend(handles=handles, loc="upper right", ncol=len(ACTIVITIES), fontsize=8)
     fig.tight_layout()
     out = save_figure(fig, path)
     plt.close(fig)

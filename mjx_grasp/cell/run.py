@@ -65,6 +65,7 @@ class ObjectRecord:
     centre_error: float | None = None  # m, the first complete view's footprint centre against the truth
     yaw_error: float | None = None  # rad, elongated objects only
     height_error: float | None = None  # m
+    had_window: bool = False  # a pick of it could have started at some moment (its arms aside)
     attempts: list[Attempt] = field(default_factory=list)
     outcome: str = "pending"  # removed | missed
     reason: str = ""  # why it was missed
@@ -251,11 +252,16 @@ class Cell:
         return out
 
     def _dispatch(self) -> None:
-        free = tuple(a for a in range(N_AGENTS) if a not in self.jobs and a not in self.out_of_service)
-        if not free or not self.tracks:
+        if not self.tracks:
             return
         found = self.candidates()
         now = float(self.world.data.time)
+        for c, _, _ in found:
+            if c.window.startable(now, self.cfg.reach_lead):
+                self.records[c.key].had_window = True
+        free = tuple(a for a in range(N_AGENTS) if a not in self.jobs and a not in self.out_of_service)
+        if not free:
+            return
         for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg):
             task, det = next((t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(key, arms, task, det)
@@ -333,7 +339,9 @@ class Cell:
             return f"{how}: never seen whole"
         if rec.attempts:
             return f"{how}: pick failed ({rec.attempts[-1].outcome})"
-        return f"{how}: no arm free in its window"
+        if not rec.had_window:
+            return f"{how}: no pick window (no feasible sequence while in reach)"
+        return f"{how}: the arms were busy through its window"
 
     # -- the loop -------------------------------------------------------------------------
     def run(self, until: float | None = None) -> list[ObjectRecord]:
