@@ -46,6 +46,7 @@ from mjx_grasp.pick_place.tasks import Placed
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 
 WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
+PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
 RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
 RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
 RETURN_STEPS = 20  # waypoints of each stretch of the way home
@@ -144,16 +145,25 @@ class CellPick(Episode):
         super().control(q_cmd, fingers, phase, duration, settle, ride)
 
     def fence(self, q_cmd: np.ndarray) -> None:
+        """The replay's fence, shared with the other arm: a command that would bring the arms
+        within the margin waits for it, unless it moves this arm away from the other (two
+        arms that came close, each waiting for the other, could otherwise never part)."""
         for a in self.arms:
             if not kinematics.within_limits(q_cmd[a]):
                 raise FenceStop(f"arm{a + 1} command leaves its joint limits")
         waited = 0.0
+        margin = self.seq.fence_margin
         while True:
             q = self.cell.commands.copy()
             q[list(self.arms)] = q_cmd[list(self.arms)]
-            dist = self.world.arm_distance(q, self.seq.fence_margin)
-            if dist >= self.seq.fence_margin:
+            dist = self.world.arm_distance(q, margin)
+            if dist >= margin:
                 return
+            if len(self.arms) < N_AGENTS:
+                now = self.cell.commands.copy()
+                now[list(self.arms)] = self.q_cmd[list(self.arms)]
+                if dist > self.world.arm_distance(now, margin) + PARTING:
+                    return
             if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
                 raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
             self._hold(WAIT_STEP)
@@ -221,8 +231,8 @@ class CellPick(Episode):
         is low, then a joint move home, which swings an arm back the way its transfer came. A
         two-arm pick that placed its object first goes back along its transfer, both arms in
         lock step (their bases turned inwards to carry it: swung home from the placement area
-        they would pass through each other), then sends its arms home one after the other,
-        each under the fence."""
+        they would pass through each other), then sends its arms home one after the other, in
+        the order that keeps them the fence's margin apart, each step under the fence."""
         w = self.world
         t0 = float(w.data.time)
         fingers = self.finger_cmd.copy()
@@ -234,21 +244,45 @@ class CellPick(Episode):
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
             self._run_path(np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]]), fingers)
-        for a in self.arms:
-            q = self.q_cmd.copy()
+        # one arm after the other, in the first order whose whole way keeps the fence's margin
+        orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
+        ways = [self._way_home(order) for order in orders]
+        way = next((x for x in ways if all(self._keeps_margin(part) for part in x)), ways[0])  # none: the fence stops it
+        for part in way:  # each part from rest to rest
+            self._run_path(part, fingers)
+        self.return_time = float(w.data.time) - t0
+
+    def _way_home(self, order: tuple[int, ...]) -> list[np.ndarray]:
+        """The moves (joint targets (K, 2, 6) each) that take the arms of ``order`` home one
+        after the other: each up first if its gripper is low, then a joint move."""
+        w = self.world
+        q = self.q_cmd.copy()
+        parts = []
+        for a in order:
             p = w.tcp_of(a, q[a])
             if p[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT:
-                path = q[None].repeat(RETURN_STEPS, 0)
                 try:
-                    path[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
-                    self._run_path(path, fingers)
+                    up = q[None].repeat(RETURN_STEPS, 0)
+                    up[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
+                    parts.append(up)
+                    q = up[-1].copy()
                 except Unreachable:
                     pass  # straight to the joint move
-            q = self.q_cmd.copy()
             home = q.copy()
             home[a] = w.home_q[a]
-            self._run_path(lerp(q, home, RETURN_STEPS), fingers)
-        self.return_time = float(w.data.time) - t0
+            parts.append(lerp(q, home, RETURN_STEPS))
+            q = home
+        return parts
+
+    def _keeps_margin(self, path: np.ndarray) -> bool:
+        """Every waypoint of ``path`` keeps the arms the fence's margin apart (the other arm
+        where it is commanded now)."""
+        for q in path:
+            q = q.copy()
+            q[self.others] = self.cell.commands[self.others]
+            if self.world.arm_distance(q, self.seq.fence_margin) < self.seq.fence_margin:
+                return False
+        return True
 
     def _run_path(self, path: np.ndarray, fingers: np.ndarray) -> None:
         """Joint targets (K, 2, 6) for this pick's arms, timed by the scripted segments' law."""
