@@ -7,7 +7,8 @@ moves reach the servos:
 
 - **From the camera.** The task (grasp and pre-grasp points) is planned from the detected box,
   and until the grip the object is believed to be where the belt has carried that detection
-  (the belt's speed is known: its drive's encoder); the true pose is never read. After the
+  (the belt's speed is known: its drive's encoder); planning and motion never read the true
+  pose (the episode's judges of a drop and of the placement do, as in the replay). After the
   grip, the carry's landing is checked with the detected box carried by the gripper.
 - **Shared time.** The episode runs as a coroutine of the cell's loop (a thread that runs only
   while the loop waits for it): each commanded move is handed to the loop, which steps the
