@@ -345,3 +345,51 @@ def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsy
     assert summary["arm_arm_contacts"] == 0
     assert video.stat().st_size > 10_000 and str(video) in summary["written"]
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]  # no partial file left
+
+
+def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_policy):
+    """Two arms within the fence's margin: a command that widens their distance passes at once
+    (else two waiting arms would never part); one that narrows it waits for the other arm."""
+    _need_rendering()
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.pick import CellPick
+    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.config import SequenceConfig
+
+    policy, trained = conveyor_policy
+    seq = SequenceConfig()
+    cell = Cell(policy, CellConfig(rate=30.0, minutes=0.2), seed=1, env=trained.env)
+    w = cell.world
+    z = SCENE.belt_top + 0.2
+
+    def pose(arm: int, y: float) -> np.ndarray:
+        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
+        assert ok
+        return kinematics.unwrap_near(q, w.home_q[arm])
+
+    q = w.home_q.copy()
+    q[0] = pose(0, -0.05)
+    for y in np.arange(0.3, -0.05, -0.002):  # arm 2 toward arm 1 until inside the margin
+        q[1] = pose(1, y)
+        dist = w.arm_distance(q, seq.fence_margin)
+        if dist < seq.fence_margin - 0.005:
+            break
+    assert 0.0 < dist < seq.fence_margin
+    pick = CellPick(cell, w.view(0, None, (1,)), 0, (1,), 0.0, policy, seq, np.random.default_rng(0))
+    cell.commands[:] = q
+    pick.q_cmd = q.copy()
+
+    class Waited(Exception):
+        pass
+
+    def wait(seconds: float) -> None:
+        raise Waited
+
+    pick._hold = wait
+    apart, closer = q.copy(), q.copy()
+    apart[1], closer[1] = pose(1, y + 0.002), pose(1, y - 0.004)
+    assert dist < w.arm_distance(apart, seq.fence_margin) < seq.fence_margin  # apart, but still inside the margin
+    assert w.arm_distance(closer, seq.fence_margin) < dist
+    pick.fence(apart)  # passes without waiting
+    with pytest.raises(Waited):
+        pick.fence(closer)
