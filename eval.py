@@ -208,11 +208,25 @@ def belt(args: argparse.Namespace) -> dict:
     return {**result, "written": written}
 
 
+def _check_camera() -> None:
+    """The conveyor's camera renders with MuJoCo's offscreen renderer: fail now if it cannot."""
+    import mujoco
+
+    from mjx_grasp import scene as scene_lib
+    from mjx_grasp.cli import CliError
+
+    try:
+        mujoco.Renderer(scene_lib.load_model(), 16, 16).close()
+    except Exception as e:  # noqa: BLE001 - any failure here means no camera
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise CliError(f"the conveyor's camera cannot render here: {first} (README, 'Videos': MUJOCO_GL=egl "
+                       "needs libegl1 and libgl1-mesa-dri)") from None
+
+
 def conveyor(args: argparse.Namespace) -> dict:
     import os
 
-    if args.video is not None:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
+    os.environ.setdefault("MUJOCO_GL", "egl")  # the camera renders: before mujoco creates a GL context
     from mjx_grasp.cell.report import CellVideo
     from mjx_grasp.cell.run import run_conveyor
     from mjx_grasp.cli import CliError, check_output_file, print_json
@@ -222,6 +236,7 @@ def conveyor(args: argparse.Namespace) -> dict:
 
     policy, trained = load_trained(args.policy)  # checked in full before the run
     _check_sees_belt(args.policy, trained, "the conveyor")
+    _check_camera()
     cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
                      mix=tuple(args.mix) if args.mix else CellConfig().mix)
     cfg.validate()
@@ -260,12 +275,16 @@ def conveyor(args: argparse.Namespace) -> dict:
 
 
 def conveyor_sweep(args: argparse.Namespace) -> dict:
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")  # the camera renders: before mujoco creates a GL context
     from mjx_grasp.cell.sweep import SWEEP_FILES, conveyor_sweep, sweep_markdown, write_sweep
     from mjx_grasp.cli import CliError
     from mjx_grasp.rundir import check_writable, load_trained
 
     _, trained = load_trained(args.policy)  # checked in full before any run
     _check_sees_belt(args.policy, trained, "the conveyor")
+    _check_camera()
     check_writable(args.out, "--out")
     taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
     if taken and not args.overwrite:
@@ -398,6 +417,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.cmd in ("conveyor", "conveyor-sweep") or getattr(args, "video", None) is not None:
+        import os
+
+        # headless rendering (Mesa's EGL) unless the user chose a backend; mujoco reads this
+        # once, when it is first imported, and the error types below import it
+        os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_grasp.cli import CliError, error, print_json, use_compile_cache
 
     use_compile_cache()

@@ -393,3 +393,24 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
     pick.fence(apart)  # passes without waiting
     with pytest.raises(Waited):
         pick.fence(closer)
+
+
+@pytest.mark.long
+def test_eval_renders_headless_when_mujoco_gl_is_not_set(tmp_path):
+    """eval.py picks Mesa's EGL itself for the commands that render (mujoco reads MUJOCO_GL when
+    it is first imported, which the command line's error types do before any command runs)."""
+    _need_rendering()
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    root = pathlib.Path(__file__).resolve().parents[1]
+    video = tmp_path / "replay.mp4"
+    runs = [["replay", "--reach", "ik", "--object", "wood", "--episodes", "1", "--video", str(video),
+             "--video-size", "96", "64", "--json"],
+            ["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.05", "--rate", "60", "--seed", "3", "--json"]]
+    for args in runs:
+        done = subprocess.run([sys.executable, str(root / "eval.py"), *args], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-500:]
+    assert video.stat().st_size > 1000
