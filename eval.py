@@ -208,21 +208,6 @@ def belt(args: argparse.Namespace) -> dict:
     return {**result, "written": written}
 
 
-def _check_camera() -> None:
-    """The conveyor's camera renders with MuJoCo's offscreen renderer: fail now if it cannot."""
-    import mujoco
-
-    from mjx_grasp import scene as scene_lib
-    from mjx_grasp.cli import CliError
-
-    try:
-        mujoco.Renderer(scene_lib.load_model(), 16, 16).close()
-    except Exception as e:  # noqa: BLE001 - any failure here means no camera
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise CliError(f"the conveyor's camera cannot render here: {first} (README, 'Videos': MUJOCO_GL=egl "
-                       "needs libegl1 and libgl1-mesa-dri)") from None
-
-
 def conveyor(args: argparse.Namespace) -> dict:
     import os
 
@@ -231,12 +216,12 @@ def conveyor(args: argparse.Namespace) -> dict:
     from mjx_grasp.cell.run import run_conveyor
     from mjx_grasp.cli import CliError, check_output_file, print_json
     from mjx_grasp.config import CellConfig
-    from mjx_grasp.media import MediaError, check_video_output
+    from mjx_grasp.media import MediaError, check_rendering, check_video_output
     from mjx_grasp.rundir import check_writable, load_trained
 
     policy, trained = load_trained(args.policy)  # checked in full before the run
     _check_sees_belt(args.policy, trained, "the conveyor")
-    _check_camera()
+    check_rendering("the conveyor's camera")
     cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
                      mix=tuple(args.mix) if args.mix else CellConfig().mix)
     cfg.validate()
@@ -280,11 +265,12 @@ def conveyor_sweep(args: argparse.Namespace) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")  # the camera renders: before mujoco creates a GL context
     from mjx_grasp.cell.sweep import SWEEP_FILES, conveyor_sweep, sweep_markdown, write_sweep
     from mjx_grasp.cli import CliError
+    from mjx_grasp.media import check_rendering
     from mjx_grasp.rundir import check_writable, load_trained
 
     _, trained = load_trained(args.policy)  # checked in full before any run
     _check_sees_belt(args.policy, trained, "the conveyor")
-    _check_camera()
+    check_rendering("the conveyor's camera")
     check_writable(args.out, "--out")
     taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
     if taken and not args.overwrite:

@@ -99,7 +99,6 @@ def _first_line(e: BaseException) -> str:
 def check_video_output(width: int, height: int) -> None:
     """Fail now, not after the episodes, if a video of this size cannot be made here: an
     OpenGL context for MuJoCo's renderer, a frame of this size, and ffmpeg for the encoder."""
-    import mujoco
 
     from mjx_grasp import scene as scene_lib
 
@@ -113,12 +112,27 @@ def check_video_output(width: int, height: int) -> None:
     limit = (model.vis.global_.offwidth, model.vis.global_.offheight)
     if width > limit[0] or height > limit[1]:
         raise MediaError(f"--video-size {width} {height} exceeds the scene's offscreen buffer {limit[0]} x {limit[1]}")
+    check_rendering("a video", model, width, height)
+
+
+def check_rendering(what: str, model: Any = None, width: int = 16, height: int = 16) -> None:
+    """Fail now if MuJoCo's offscreen renderer cannot make a frame here (``what`` names who needs it)."""
+    import mujoco
+
+    from mjx_grasp import scene as scene_lib
+
     try:
-        renderer = mujoco.Renderer(model, height, width)
-        renderer.close()
+        mujoco.Renderer(model if model is not None else scene_lib.load_model(), height, width).close()
     except Exception as e:  # noqa: BLE001 - any failure here means no rendering
-        raise MediaError(f"cannot render a video here: {_first_line(e)} (README, 'Videos': MUJOCO_GL=egl needs "
+        raise MediaError(f"cannot render {what} here: {_first_line(e)} (README, 'Videos': MUJOCO_GL=egl needs "
                          "libegl1 and libgl1-mesa-dri)") from None
+
+
+def open_video_writer(path: pathlib.Path, fps: int) -> Any:
+    """The MP4 encoder every video of the project uses (H.264, even frame sides)."""
+    import imageio.v2 as imageio
+
+    return imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8, ffmpeg_log_level="error")
 
 
 class VideoRecorder:
@@ -158,11 +172,9 @@ class VideoRecorder:
             self._renderer = None
         if not self.frames:
             return None
-        import imageio.v2 as imageio
 
         try:
-            with atomic_path(self.path) as tmp, imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7,
-                                                                   macro_block_size=8, ffmpeg_log_level="error") as w:
+            with atomic_path(self.path) as tmp, open_video_writer(tmp, self.fps) as w:
                 for frame in self.frames:
                     w.append_data(frame)
         except Exception as e:  # noqa: BLE001 - a failed encoder is one problem to the user

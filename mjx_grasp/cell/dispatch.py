@@ -55,13 +55,19 @@ def window(points: np.ndarray, arms: tuple[int, ...], at: float, speed: float, s
     n = int(horizon * speed / WINDOW_STEP) + 1
     shifts = WINDOW_STEP * np.arange(n)
     moved = points[None] + shifts[:, None, None] * np.array([0.0, 1.0, 0.0])
-    inside = np.all(reach_core.in_reach_area(moved, scene, np) | ~has, axis=-1)
-    if not inside.any():
+    run = first_run(np.all(reach_core.in_reach_area(moved, scene, np) | ~has, axis=-1))
+    if run is None:
         return None
-    first = int(np.argmax(inside))
-    after = inside[first:]
-    last = first + (int(np.argmin(after)) - 1 if not after.all() else len(after) - 1)
-    return Window(opens=at + shifts[first] / speed, closes=at + shifts[last] / speed)
+    return Window(opens=at + shifts[run[0]] / speed, closes=at + shifts[run[1]] / speed)
+
+
+def first_run(flags: np.ndarray) -> tuple[int, int] | None:
+    """(first, last) index of the first run of True in ``flags``; None if there is none."""
+    if not flags.any():
+        return None
+    first = int(np.argmax(flags))
+    after = flags[first:]
+    return first, first + (int(np.argmin(after)) if not after.all() else len(after)) - 1
 
 
 @dataclass(frozen=True)

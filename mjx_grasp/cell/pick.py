@@ -261,19 +261,27 @@ class CellPick(Episode):
         parts = []
         for a in order:
             p = w.tcp_of(a, q[a])
-            if p[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT:
-                try:
-                    up = q[None].repeat(RETURN_STEPS, 0)
-                    up[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
-                    parts.append(up)
-                    q = up[-1].copy()
-                except Unreachable:
-                    pass  # straight to the joint move
+            raised = self._raised(a, q) if p[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT else None
+            if raised is not None:  # else straight to the joint move
+                parts.append(raised)
+                q = raised[-1].copy()
             home = q.copy()
             home[a] = w.home_q[a]
             parts.append(lerp(q, home, RETURN_STEPS))
             q = home
         return parts
+
+    def _raised(self, a: int, q: np.ndarray) -> np.ndarray | None:
+        """Arm ``a``'s TCP straight up ``RETURN_RAISE`` from joint angles ``q`` (2, 6), as joint
+        targets (K, 2, 6); None if that path is out of reach."""
+        w = self.world
+        p = w.tcp_of(a, q[a])
+        path = q[None].repeat(RETURN_STEPS, 0)
+        try:
+            path[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
+        except Unreachable:
+            return None
+        return path
 
     def _keeps_margin(self, path: np.ndarray) -> bool:
         """Every waypoint of ``path`` keeps the arms the fence's margin apart (the other arm

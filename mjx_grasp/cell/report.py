@@ -194,9 +194,8 @@ class CellVideo:
             return
         self._next += self.speedup / self.fps
         if self._renderers is None:
-            import imageio.v2 as imageio
-
             from mjx_grasp.cell.camera import CAMERA
+            from mjx_grasp.media import open_video_writer
 
             limit = model.vis.global_.offwidth, model.vis.global_.offheight
             h = min(self.height, limit[1]) // 8 * 8
@@ -206,8 +205,7 @@ class CellVideo:
             self._option = mujoco.MjvOption()
             self._option.geomgroup[:4] = 1  # the arms' collision shapes, as the replay's videos show them
             tmp = self._stack.enter_context(atomic_path(self.path))
-            self._writer = imageio.get_writer(tmp, fps=self.fps, codec="libx264", quality=7, macro_block_size=8,
-                                              ffmpeg_log_level="error")
+            self._writer = open_video_writer(tmp, self.fps)
         images = []
         for r, c in zip(self._renderers, self._cams):
             r.update_scene(data, camera=c, scene_option=self._option)

@@ -228,13 +228,8 @@ class Cell:
                 ok = make_plan(w.view(i, moved, task.arms), q, self.seq,
                                footprint=box.obj.mesh.vertices @ box.rot.T + box.pos) is not None
             feasible.append(bool(ok))
-        feasible = np.array(feasible, bool)
-        if not feasible.any():
-            return None
-        first = int(np.argmax(feasible))
-        run = feasible[first:]
-        last = first + (int(np.argmin(run)) if not run.all() else len(run)) - 1
-        return start + first * ROD_BAND_STEP, start + last * ROD_BAND_STEP
+        run = dispatch.first_run(np.array(feasible, bool))
+        return None if run is None else (start + run[0] * ROD_BAND_STEP, start + run[1] * ROD_BAND_STEP)
 
     def candidates(self) -> list[tuple[dispatch.Candidate, ReplayTask, Detection]]:
         busy = {j.index for j in self.jobs.values()}
