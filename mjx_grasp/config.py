@@ -203,6 +203,10 @@ class SequenceConfig:
     script_joint_accel: float = kinematics.MAX_JOINT_ACCEL  # rad/s^2 along the path, up and down
     script_min_step: float = SERVO_CYCLE  # s: the shortest scripted step (2 physics steps let the TCP wander 2 mm)
     finger_speed: float = 0.2  # m/s of each finger (0.07 m stroke in 0.35 s)
+    # The gripper opens only as far as the object needs: during the descent the fingers close to
+    # this gap (m) off each side of the object's width, and the release opens them to it again
+    # (a finger then starts moving at once instead of first travelling the stroke it never used).
+    finger_gap: float = 0.02
     carry_speed: float = 1.2  # m/s: the TCPs at most this fast with the object in the fingers
     # Two arms holding one rigid rod form a closed chain: stiff servos would fight over every
     # millimetre of tracking error and squeeze the rod out of the fingers. From the grip to the
@@ -243,7 +247,7 @@ class SequenceConfig:
                      "open_steps", "retreat_steps", "settle_steps", "plan_tries"):
             _check(getattr(self, name) >= 1, f"sequence.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("script_joint_speed", "script_joint_accel", "script_min_step", "finger_speed", "grip_timeout",
-                     "grip_settle_time", "lost_contact_time", "carry_speed",
+                     "grip_settle_time", "lost_contact_time", "carry_speed", "finger_gap",
                      "carry_accel", "shared_carry_stiffness"):
             _check(getattr(self, name) > 0, f"sequence.{name} must be > 0, got {getattr(self, name)}")
         _check(self.approach_lead_time >= 0, f"sequence.approach_lead_time must be >= 0, got {self.approach_lead_time}")

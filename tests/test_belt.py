@@ -303,6 +303,26 @@ def test_a_grasp_on_the_moving_belt_follows_the_object_and_lifts_it_clear():
     assert log["object_pos"][lift][-1, 2] - log["object_pos"][grip][-1, 2] > 0.9 * SequenceConfig().lift_height
 
 
+def test_a_task_the_window_makes_late_is_drawn_only_if_its_pick_exists_where_it_will_be_gripped():
+    from mjx_grasp import pick_place
+    from mjx_grasp.pick_place.plan import pickable_downstream
+
+    seq, env = SequenceConfig(), EnvConfig()
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(6), "rod")
+    before = (task.target.pos.copy(), task.grasp.copy(), [c.pos.copy() for c in task.coal])
+    assert pickable_downstream(task, 0.0, SCENE, env, seq)  # where it was drawn: planned and swept
+    assert not pickable_downstream(task, 1.5, SCENE, env, seq)  # 1.5 m on: past its arms
+    # the check moves a copy: the drawn task is left where it was
+    assert np.array_equal(task.target.pos, before[0]) and np.array_equal(task.grasp, before[1])
+    assert all(np.array_equal(c.pos, p) for c, p in zip(task.coal, before[2]))
+    late, _ = pick_place.sample_replay_task(np.random.default_rng(6), "rod", drift=lambda t: 0.25)
+    assert pickable_downstream(late, 0.25, SCENE, env, seq)
+    # the redraw is the sampler's: with too late a grip no pose is accepted
+    with pytest.raises(RuntimeError, match="no feasible rod pose"):
+        pick_place.sample_replay_task(np.random.default_rng(6), "rod", seq=dataclasses.replace(seq, plan_tries=3),
+                                      drift=lambda t: 1.5)
+
+
 class _StillPolicy:
     """A policy that never moves an arm: what moves is the controller's conveyor tracking."""
 
@@ -363,16 +383,16 @@ def test_the_belt_sweep_writes_its_table_and_plot_and_keeps_what_is_there(tmp_pa
     out = tmp_path / "sweep"
     assert eval_cli.main(["belt", str(static_file), "--out", str(out), "--episodes", "1"]) == 2
     assert "stopped belt" in capsys.readouterr().err and not out.exists()
-    argv = ["belt", str(belt_file), "--speeds", "0.3", "--objects", "gangue", "--episodes", "1", "--out", str(out), "--json"]
+    argv = ["belt", str(belt_file), "--speeds", "0.1", "--objects", "gangue", "--episodes", "1", "--out", str(out), "--json"]
     assert eval_cli.main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     (cell,) = result["cells"]
-    # an untrained arm cannot catch a target that the belt carries through its area at 0.3 m/s
+    # an untrained arm cannot catch a target that the belt carries through its area at 0.1 m/s
     assert cell["kind"] == "gangue" and cell["successes"] == 0 and cell["failures"] == {"missed": 1}
-    assert result["first_speed_below_50pct"] == 0.3
+    assert result["first_speed_below_50pct"] == 0.1
     rows = (out / "belt_sweep.csv").read_text().splitlines()
-    assert rows[0].startswith("belt_speed,kind") and rows[1].startswith("0.3,gangue,1,0,0.0")
-    assert "| 0.3 | 0 % [0, 79] |" in (out / "belt_sweep.md").read_text()
+    assert rows[0].startswith("belt_speed,kind") and rows[1].startswith("0.1,gangue,1,0,0.0")
+    assert "| 0.1 | 0 % [0, 79] |" in (out / "belt_sweep.md").read_text()
     assert (out / "belt_sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     before = (out / "belt_sweep.json").read_bytes()
     assert eval_cli.main(argv) == 2  # a second sweep into the same folder is refused

@@ -371,7 +371,53 @@ def test_scripted_steps_keep_the_joint_carry_and_finger_limits(kind):
     assert tcp_speed[carried[1:]].max() <= SEQ.carry_speed * (1 + 1e-9)
     assert tcp_speed[carried[1:]].max() > 0.5 * SEQ.carry_speed  # the carry limit is what binds the transfer
     f = np.concatenate([np.full((1, 2), pick_place.world.FINGERS_OPEN), plan.fingers])
-    assert (np.abs(np.diff(f, axis=0)).max(axis=1) / plan.duration).max() <= SEQ.finger_speed * (1 + 1e-9)
+    start = f[:-1].copy()  # where the fingers stand at each step's start: at the release, on the object
+    start[np.flatnonzero(plan.phase == pick_place.PHASES.index("release"))[0], list(task.arms)] = \
+        pick_place.plan.finger_openings(task, SEQ)[0]
+    assert (np.abs(f[1:] - start).max(axis=1) / plan.duration).max() <= SEQ.finger_speed * (1 + 1e-9)
+
+
+def test_the_release_opens_the_fingers_only_a_little_off_the_object(wood_run, rod_run):
+    for result, world in (wood_run, rod_run):
+        task, plan = world.task, PLANS[world]
+        arms = list(task.arms)
+        held, around = pick_place.plan.finger_openings(task, SEQ)
+        extents = np.sort(task.target.obj.mbb.extents)
+        if task.dual:  # across a rod: its thickness
+            assert extents[0] - 2e-3 <= 2 * held <= extents[1] + 2e-3
+        assert around == pytest.approx(min(pick_place.FINGERS_OPEN, held + SEQ.finger_gap))
+        descend = plan.fingers[plan.phase == pick_place.PHASES.index("descend")][:, arms]
+        assert np.all(descend == pick_place.FINGERS_OPEN)  # wide open on the way down
+        release = plan.fingers[plan.phase == pick_place.PHASES.index("release")][:, arms]
+        assert release[-1] == pytest.approx(around) and release[0].min() > held
+        # measured at the end: the fingers stand open by the gap off the object (they opened
+        # from where they held it), and the object is down and out of them
+        assert result.success, result.summary()
+        opened = world.data.qpos[world.index.finger_qpos[arms]]
+        assert np.abs(opened - around).max() < 2e-3
+        assert not world.holding(world.data, task.arms)
+
+
+def test_a_one_arm_transfer_turns_the_shorter_way_unless_that_way_is_not_clear():
+    rng = np.random.default_rng(21)
+    seen = set()
+    for _ in range(40):
+        task, plan = pick_place.sample_replay_task(rng, "gangue")
+        world = pick_place.ReplayWorld(task)
+        a = task.arms[0]
+        tcp = plan.tcp[plan.phase == pick_place.PHASES.index("transfer"), a] - world.bases[a]
+        azimuth = np.unwrap(np.arctan2(tcp[:, 1], tcp[:, 0]))
+        swing = azimuth[-1] - azimuth[0]  # the transfer's base turn, from the planned TCP path
+        shorter = pick_place.make_plan(world, world.home_q.copy(), SEQ, turn="shorter")
+        if task.transfer_turn == "shorter":
+            assert abs(swing) <= math.pi
+        else:  # the shorter way was planned and swept first, and would touch something
+            assert shorter is None or not pick_place.plan_is_clear(world, shorter)
+            assert swing * (1 if a == 1 else -1) > 0  # away from the other arm: arm 1 clockwise
+        seen.add(task.transfer_turn)
+        if seen == set(pick_place.plan.TURNS):
+            break
+    assert seen == set(pick_place.plan.TURNS)
 
 
 def test_the_scripted_phases_take_their_planned_time_and_stay_near_the_speed_limit(wood_run):

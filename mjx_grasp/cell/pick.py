@@ -42,6 +42,7 @@ from mjx_grasp.pick_place.plan import (
     make_plan,
     plan_is_clear,
     step_durations,
+    transfer_turns,
 )
 from mjx_grasp.pick_place.tasks import Placed
 from mjx_grasp.pick_place.world import FINGERS_OPEN
@@ -196,30 +197,38 @@ class CellPick(Episode):
         (a neighbour on the belt, coal, the other arm), the box touches nothing on the way,
         and it lands inside the placement area."""
         with self.cell.world.probing(self.world, self._believed()) as probe:
-            return plan_is_clear(probe, plan)
+            return plan_is_clear(probe, plan, fence_margin=self.seq.fence_margin)
 
     def _first_plan(self):
         """As the replay's, with the landing kept inside the placement area for the detected
         box (an object may lie anywhere across the belt), and swept with it."""
         box = self._believed()
-        plan = make_plan(self.world, self.q_cmd.copy(), self.seq, footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
-        if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
-            plan = make_plan(self.world, self.q_cmd.copy(), self.seq)
-        if plan is not None and not self._clear(plan):
+        found = None
+        for turn in transfer_turns(self.world, self.world.task.grasp):
+            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn,
+                             footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+            if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
+                plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn)
+            if plan is not None and self._clear(plan):
+                return plan
+            found = found or plan
+        if found is not None:
             raise FenceStop("the sequence from the reached pose would touch something (swept with the detected box)")
-        return plan
+        return None
 
     def _carry_plan(self):
         """As the replay's, from the camera's box: the landing keeps the detected box inside the
         placement area, and the sweep carries the box (the object's true shape is not the
         controller's to know)."""
         box = self._believed()
+        grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
         for offset in LANDING_OFFSETS:
-            plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset,
-                                   footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
-            if plan is not None and self._clear(plan):
-                self.carry = plan
-                return plan
+            for turn in transfer_turns(self.world, grasp):
+                plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn,
+                                       footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+                if plan is not None and self._clear(plan):
+                    self.carry = plan
+                    return plan
         return None
 
     def judge_placement(self, obj=None) -> tuple[str, str]:

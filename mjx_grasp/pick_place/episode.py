@@ -11,6 +11,7 @@ touched the other arm, the belt, the platform, the placement table or a coal lum
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import mujoco
@@ -24,19 +25,22 @@ from mjx_grasp.observation import ACT_SIZE, N_AGENTS
 from mjx_grasp.pick_place.plan import (
     LANDING_OFFSETS,
     PHASES,
+    NoFeasibleTask,
     Plan,
     grasp_wrist3_options,
     lerp,
     make_carry_plan,
     make_plan,
     plan_is_clear,
+    release_fingers,
     sample_replay_task,
+    transfer_turns,
 )
-from mjx_grasp.pick_place.tasks import shift_task
+from mjx_grasp.pick_place.tasks import ReplayTask, shift_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
 
 OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "collision", "fence", "missed_placement",
-            "not_at_rest")
+            "not_at_rest", "no_window")
 INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
 IK_TRACK_STEP = 0.04  # s: a step of the IK reach's tracking on a moving belt (not blocking)
 REACHES = ("policy", "oracle", "ik")  # what drives the reach: the trained actors, the ceiling's controller, a scripted move
@@ -305,14 +309,18 @@ class Episode:
     def _first_plan(self) -> Plan | None:
         """The scripted sequence from the reached pose (on a moving belt its carry is planned
         again at the grip)."""
-        return make_plan(self.world, self.q_cmd.copy(), self.seq)
+        return make_plan(self.world, self.q_cmd.copy(), self.seq, turn=self.world.task.transfer_turn)
 
     def _carry_plan(self) -> Plan | None:
-        """The first feasible, collision-free carry from the grip, over ``LANDING_OFFSETS``."""
+        """The first feasible, collision-free carry from the grip, over ``LANDING_OFFSETS`` and
+        the transfer's ways round."""
+        w = self.world
+        grasp = np.array([w.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
         for offset in LANDING_OFFSETS:
-            plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset)
-            if plan is not None and plan_is_clear(self.world, plan, attached_pose=self.world.data):
-                return plan
+            for turn in transfer_turns(w, grasp):
+                plan = make_carry_plan(w, self.q_cmd.copy(), self.seq, offset, turn=turn)
+                if plan is not None and plan_is_clear(w, plan, attached_pose=w.data, fence_margin=self.seq.fence_margin):
+                    return plan
         return None
 
     def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -431,9 +439,14 @@ class Episode:
         k = 0
         following = moving  # the approach and the grip follow the belt until the carry is planned
         touched = None  # how far above its planned low point the object touched down (place)
+        opening = False  # the release has started
         try:
             while k < len(plan.q):
                 phase = PHASES[plan.phase[k]]
+                if phase == "release" and not opening:  # open from where the fingers stand on the object
+                    opening = True
+                    standing = w.data.qpos[w.index.finger_qpos[list(task.arms)]].mean(axis=1)
+                    plan = dataclasses.replace(plan, fingers=release_fingers(plan, k, task.arms, standing, seq))
                 if task.dual:  # two arms on one rigid rod: compliant servos, so they do not fight
                     carrying = PHASES.index("grip") <= plan.phase[k] <= PHASES.index("release")
                     w.set_servo_stiffness(seq.shared_carry_stiffness if carrying else 1.0)
@@ -508,15 +521,29 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
     """Draw a task of ``kind``, build its world and run the whole sequence. On a moving belt
     (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose by
     the MJX env's rule (``reach.upstream_shift``), led by the reach's ``env.belt_lead_time``
-    and the approach's ``seq.approach_lead_time``, so it is gripped about at that pose."""
+    and the approach's ``seq.approach_lead_time``, so it is gripped about at that pose; where
+    its arms' window keeps it from starting that far up, the draw must have its pick where the
+    belt will have carried it by then (``plan.pickable_downstream``; else it is redrawn)."""
     if reach not in REACHES:
         raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
-    task, _ = sample_replay_task(rng, kind, scene, env, seq)
-    if belt_speed > 0:
+    lead = env.belt_lead_time + seq.approach_lead_time
+
+    def upstream(task: ReplayTask) -> float:
         has_target = np.isin(np.arange(N_AGENTS), task.arms)
         targets = np.where(has_target[:, None], task.pregrasp, 0.0)
-        lead = env.belt_lead_time + seq.approach_lead_time
-        shift = float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
-        shift_task(task, np.array([0.0, -shift, 0.0]))
+        return float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
+
+    # where the window keeps a task from starting a whole lead upstream, it is gripped this much further on
+    drift = (lambda task: belt_speed * lead - upstream(task)) if belt_speed > 0 else None
+    try:
+        task, _ = sample_replay_task(rng, kind, scene, env, seq, drift)
+    except NoFeasibleTask as e:
+        if drift is None:
+            raise
+        # the belt takes every pose drawn past its arms before the pick: a failure of the cell, not an error
+        return EpisodeResult(kind=kind, grasp=e.mode.label if e.mode is not None else "",
+                             outcome="no_window", reach_steps=0, total_steps=0, detail=str(e), redraws=seq.plan_tries)
+    if belt_speed > 0:
+        shift_task(task, np.array([0.0, -upstream(task), 0.0]))
     world = ReplayWorld(task, scene, env, belt_speed)
     return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)

@@ -7,11 +7,13 @@ From the reached pre-grasp pose, every waypoint is solved by the analytic tool-d
   descend   straight down to the grasp height
   grip      close until both fingers of every gripping arm hold the object
   lift      TCP height interpolated over N steps, x and y fixed (Eq. 27-33)
-  transfer  one arm: base rotation at constant radius and height, away from the other arm;
+  transfer  one arm: base rotation at constant radius and height, the shorter way round if
+            that is clear, else away from the other arm;
             two arms: both TCPs moved in lock step along -x at constant y and height (Eq. 34-41),
             so the grasp points keep their distance; the object lands at the mirror of its
             belt position in the placement area
-  place     lower over N steps, open (release), retreat upwards, let the object settle
+  place     lower over N steps, open (release: the fingers a little off the object, not the
+            whole stroke), retreat upwards, let the object settle
 
 A plan exists only if every waypoint is reachable inside the joint limits. ``plan_is_clear``
 then sweeps it kinematically with the object attached: no contact between an arm and anything
@@ -20,8 +22,10 @@ but the object in its fingers. ``sample_replay_task`` redraws poses that fail ei
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -30,7 +34,15 @@ import numpy as np
 from mjx_grasp import kinematics, objects
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place.tasks import ReplayTask, draw_coal, propose_task, rod_points, rod_separations
+from mjx_grasp.pick_place.tasks import (
+    ReplayTask,
+    draw_coal,
+    grip_width,
+    propose_task,
+    rod_points,
+    rod_separations,
+    shift_task,
+)
 from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PLACEMENT_RIM_WALL, ReplayWorld, site_pose
 
 PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
@@ -42,6 +54,9 @@ LANDING_OFFSETS = (0.0, -0.1, 0.1, -0.2, 0.2, -0.3, 0.3)
 CARRY_PHASES = ("lift", "transfer", "place")  # the object rides in the fingers (the carry speed limits)
 GRIP_CLOSE_STEPS = 10  # the grip closes the fingers over this many steps, then holds them closed
 LANDING_SLACK = 0.01  # m inside the sweep's margin that a landing moved across the belt keeps
+# A one-arm transfer turns the base the shorter way round first; where that is not clear, the
+# way away from the other arm (the only one before: about 0.4 s longer a block on average)
+TURNS = ("shorter", "away")
 SWEEP_HIDDEN_AT = (0.0, 0.0, -50.0)  # where a sweep puts the bodies it leaves out
 
 
@@ -78,20 +93,17 @@ def ik_path(points: np.ndarray, base: np.ndarray, q_prev: np.ndarray, yaw: float
     ``yaw`` keeps the fingers' world direction fixed, on the wrist3 branch continuous with
     ``q_prev`` (a gripper never flips half a turn mid-move); without it wrist3 stays at
     ``q_prev``'s angle. Raises Unreachable if a point is out of reach or a joint leaves its limits."""
-    out = np.zeros((len(points), 6))
-    q_ref = q_prev
-    for k, p in enumerate(points):
-        q, ok = kinematics.tool_down_ik(p - base)
-        if not ok:
-            raise Unreachable(f"TCP point {np.round(p, 3).tolist()} is out of reach")
-        out[k] = kinematics.unwrap_near(q, q_ref, joints=(0, 3))
-        q_ref = out[k]
+    out, ok = kinematics.tool_down_ik(np.asarray(points, float) - base)  # every point at once
+    if not np.all(ok):
+        raise Unreachable(f"TCP point {np.round(points[int(np.argmin(ok))], 3).tolist()} is out of reach")
+    for j in (0, 3):  # each point's full turns nearest the one before it, the first nearest q_prev
+        out[:, j] = np.unwrap(np.r_[q_prev[j], out[:, j]])[1:]
     if yaw is None:
         out[:, 5] = q_prev[5]
     else:
         branch = kinematics.wrist3_base(out[:, 0], yaw)
         out[:, 5] = branch + math.pi * np.round((q_prev[5] - branch[0]) / math.pi)
-    if not all(kinematics.within_limits(q) for q in out):
+    if np.any(out < kinematics.JOINT_LIMITS[:, 0]) or np.any(out > kinematics.JOINT_LIMITS[:, 1]):
         raise Unreachable("the path leaves the joint limits")
     return out
 
@@ -178,17 +190,22 @@ class _Script:
         """Arm ``a``'s last joint targets (6,)."""
         return self.q[-1][-1, a] if self.q else self.q_start[a]
 
-    def add(self, phase: str, q_arms: dict[int, np.ndarray], fingers: float | np.ndarray) -> None:
-        """A segment: joint targets (K, 6) per moving arm; fingers, one value or one per step."""
+    def add(self, phase: str, q_arms: dict[int, np.ndarray], fingers: float | np.ndarray,
+            fingers_from: float | None = None) -> None:
+        """A segment: joint targets (K, 6) per moving arm; fingers, one value or one per step.
+        ``fingers_from``: where the gripping fingers stand at its start when that is not their
+        last target (closed on an object, they stand at its width)."""
         k = len(next(iter(q_arms.values())))
         q = np.repeat((self.q[-1][-1] if self.q else self.q_start)[None], k, 0).copy()
         for a, qa in q_arms.items():
             q[:, a] = qa
         f = np.full((k, N_AGENTS), FINGERS_OPEN)
         f[:, list(self.arms)] = np.broadcast_to(np.asarray(fingers, float).reshape(-1), (k,))[:, None]
-        f_before = self.fingers[-1][-1] if self.fingers else self.fingers_start
+        f_before = (self.fingers[-1][-1] if self.fingers else self.fingers_start).copy()
+        if fingers_from is not None:
+            f_before[list(self.arms)] = fingers_from
         q_before = self.q[-1][-1] if self.q else self.q_start
-        tcp = np.array([[self.world.tcp_of(a, qk[a]) for a in range(N_AGENTS)] for qk in q])
+        tcp = kinematics.chain_points(q)[1] + self.world.bases[None]  # (K, 2, 3), every step at once
         carried = None
         if phase in CARRY_PHASES:  # the segment's TCP path, its start first, for the carry law
             tcp_before = self.tcp[-1][-1] if self.tcp else np.array(
@@ -200,16 +217,16 @@ class _Script:
         self.fingers.append(f)
         self.phase.extend([PHASES.index(phase)] * k)
 
-    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float,
+    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float | np.ndarray,
              yaw: dict[int, float]) -> None:
         """Each gripping arm's TCP in n steps along a straight line from its row of ``start``
         (2, 3) to that of ``end``, the fingers along ``yaw[arm]``."""
         self.add(phase, {a: ik_path(lerp(start[a], end[a], n), self.world.bases[a], self.last(a), yaw[a])
                          for a in self.arms}, fingers)
 
-    def hold(self, phase: str, n: int, fingers: float | np.ndarray) -> None:
+    def hold(self, phase: str, n: int, fingers: float | np.ndarray, fingers_from: float | None = None) -> None:
         """n steps in place (the fingers may move)."""
-        self.add(phase, {a: np.repeat(self.last(a)[None], n, 0) for a in self.arms}, fingers)
+        self.add(phase, {a: np.repeat(self.last(a)[None], n, 0) for a in self.arms}, fingers, fingers_from)
 
     def finish(self, attached_from: int, attached_until: int) -> Plan:
         q = np.concatenate(self.q)
@@ -233,14 +250,48 @@ def grasp_wrist3_options(world: ReplayWorld, q: np.ndarray) -> dict[int, np.ndar
     return options
 
 
+def finger_openings(task: ReplayTask, seq: SequenceConfig) -> tuple[float, float]:
+    """Finger targets (each finger's travel from the middle) as planned: where they stand
+    holding the object (half its width) and how far the release opens them (``seq.finger_gap`` more)."""
+    held = min(FINGERS_OPEN, grip_width(task) / 2)
+    return held, min(FINGERS_OPEN, held + seq.finger_gap)
+
+
+def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: np.ndarray,
+                    seq: SequenceConfig) -> np.ndarray:
+    """The plan's finger targets (K, 2) with the release from step ``release`` on opening
+    the gripping ``arms``' fingers from where they stand (``standing``, per arm, measured) by
+    ``seq.finger_gap``, at the planned pace, and kept there."""
+    fingers = plan.fingers.copy()
+    n = int(np.sum(plan.phase == PHASES.index("release")))
+    for a, q in zip(arms, standing):
+        opened = min(FINGERS_OPEN, float(q) + seq.finger_gap)
+        fingers[release: release + n, a] = _finger_ramp(float(q), opened, n)
+        fingers[release + n:, a] = opened
+    return fingers
+
+
+def transfer_turns(world: ReplayWorld, grasp: np.ndarray) -> tuple[str, ...]:
+    """The ways round (of ``TURNS``) worth planning for a transfer from the grasp points
+    (2, 3): one where the shorter turn is the one away from the other arm, or for two arms."""
+    if world.task.dual:
+        return TURNS[:1]
+    a = world.task.arms[0]
+    rel = grasp[a] - world.bases[a]
+    phi0 = math.atan2(rel[1], rel[0])
+    phi1 = math.atan2(rel[1], -rel[0])
+    return TURNS[:1] if abs(_turn(a, phi0, phi1, "shorter") - _turn(a, phi0, phi1, "away")) < 1e-9 else TURNS
+
+
 def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
-              footprint: np.ndarray | None = None) -> Plan | None:
+              footprint: np.ndarray | None = None, turn: str = TURNS[0]) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
     that keep the whole sequence inside the joint limits. By default the object lands at the
     mirror of its grasp; with ``footprint`` (its points (n, 3) as the controller believes them)
-    the landing moves as ``landing_shift`` keeps them inside the placement area."""
+    the landing moves as ``landing_shift`` keeps them inside the placement area. ``turn``: the
+    one-arm transfer's way round (``TURNS``)."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
@@ -248,20 +299,21 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
     options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
-            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift)
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn)
         except Unreachable:
             continue
     return None
 
 
 def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
-               shift: tuple[float, float] = (0.0, 0.0)) -> Plan:
+               shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
     script = _Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
     script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
+    # fully open on the way down: the object may lie a little otherwise than planned
     script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
     # the fingers close at finger_speed, then hold closed (shortest steps) until the timeout
     closing = abs(FINGERS_OPEN - FINGERS_CLOSED) / seq.finger_speed
@@ -269,27 +321,31 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
     script.hold("grip", GRIP_CLOSE_STEPS + waiting, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, GRIP_CLOSE_STEPS),
                                                         np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift)
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn)
     return script.finish(attached_from, attached_until)
 
 
 def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
-           place_shift: tuple[float, float] = (0.0, 0.0)) -> int:
+           place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> int:
     """Lift from the TCP points ``grasp`` (2, 3), transfer (to the mirror point, moved
-    ``place_shift`` in x and y), place, release, retreat and settle; returns the first step after the release."""
+    ``place_shift`` in x and y, one arm turning ``turn`` round), place, release, retreat and
+    settle; returns the first step after the release."""
     n = seq.interp_steps
     top = _raised(grasp, seq.lift_height)
     script.line("lift", grasp, top, n, FINGERS_CLOSED, yaw)
-    ends = _transfer(script, top, yaw, n, place_shift)
+    ends = _transfer(script, top, yaw, n, place_shift, turn)
     low = ends.copy()
     low[:, 2] = grasp[:, 2] + seq.place_clearance
     # a base rotation turned the fingers with it: keep their yaw from here on
     place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in script.arms}
     script.line("place", ends, low, n, FINGERS_CLOSED, place_yaw)
-    script.hold("release", seq.open_steps, _finger_ramp(FINGERS_CLOSED, FINGERS_OPEN, seq.open_steps))
+    # a gripper told to open moves its fingers from where they stand on the object (planned at
+    # the object's width; the episode starts the ramp where the fingers are: ``release_fingers``)
+    held, around = finger_openings(script.world.task, seq)
+    script.hold("release", seq.open_steps, _finger_ramp(held, around, seq.open_steps), fingers_from=held)
     attached_until = script.steps
-    script.line("retreat", low, _raised(low, seq.retreat_height), seq.retreat_steps, FINGERS_OPEN, place_yaw)
-    script.hold("settle", seq.settle_steps, FINGERS_OPEN)
+    script.line("retreat", low, _raised(low, seq.retreat_height), seq.retreat_steps, around, place_yaw)
+    script.hold("settle", seq.settle_steps, around)
     return attached_until
 
 
@@ -334,14 +390,14 @@ def _mirrored(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray) -> np.n
 
 
 def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
-                    footprint: np.ndarray | None = None) -> Plan | None:
+                    footprint: np.ndarray | None = None, turn: str = TURNS[0]) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
     place and release; None if infeasible. On a moving belt the object is gripped where the
     belt took it, so the carry is planned then, not at the reach's end (``LANDING_OFFSETS``
     are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
     controller believes them (default: its hull where the world has it); given, the landing is
-    also moved across (``landing_shift``)."""
+    also moved across (``landing_shift``). ``turn``: the one-arm transfer's way round."""
     script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
@@ -350,7 +406,8 @@ def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, 
     points = footprint if footprint is not None else (
         world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])
     try:
-        attached_until = _carry(script, grasp, yaw, seq, landing_shift(world, grasp, points, offset, footprint is not None))
+        attached_until = _carry(script, grasp, yaw, seq, landing_shift(world, grasp, points, offset, footprint is not None),
+                                turn)
     except Unreachable:
         return None
     return script.finish(0, attached_until)
@@ -369,7 +426,7 @@ def _align(script: _Script, wrist3: dict[int, float], n: int) -> dict[int, np.nd
 
 
 def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int,
-              shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+              shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> np.ndarray:
     """Carry the object in n steps from above the belt to above the mirror of its position
     (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs end (2, 3)."""
     if script.world.task.dual:
@@ -391,7 +448,7 @@ def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int,
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
-    path = _base_rotation(a, base, top[a], n, shift)
+    path = _base_rotation(a, base, top[a], n, shift, turn)
     script.add("transfer", {a: ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
     ends = top.copy()
     ends[a] = path[-1]
@@ -405,30 +462,39 @@ def _lock_step_ends(top: np.ndarray) -> np.ndarray:
     return top + shift
 
 
+def _turn(arm: int, phi0: float, phi1: float, turn: str) -> float:
+    """The base's signed turn (rad) from azimuth ``phi0`` to ``phi1``: the shorter way, or the
+    way away from the other arm (arm 1, at y < 0, clockwise; arm 2 anticlockwise)."""
+    if turn not in TURNS:
+        raise ValueError(f"turn must be one of {TURNS}, got {turn!r}")
+    if turn == "shorter":
+        return (phi1 - phi0 + math.pi) % (2 * math.pi) - math.pi
+    d = phi1 - phi0
+    if arm == 0:
+        return d - 2 * math.pi if d > 0 else d
+    return d + 2 * math.pi if d < 0 else d
+
+
 def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int,
-                   shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+                   shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> np.ndarray:
     """One arm: n TCP points (n, 3) swinging about the arm's base at constant height from
-    ``start`` to its mirror point (x -> -x, then moved by ``shift`` in x and y), on the side away
-    from the other arm; the radius changes linearly if ``shift`` moves the end (else it stays constant)."""
+    ``start`` to its mirror point (x -> -x, then moved by ``shift`` in x and y), turning
+    ``turn`` round; the radius changes linearly if ``shift`` moves the end (else it stays constant)."""
     rel = start - base
     radius, phi0 = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
     end = np.array([-rel[0] + shift[0], rel[1] + shift[1]])
     radius1, phi1 = math.hypot(*end), math.atan2(end[1], end[0])  # the (moved) mirror point, same height
-    # arm 1 (y < 0) swings clockwise, arm 2 anticlockwise
-    if arm == 0:
-        phi1 = phi1 - 2 * math.pi if phi1 > phi0 else phi1
-    else:
-        phi1 = phi1 + 2 * math.pi if phi1 < phi0 else phi1
-    phis = lerp(np.array(phi0), np.array(phi1), n).ravel()
+    phis = lerp(np.array(phi0), np.array(phi0 + _turn(arm, phi0, phi1, turn)), n).ravel()
     radii = lerp(np.array(radius), np.array(radius1), n).ravel()
     return np.stack([base[0] + radii * np.cos(phis), base[1] + radii * np.sin(phis), np.full(n, start[2])], -1)
 
 
 # ------------------------------------------------------------------------ the plan's sweep -----
 def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData | None = None,
-                  attach: bool = True) -> bool:
+                  attach: bool = True, fence_margin: float = SequenceConfig.fence_margin) -> bool:
     """Kinematic sweep of the scripted part with the object attached to the gripper:
-    no arm contact with anything but the held object, no object contact with the platform,
+    no arm contact with anything but the held object, the arms never closer than the fence's
+    ``fence_margin`` (the run would stop there), no object contact with the platform,
     the coal or the placement rim on the way, and a landing inside the placement area.
     The object sits in the gripper as the task places it, or as it is in ``attached_pose``
     (the data of a grip already made). Without ``attach`` only the arms are swept (the
@@ -463,6 +529,8 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
         mujoco.mj_collision(m, d)
         if world.arm_collisions(d, fingers_on_object=plan.phase[k] >= PHASES.index("descend")):
             return False
+        if world.link_distance(d, fence_margin) < fence_margin:
+            return False
         if not attach:
             continue
         if k == plan.attached_until - 1 and not world.inside_placement(d, margin=PLACEMENT_PLAN_MARGIN):
@@ -478,27 +546,53 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
 def sample_replay_task(rng: np.random.Generator, kind: str,
                        scene: SceneConfig = SceneConfig(),
                        env: EnvConfig = EnvConfig(),
-                       seq: SequenceConfig = SequenceConfig()) -> tuple[ReplayTask, Plan]:
+                       seq: SequenceConfig = SequenceConfig(),
+                       drift: Callable[[ReplayTask], float] | None = None) -> tuple[ReplayTask, Plan]:
     """A task whose whole plan is kinematically feasible and collision-free, and that plan.
 
+    ``drift(task)``: on a moving belt, how far (m) downstream of its drawn pose the task will be
+    gripped (where its arms' window does not let it start early enough); the pick must exist
+    there too (``pickable_downstream``), as the drawn pose's must on a stopped belt.
     Raises RuntimeError if ``seq.plan_tries`` poses in a row fail (a scene that cannot work)."""
     if kind not in objects.FOREIGN_KINDS:
         raise ValueError(f"unknown object kind {kind!r}; choose from {objects.FOREIGN_KINDS}")
+    mode = None  # how the drawn objects are taken (for the report if none is feasible)
     for redraws in range(seq.plan_tries):
         task = propose_task(rng, kind, scene, env, seq)
         if task is None:
             continue
+        mode = task.mode
+        if drift is not None and not _reachable(task.pregrasp, task.arms, drift(task), scene):
+            continue  # the cheap test first: its pre-grasp points out of reach where it would be gripped
         task.coal = draw_coal(rng, task.target, task.grasp[list(task.arms)], scene, env)
         plan = _clear_plan(task, scene, env, seq)
+        if plan is not None and drift is not None and not pickable_downstream(task, drift(task), scene, env, seq):
+            continue
         if plan is not None:
             task.redraws = redraws
             return task, plan
-    raise RuntimeError(f"no feasible {kind} pose in {seq.plan_tries} draws")
+    raise NoFeasibleTask(f"no feasible {kind} pose in {seq.plan_tries} draws", mode)
+
+
+class NoFeasibleTask(RuntimeError):
+    """No drawn pose of an object had a feasible, clear pick; ``mode``: how its drawn objects
+    would have been taken (None if none was drawn)."""
+
+    def __init__(self, message: str, mode=None) -> None:
+        super().__init__(message)
+        self.mode = mode
+
+
+def _reachable(pregrasp: np.ndarray, arms: tuple[int, ...], dy: float, scene: SceneConfig) -> bool:
+    """Every gripping arm reaches its pre-grasp point (2, 3) moved ``dy`` m along the belt."""
+    bases = np.array(scene.arm_bases)
+    return all(kinematics.tool_down_ik(pregrasp[a] + np.array([0.0, max(dy, 0.0), 0.0]) - bases[a])[1] for a in arms)
 
 
 def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> Plan | None:
     """The plan from the home pose if it is feasible and clear; a rod tries each grasp
-    separation in turn (and keeps the points of the one that works)."""
+    separation in turn (and keeps the points of the one that works), a block each way round of
+    its transfer (and keeps the turn in ``task.transfer_turn``)."""
     bases = np.array(scene.arm_bases)
     for sep in rod_separations(task.target, seq) if task.dual else [None]:
         if sep is not None:
@@ -507,7 +601,34 @@ def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: Seque
             if not all(kinematics.tool_down_ik(task.pregrasp[a] - bases[a])[1] for a in task.arms):
                 continue
         world = ReplayWorld(task, scene, env)
-        plan = make_plan(world, world.home_q.copy(), seq)
-        if plan is not None and plan_is_clear(world, plan):
-            return plan
+        for turn in transfer_turns(world, task.grasp):
+            plan = make_plan(world, world.home_q.copy(), seq, turn=turn)
+            if plan is not None and plan_is_clear(world, plan, fence_margin=seq.fence_margin):
+                task.transfer_turn = turn
+                return plan
     return None
+
+
+def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> bool:
+    """Whether a planned task still has its pick when the belt has carried it ``dy`` m on: as
+    the run plans it there, the approach (and the carry to the mirror) inside the joint limits,
+    then a clear carry from the grip over the landings tried (``LANDING_OFFSETS``, both ways round)."""
+    if dy <= 0.0:
+        return True
+    if not _reachable(task.pregrasp, task.arms, dy, scene):
+        return False
+    moved = dataclasses.replace(task, target=dataclasses.replace(task.target),
+                                coal=[dataclasses.replace(c) for c in task.coal])
+    shift_task(moved, np.array([0.0, dy, 0.0]))
+    world = ReplayWorld(moved, scene, env)
+    plan = make_plan(world, world.home_q.copy(), seq, turn=moved.transfer_turn)
+    if plan is None:
+        return False
+    q_grip = plan.q[plan.attached_from - 1]
+    grasp = np.array([world.tcp_of(a, q_grip[a]) for a in range(N_AGENTS)])
+    for offset in LANDING_OFFSETS:
+        for turn in transfer_turns(world, grasp):
+            carry = make_carry_plan(world, q_grip.copy(), seq, offset, turn=turn)
+            if carry is not None and plan_is_clear(world, carry, fence_margin=seq.fence_margin):
+                return True
+    return False

@@ -82,7 +82,7 @@ def summarize_replay(results: list) -> dict[str, Any]:
         for name in sorted({key(r) for r in results}):
             rs = [r for r in results if key(r) == name]
             entry = rate(sum(r.success for r in rs), len(rs))
-            done = [r.reach_steps for r in rs if r.outcome != "reach_timeout"]
+            done = [r.reach_steps for r in rs if r.outcome not in ("reach_timeout", "no_window")]
             entry["mean_reach_steps"] = round(float(np.mean(done)), 2) if done else None
             # where a successful pick's simulated seconds go, phase by phase (mean over them)
             won = [r for r in rs if r.success]

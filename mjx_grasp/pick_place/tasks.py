@@ -48,6 +48,7 @@ class ReplayTask:
     pregrasp: np.ndarray  # (2, 3) the policy's targets
     finger_yaw: float  # world yaw along which the fingers close
     redraws: int = 0  # poses rejected by the planner before this one
+    transfer_turn: str = "shorter"  # the one-arm transfer's way round that the planner found clear
 
     @property
     def dual(self) -> bool:
@@ -83,6 +84,14 @@ def grip_centre(placed: Placed) -> np.ndarray:
     w = v[:, :2] @ across
     mid = 0.5 * (w.min() + w.max())
     return along * (placed.pos[:2] @ along) + across * mid
+
+
+def grip_width(task: ReplayTask) -> float:
+    """The object's width along the fingers' closing direction (m): what the gripper must
+    open to, and where its fingers stand once they hold it."""
+    t = task.target
+    close = np.array([math.cos(task.finger_yaw), math.sin(task.finger_yaw)])
+    return float(np.ptp((t.obj.mesh.vertices @ t.rot.T)[:, :2] @ close))
 
 
 def pregrasp_height(placed: Placed, z_grasp: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> float:

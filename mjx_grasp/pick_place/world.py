@@ -174,10 +174,15 @@ class ReplayWorld:
         d.qpos[:] = self.data.qpos
         d.qpos[self.index.arm_qpos.ravel()] = q.ravel()
         mujoco.mj_kinematics(m, d)
+        return self.link_distance(d, limit)
+
+    def link_distance(self, d: mujoco.MjData, limit: float) -> float:
+        """Smallest distance between the two arms' collision geoms as posed in ``d`` (its
+        kinematics computed), capped at ``limit``."""
         best = limit
         for g1 in self.arm_collision_geoms[0]:
             for g2 in self.arm_collision_geoms[1]:
-                best = min(best, mujoco.mj_geomDistance(m, d, int(g1), int(g2), best, None))
+                best = min(best, mujoco.mj_geomDistance(self.model, d, int(g1), int(g2), best, None))
         return best
 
     def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj: objects.ForeignObject | None = None) -> bool:
