@@ -241,6 +241,10 @@ class SequenceConfig:
     # (measured: docs/conveyor.md); the object starts that much further upstream than the
     # reach's lead, so it is gripped about at its drawn pose, the one planned and swept.
     approach_lead_time: float = 1.4  # s
+    # Two arms' reach takes longer than the env's belt_lead_time (both must hold 50 steps; rods
+    # at 0.1 m/s, seed 2027: 3.8-4.4 s against one arm's 2.5-3 s): a two-arm task starts this
+    # much reach further upstream, and is gripped about at its drawn pose too.
+    dual_reach_time: float = 4.0  # s
 
     def validate(self) -> None:
         for name in ("interp_steps", "align_steps", "descend_steps",
@@ -251,6 +255,7 @@ class SequenceConfig:
                      "carry_accel", "shared_carry_stiffness"):
             _check(getattr(self, name) > 0, f"sequence.{name} must be > 0, got {getattr(self, name)}")
         _check(self.approach_lead_time >= 0, f"sequence.approach_lead_time must be >= 0, got {self.approach_lead_time}")
+        _check(self.dual_reach_time >= 0, f"sequence.dual_reach_time must be >= 0, got {self.dual_reach_time}")
         _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
         _check(self.fence_margin >= 0, f"sequence.fence_margin must be >= 0, got {self.fence_margin}")
         _check(len(self.rod_separations) >= 1 and all(s > 0 for s in self.rod_separations),
@@ -296,7 +301,11 @@ class CellConfig:
     # the dispatcher's estimates (s), from the replay's measured cycles (docs/conveyor.md)
     block_cycle: float = 9.0  # a block, reach to release, one arm
     rod_cycle: float = 10.0  # a rod, both arms
-    reach_lead: float = 4.0  # the least time a target must still stay in reach for a pick to start
+    reach_lead: float = 4.0  # s from a block's pick start to its grip (replay: reach 2.8, approach 0.95)
+    # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
+    # and grip (replay, 0.1 m/s, seed 2027: 4.0 + 1.4 s); a rod's window is the band of belt where
+    # its whole sequence exists, so the grip must fall in it
+    rod_reach_lead: float = 5.5
     camera: CameraConfig = CameraConfig()
 
     def validate(self) -> None:
@@ -314,7 +323,7 @@ class CellConfig:
         _check(sum(w for _, w in self.mix) > 0, "cell.mix: the weights must not all be 0")
         _check(self.feed_y < self.exit_y, f"cell.feed_y ({self.feed_y}) must lie upstream of cell.exit_y ({self.exit_y})")
         _check(self.coal_per_metre >= 0, f"cell.coal_per_metre must be >= 0, got {self.coal_per_metre}")
-        for name in ("coal_clearance", "fence_wait", "block_cycle", "rod_cycle", "reach_lead"):
+        for name in ("coal_clearance", "fence_wait", "block_cycle", "rod_cycle", "reach_lead", "rod_reach_lead"):
             _check(getattr(self, name) >= 0, f"cell.{name} must be >= 0, got {getattr(self, name)}")
         self.camera.validate()
 

@@ -303,6 +303,23 @@ def test_a_grasp_on_the_moving_belt_follows_the_object_and_lifts_it_clear():
     assert log["object_pos"][lift][-1, 2] - log["object_pos"][grip][-1, 2] > 0.9 * SequenceConfig().lift_height
 
 
+def test_a_replay_task_starts_its_reach_and_approach_upstream_and_two_arms_lead_longer():
+    from mjx_grasp import pick_place
+    from mjx_grasp.pick_place.episode import belt_start
+
+    seq, env = SequenceConfig(), EnvConfig()
+    for kind, reach_time in (("rod", seq.dual_reach_time), ("gangue", env.belt_lead_time)):
+        task, _ = pick_place.sample_replay_task(np.random.default_rng(6), kind)
+        has = np.isin(np.arange(2), task.arms)
+        entry = float(reach.window_entry(np.where(has[:, None], task.pregrasp, 0.0), has, SCENE, np))
+        lead = reach_time + seq.approach_lead_time
+        assert entry > 0.1  # it was drawn well inside its arms' window
+        slow = 0.5 * entry / lead  # the whole lead fits in the window: gripped at the drawn pose
+        assert belt_start(task, slow, SCENE, env, seq) == pytest.approx((slow * lead, 0.0))
+        fast = 2.0 * entry / lead  # the window clips the start: the grip comes that much later
+        assert belt_start(task, fast, SCENE, env, seq) == pytest.approx((entry, fast * lead - entry))
+
+
 def test_a_task_the_window_makes_late_is_drawn_only_if_its_pick_exists_where_it_will_be_gripped():
     from mjx_grasp import pick_place
     from mjx_grasp.pick_place.plan import pickable_downstream

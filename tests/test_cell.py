@@ -208,7 +208,7 @@ def test_box_of_points_stands_on_the_belt():
 
 
 # --------------------------------------------------------------------------- dispatcher -----
-CELL = CellConfig(reach_lead=2.0, block_cycle=9.0)
+CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, block_cycle=9.0)
 
 
 def _c(key: int, arms: tuple[int, ...], opens: float, closes: float) -> dispatch.Candidate:
@@ -237,6 +237,9 @@ def test_a_rod_takes_both_arms_and_blocks_wait_for_it():
     # a block more urgent than the rod goes first
     urgent = _c(2, (0,), 0.0, 6.0)
     assert dispatch.choose([urgent, rod], (0,), now=1.0, cell=CELL) == [(2, (0,))]
+    # a rod's pick takes longer to its grip than a block's: a window a block could still use is too short for it
+    assert dispatch.choose([_c(8, (0, 1), 0.0, 4.5)], (0, 1), now=1.0, cell=CELL) == []
+    assert dispatch.choose([_c(8, (0,), 0.0, 4.5)], (0, 1), now=1.0, cell=CELL) == [(8, (0,))]
 
 
 def test_free_arms_get_the_most_urgent_blocks_each():

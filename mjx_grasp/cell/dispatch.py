@@ -2,8 +2,9 @@
 
 Each detected object becomes a job for one arm (a block) or both (a rod-like object), by its
 detected class. A job can start only while its pre-grasp points are inside its arms' reachable
-areas and will stay there for at least ``reach_lead`` seconds more (the reach and the approach
-must finish before the belt carries the points out); ``Window`` is that interval, computed from
+areas and will stay there until the grip, ``lead`` seconds later (a block's ``reach_lead``, a
+rod's ``rod_reach_lead``: the reach and the approach must finish before the belt carries the
+points out); ``Window`` is that interval, computed from
 the detected position and the belt's speed. The rule, in order:
 
 1. **Earliest deadline first.** Among the jobs that can start now, the one whose window closes
@@ -79,14 +80,19 @@ class Candidate:
     window: Window
 
 
+def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
+    """Seconds from a pick's start to its grip: a block's (one arm) or a rod's (both)."""
+    return cell.rod_reach_lead if len(arms) == 2 else cell.reach_lead
+
+
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig
            ) -> list[tuple[int, tuple[int, ...]]]:
     """The jobs to start now: (object key, arms) pairs by the rule above. ``candidates`` may
     list one object once per arm that could take it (a block passes both arms' areas)."""
-    startable = [c for c in candidates if c.window.startable(now, cell.reach_lead)]
+    startable = [c for c in candidates if c.window.startable(now, lead(c.arms, cell))]
     out: list[tuple[int, tuple[int, ...]]] = []
     rods = [c for c in candidates if len(c.arms) == 2 and c.window.opens <= now + cell.block_cycle
-            and c.window.closes - cell.reach_lead >= now]
+            and c.window.closes - cell.rod_reach_lead >= now]
     urgent_rod = min(rods, key=lambda c: c.window.closes, default=None)
     if urgent_rod is not None and urgent_rod in startable and set(free) == {0, 1}:
         return [(urgent_rod.key, (0, 1))]

@@ -172,7 +172,7 @@ class Cell:
         and too near it there is no tool-down pose); each listed grasp separation is tried over
         the belt's travel (``ROD_BAND_STEP``) for a whole feasible sequence from the pre-grasp
         poses, the widest band is kept, and the rod's window is the part of its reach window
-        from which a pick, ``reach_lead`` seconds to the grip, grips inside that band."""
+        from which a pick, ``rod_reach_lead`` seconds to the grip, grips inside that band."""
         key = (i, det.time, arms)
         if key in self._tasks:
             return self._tasks[key]
@@ -192,11 +192,11 @@ class Cell:
                 if reach is None:
                     continue
                 # the grip falls between the window's opening plus the lead and its close
-                band = self._rod_band(i, task, (reach.opens - det.time + self.cfg.reach_lead) * v,
+                band = self._rod_band(i, task, (reach.opens - det.time + self.cfg.rod_reach_lead) * v,
                                       (reach.closes - det.time) * v)
                 if band is None:
                     continue
-                win = dispatch.Window(max(reach.opens, det.time + band[0] / v - self.cfg.reach_lead),
+                win = dispatch.Window(max(reach.opens, det.time + band[0] / v - self.cfg.rod_reach_lead),
                                       min(reach.closes, det.time + band[1] / v))
                 if win.opens < win.closes and (best is None or win.closes - win.opens > best[1].closes - best[1].opens):
                     best = (task, win)
@@ -252,7 +252,7 @@ class Cell:
         found = self.candidates()
         now = float(self.world.data.time)
         for c, _, _ in found:
-            if c.window.startable(now, self.cfg.reach_lead):
+            if c.window.startable(now, dispatch.lead(c.arms, self.cfg)):
                 self.records[c.key].had_window = True
         free = tuple(a for a in range(N_AGENTS) if a not in self.jobs and a not in self.out_of_service)
         if not free:

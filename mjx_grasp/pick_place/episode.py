@@ -513,28 +513,34 @@ class Episode:
         return "success", ""
 
 
+def belt_start(task: ReplayTask, belt_speed: float, scene: SceneConfig, env: EnvConfig,
+               seq: SequenceConfig) -> tuple[float, float]:
+    """Where a drawn task starts on a belt at ``belt_speed``: how far (m) upstream of its drawn
+    pose, and how far past that pose the belt will then have carried it at the grip. The lead
+    is the reach's (``env.belt_lead_time``; two arms', ``seq.dual_reach_time``) and the
+    approach's (``seq.approach_lead_time``); the start never lies further up than where the
+    task enters its arms' window (``reach.upstream_shift``), and what that clips off the lead
+    is the drift."""
+    lead = (seq.dual_reach_time if task.dual else env.belt_lead_time) + seq.approach_lead_time
+    has_target = np.isin(np.arange(N_AGENTS), task.arms)
+    targets = np.where(has_target[:, None], task.pregrasp, 0.0)
+    shift = float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
+    return shift, belt_speed * lead - shift
+
+
 def run_episode(policy, kind: str, rng: np.random.Generator,
                 seq: SequenceConfig = SequenceConfig(),
                 scene: SceneConfig = SceneConfig(), env: EnvConfig = EnvConfig(),
                 noise: float = 0.0, frame_callback=None, reach: str = "policy", obs_noise: float = 0.0,
                 delay: bool = False, belt_speed: float = 0.0) -> EpisodeResult:
     """Draw a task of ``kind``, build its world and run the whole sequence. On a moving belt
-    (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose by
-    the MJX env's rule (``reach.upstream_shift``), led by the reach's ``env.belt_lead_time``
-    and the approach's ``seq.approach_lead_time``, so it is gripped about at that pose; where
+    (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose
+    (``belt_start``), so it is gripped about at that pose; where
     its arms' window keeps it from starting that far up, the draw must have its pick where the
     belt will have carried it by then (``plan.pickable_downstream``; else it is redrawn)."""
     if reach not in REACHES:
         raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
-    lead = env.belt_lead_time + seq.approach_lead_time
-
-    def upstream(task: ReplayTask) -> float:
-        has_target = np.isin(np.arange(N_AGENTS), task.arms)
-        targets = np.where(has_target[:, None], task.pregrasp, 0.0)
-        return float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
-
-    # where the window keeps a task from starting a whole lead upstream, it is gripped this much further on
-    drift = (lambda task: belt_speed * lead - upstream(task)) if belt_speed > 0 else None
+    drift = (lambda task: belt_start(task, belt_speed, scene, env, seq)[1]) if belt_speed > 0 else None
     try:
         task, _ = sample_replay_task(rng, kind, scene, env, seq, drift)
     except NoFeasibleTask as e:
@@ -544,6 +550,6 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
         return EpisodeResult(kind=kind, grasp=e.mode.label if e.mode is not None else "",
                              outcome="no_window", reach_steps=0, total_steps=0, detail=str(e), redraws=seq.plan_tries)
     if belt_speed > 0:
-        shift_task(task, np.array([0.0, -upstream(task), 0.0]))
+        shift_task(task, np.array([0.0, -belt_start(task, belt_speed, scene, env, seq)[0], 0.0]))
     world = ReplayWorld(task, scene, env, belt_speed)
     return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)

@@ -217,7 +217,7 @@ class _Script:
         self.fingers.append(f)
         self.phase.extend([PHASES.index(phase)] * k)
 
-    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float | np.ndarray,
+    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float,
              yaw: dict[int, float]) -> None:
         """Each gripping arm's TCP in n steps along a straight line from its row of ``start``
         (2, 3) to that of ``end``, the fingers along ``yaw[arm]``."""
