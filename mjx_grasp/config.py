@@ -223,6 +223,9 @@ class SequenceConfig:
     retreat_steps: int = 50  # straight up after the release
     settle_steps: int = 50  # after retreating: the object must come to rest
     lift_height: float = 0.30  # m above the grasp: the object clears the platform top by ~8 cm
+    # A carry planned at the grip whose sweep touches something at lift_height is tried this
+    # high too (a long object gripped low over an upper arm as the two arms cross)
+    high_lift_height: float = 0.40
     retreat_height: float = 0.12  # m the gripper rises after the release
     fingertip_clearance: float = 0.005  # m: fingertips above the belt at the grasp
     palm_clearance: float = 0.012  # m: object top below the palm at the grasp
@@ -257,6 +260,8 @@ class SequenceConfig:
         _check(self.approach_lead_time >= 0, f"sequence.approach_lead_time must be >= 0, got {self.approach_lead_time}")
         _check(self.dual_reach_time >= 0, f"sequence.dual_reach_time must be >= 0, got {self.dual_reach_time}")
         _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
+        _check(self.high_lift_height >= self.lift_height,
+               f"sequence.high_lift_height ({self.high_lift_height}) must be >= lift_height ({self.lift_height})")
         _check(self.fence_margin >= 0, f"sequence.fence_margin must be >= 0, got {self.fence_margin}")
         _check(len(self.rod_separations) >= 1 and all(s > 0 for s in self.rod_separations),
                "sequence.rod_separations needs positive values")

@@ -398,6 +398,22 @@ def test_the_release_opens_the_fingers_only_a_little_off_the_object(wood_run, ro
         assert not world.holding(world.data, task.arms)
 
 
+def test_a_carry_planned_at_the_grip_is_tried_at_every_landing_and_turn_then_higher(wood_run):
+    _, world = wood_run
+    plan = PLANS[world]
+    q_grip = plan.q[plan.attached_from - 1]
+    grasp = np.array([world.tcp_of(a, q_grip[a]) for a in range(2)])
+    options = list(pick_place.plan.carry_options(world, grasp, SEQ))
+    turns = pick_place.plan.transfer_turns(world, grasp)
+    assert len(options) == 2 * len(pick_place.plan.LANDING_OFFSETS) * len(turns)
+    assert options[0] == (SEQ.lift_height, 0.0, turns[0])  # the usual carry first
+    assert {o[0] for o in options[len(options) // 2:]} == {SEQ.high_lift_height}  # the high lift last
+    for lift in (SEQ.lift_height, SEQ.high_lift_height):
+        carry = pick_place.plan.make_carry_plan(world, q_grip.copy(), SEQ, lift=lift)
+        top = carry.tcp[carry.phase == pick_place.PHASES.index("lift")][-1, world.task.arms[0], 2]
+        assert top - grasp[world.task.arms[0], 2] == pytest.approx(lift, abs=1e-6)
+
+
 def test_a_one_arm_transfer_turns_the_shorter_way_unless_that_way_is_not_clear():
     rng = np.random.default_rng(21)
     seen = set()

@@ -33,9 +33,9 @@ from mjx_grasp.config import SequenceConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.episode import Episode, EpisodeResult, FenceStop, Setpoints
 from mjx_grasp.pick_place.plan import (
-    LANDING_OFFSETS,
     PHASES,
     Unreachable,
+    carry_options,
     ik_path,
     lerp,
     make_carry_plan,
@@ -222,13 +222,12 @@ class CellPick(Episode):
         controller's to know)."""
         box = self._believed()
         grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
-        for offset in LANDING_OFFSETS:
-            for turn in transfer_turns(self.world, grasp):
-                plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn,
-                                       footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
-                if plan is not None and self._clear(plan):
-                    self.carry = plan
-                    return plan
+        for lift, offset, turn in carry_options(self.world, grasp, self.seq):
+            plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
+                                   footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+            if plan is not None and self._clear(plan):
+                self.carry = plan
+                return plan
         return None
 
     def judge_placement(self, obj=None) -> tuple[str, str]:

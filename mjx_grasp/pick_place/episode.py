@@ -23,10 +23,10 @@ from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import ACT_SIZE, N_AGENTS
 from mjx_grasp.pick_place.plan import (
-    LANDING_OFFSETS,
     PHASES,
     NoFeasibleTask,
     Plan,
+    carry_options,
     grasp_wrist3_options,
     lerp,
     make_carry_plan,
@@ -34,7 +34,6 @@ from mjx_grasp.pick_place.plan import (
     plan_is_clear,
     release_fingers,
     sample_replay_task,
-    transfer_turns,
 )
 from mjx_grasp.pick_place.tasks import ReplayTask, shift_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
@@ -312,15 +311,14 @@ class Episode:
         return make_plan(self.world, self.q_cmd.copy(), self.seq, turn=self.world.task.transfer_turn)
 
     def _carry_plan(self) -> Plan | None:
-        """The first feasible, collision-free carry from the grip, over ``LANDING_OFFSETS`` and
-        the transfer's ways round."""
+        """The first feasible, collision-free carry from the grip (``carry_options``: landings,
+        the transfer's ways round, lift heights)."""
         w = self.world
         grasp = np.array([w.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
-        for offset in LANDING_OFFSETS:
-            for turn in transfer_turns(w, grasp):
-                plan = make_carry_plan(w, self.q_cmd.copy(), self.seq, offset, turn=turn)
-                if plan is not None and plan_is_clear(w, plan, attached_pose=w.data, fence_margin=self.seq.fence_margin):
-                    return plan
+        for lift, offset, turn in carry_options(w, grasp, self.seq):
+            plan = make_carry_plan(w, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift)
+            if plan is not None and plan_is_clear(w, plan, attached_pose=w.data, fence_margin=self.seq.fence_margin):
+                return plan
         return None
 
     def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -326,12 +326,12 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
 
 
 def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
-           place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> int:
-    """Lift from the TCP points ``grasp`` (2, 3), transfer (to the mirror point, moved
-    ``place_shift`` in x and y, one arm turning ``turn`` round), place, release, retreat and
-    settle; returns the first step after the release."""
+           place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], lift: float | None = None) -> int:
+    """Lift from the TCP points ``grasp`` (2, 3) by ``lift`` (default ``seq.lift_height``),
+    transfer (to the mirror point, moved ``place_shift`` in x and y, one arm turning ``turn``
+    round), place, release, retreat and settle; returns the first step after the release."""
     n = seq.interp_steps
-    top = _raised(grasp, seq.lift_height)
+    top = _raised(grasp, seq.lift_height if lift is None else lift)
     script.line("lift", grasp, top, n, FINGERS_CLOSED, yaw)
     ends = _transfer(script, top, yaw, n, place_shift, turn)
     low = ends.copy()
@@ -389,15 +389,26 @@ def _mirrored(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray) -> np.n
     return (points - grasp[a]) @ rot.T + world.bases[a] + rel * np.array([-1.0, 1.0, 1.0])
 
 
+def carry_options(world: ReplayWorld, grasp: np.ndarray, seq: SequenceConfig):
+    """The carries from the grasp points (2, 3) worth planning, in the order tried: (lift
+    height, landing offset along y, transfer turn); the usual lift first, every landing and
+    turn, then the high lift."""
+    for lift in dict.fromkeys((seq.lift_height, seq.high_lift_height)):
+        for offset in LANDING_OFFSETS:
+            for turn in transfer_turns(world, grasp):
+                yield lift, offset, turn
+
+
 def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
-                    footprint: np.ndarray | None = None, turn: str = TURNS[0]) -> Plan | None:
+                    footprint: np.ndarray | None = None, turn: str = TURNS[0], lift: float | None = None) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
     place and release; None if infeasible. On a moving belt the object is gripped where the
     belt took it, so the carry is planned then, not at the reach's end (``LANDING_OFFSETS``
     are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
     controller believes them (default: its hull where the world has it); given, the landing is
-    also moved across (``landing_shift``). ``turn``: the one-arm transfer's way round."""
+    also moved across (``landing_shift``). ``turn``: the one-arm transfer's way round;
+    ``lift``: its height (default ``seq.lift_height``)."""
     script = _Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = np.array([world.tcp_of(a, q_now[a]) for a in range(N_AGENTS)])
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
@@ -407,7 +418,7 @@ def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, 
         world.task.target.obj.mesh.vertices @ d.xmat[world.object_body].reshape(3, 3).T + d.xpos[world.object_body])
     try:
         attached_until = _carry(script, grasp, yaw, seq, landing_shift(world, grasp, points, offset, footprint is not None),
-                                turn)
+                                turn, lift)
     except Unreachable:
         return None
     return script.finish(0, attached_until)
@@ -612,7 +623,7 @@ def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: Seque
 def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> bool:
     """Whether a planned task still has its pick when the belt has carried it ``dy`` m on: as
     the run plans it there, the approach (and the carry to the mirror) inside the joint limits,
-    then a clear carry from the grip over the landings tried (``LANDING_OFFSETS``, both ways round)."""
+    then a clear carry from the grip of those the run tries (``carry_options``)."""
     if dy <= 0.0:
         return True
     if not _reachable(task.pregrasp, task.arms, dy, scene):
@@ -626,9 +637,8 @@ def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: En
         return False
     q_grip = plan.q[plan.attached_from - 1]
     grasp = np.array([world.tcp_of(a, q_grip[a]) for a in range(N_AGENTS)])
-    for offset in LANDING_OFFSETS:
-        for turn in transfer_turns(world, grasp):
-            carry = make_carry_plan(world, q_grip.copy(), seq, offset, turn=turn)
-            if carry is not None and plan_is_clear(world, carry, fence_margin=seq.fence_margin):
-                return True
+    for lift, offset, turn in carry_options(world, grasp, seq):
+        carry = make_carry_plan(world, q_grip.copy(), seq, offset, turn=turn, lift=lift)
+        if carry is not None and plan_is_clear(world, carry, fence_margin=seq.fence_margin):
+            return True
     return False
