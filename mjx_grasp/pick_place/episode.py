@@ -533,9 +533,9 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
                 delay: bool = False, belt_speed: float = 0.0) -> EpisodeResult:
     """Draw a task of ``kind``, build its world and run the whole sequence. On a moving belt
     (``belt_speed`` m/s) the object starts upstream of the drawn (planned and swept) pose
-    (``belt_start``), so it is gripped about at that pose; where
-    its arms' window keeps it from starting that far up, the draw must have its pick where the
-    belt will have carried it by then (``plan.pickable_downstream``; else it is redrawn)."""
+    (``belt_start``), so it is gripped about at that pose; where its arms' window keeps it from
+    starting that far up, the draw must have its pick where the belt will have carried it by
+    then (``plan.pickable_downstream``; else it is redrawn, and "no_window" if no draw has one)."""
     if reach not in REACHES:
         raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
     drift = (lambda task: belt_start(task, belt_speed, scene, env, seq)[1]) if belt_speed > 0 else None
