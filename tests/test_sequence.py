@@ -414,6 +414,28 @@ def test_a_carry_planned_at_the_grip_is_tried_at_every_landing_and_turn_then_hig
         assert top - grasp[world.task.arms[0], 2] == pytest.approx(lift, abs=1e-6)
 
 
+@pytest.mark.parametrize("seed, separation, crossing_y", [(5, 0.5, -0.1), (4, 0.6, 0.0)])
+def test_a_rod_gripped_off_the_middle_crosses_as_near_its_side_as_both_arms_reach(seed, separation, crossing_y):
+    from mjx_grasp.pick_place.tasks import shift_task
+
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(seed), "rod")
+    assert np.linalg.norm(task.grasp[1, :2] - task.grasp[0, :2]) == pytest.approx(separation)
+    shift_task(task, np.array([0.0, -0.115 - task.grasp[:, 1].mean(), 0.0]))  # gripped 0.115 m toward arm 1
+    world = pick_place.ReplayWorld(task)
+    q = world.home_q.copy()
+    for a in (0, 1):
+        q_a, ok = kinematics.tool_down_ik(task.grasp[a] - world.bases[a])
+        assert ok
+        q[a] = kinematics.unwrap_near(q_a, world.home_q[a])
+    carry = pick_place.plan.make_carry_plan(world, q, SEQ)
+    transfer = carry.tcp[carry.phase == pick_place.PHASES.index("transfer")]
+    over_bases = np.argmin(np.abs(transfer[:, :, 0].mean(axis=1)))  # where the rod passes the bases' line
+    # moved only to the sampler's range (0.1 m off the middle) where both TCPs keep a tool-down
+    # pose there; a wider grip would pass arm 1's TCP too near its base: through the middle
+    assert transfer[over_bases, :, 1].mean() == pytest.approx(crossing_y, abs=1e-3)
+    assert np.ptp(np.linalg.norm(transfer[:, 1] - transfer[:, 0], axis=-1)) < 1e-6  # lock step throughout
+
+
 def test_a_one_arm_transfer_turns_the_shorter_way_unless_that_way_is_not_clear():
     rng = np.random.default_rng(21)
     seen = set()

@@ -228,6 +228,16 @@ class _Script:
         """n steps in place (the fingers may move)."""
         self.add(phase, {a: np.repeat(self.last(a)[None], n, 0) for a in self.arms}, fingers, fingers_from)
 
+    def mark(self) -> tuple[int, int]:
+        """Where the script stands: ``undo`` back to it drops what was added since."""
+        return len(self.q), len(self.phase)
+
+    def undo(self, mark: tuple[int, int]) -> None:
+        segments, steps = mark
+        for part in (self.q, self.fingers, self.duration, self.tcp):
+            del part[segments:]
+        del self.phase[steps:]
+
     def finish(self, attached_from: int, attached_until: int) -> Plan:
         q = np.concatenate(self.q)
         phase = np.array(self.phase)
@@ -443,19 +453,31 @@ def _transfer(script: _Script, top: np.ndarray, yaw: dict[int, float], n: int,
     if script.world.task.dual:
         ends = _lock_step_ends(top) + np.array([shift[0], shift[1], 0.0])
         start_y, end_y = top[:, 1].mean(), ends[:, 1].mean()
-        if max(abs(start_y), abs(end_y)) <= ROD_CENTRE_Y:
-            script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
-            return ends
-        # a rod off the middle: the straight line would take a TCP past its arm's base, where
-        # there is no tool-down pose; it moves to the middle first, crosses, then to its landing
-        centred_y = float(np.clip(start_y, -ROD_CENTRE_Y, ROD_CENTRE_Y))
-        a = top - np.array([0.0, start_y - centred_y, 0.0])
-        b = _lock_step_ends(a) + np.array([shift[0], 0.0, 0.0])
-        b[:, 1] += float(np.clip(end_y, -ROD_CENTRE_Y, ROD_CENTRE_Y)) - centred_y
-        for start, end in ((top, a), (a, b), (b, ends)):
-            if np.abs(end - start).max() > 1e-9:
-                steps = max(2, round(n * float(np.abs(end - start).max()) / float(np.abs(ends - top).max() + 1e-9)))
-                script.line("transfer", start, end, steps, FINGERS_CLOSED, yaw)
+        # A crossing passes each TCP by its arm's base at its grasp point's distance from the
+        # base's line; too near it there is no tool-down pose. The straight line (a rod about the
+        # middle), else the crossing moved as little as the sampler's range allows, else through
+        # the middle: each TCP as far from its base as the grasp separation lets it be.
+        straight = max(abs(start_y), abs(end_y)) <= ROD_CENTRE_Y
+        crossings = ([None] if straight else []) + list(dict.fromkeys(
+            [float(np.clip(start_y, -ROD_CENTRE_Y, ROD_CENTRE_Y)), 0.0]))
+        for centred_y in crossings:
+            mark = script.mark()
+            try:
+                if centred_y is None:
+                    script.line("transfer", top, ends, n, FINGERS_CLOSED, yaw)
+                    return ends
+                a = top - np.array([0.0, start_y - centred_y, 0.0])
+                b = _lock_step_ends(a) + np.array([shift[0], 0.0, 0.0])
+                b[:, 1] += (float(np.clip(end_y, -ROD_CENTRE_Y, ROD_CENTRE_Y)) if centred_y else 0.0) - centred_y
+                for start, end in ((top, a), (a, b), (b, ends)):
+                    if np.abs(end - start).max() > 1e-9:
+                        steps = max(2, round(n * float(np.abs(end - start).max()) / float(np.abs(ends - top).max() + 1e-9)))
+                        script.line("transfer", start, end, steps, FINGERS_CLOSED, yaw)
+                return ends
+            except Unreachable:
+                script.undo(mark)
+                if centred_y == crossings[-1]:
+                    raise
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
