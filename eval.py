@@ -136,10 +136,6 @@ def export(args: argparse.Namespace) -> dict:
 
 
 def replay(args: argparse.Namespace) -> dict:
-    import os
-
-    if args.video is not None:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco creates a GL context
     from mjx_grasp.cli import CliError, check_output_file, print_json
     from mjx_grasp.config import TrainConfig
     from mjx_grasp.evaluation import with_rule
@@ -209,9 +205,6 @@ def belt(args: argparse.Namespace) -> dict:
 
 
 def conveyor(args: argparse.Namespace) -> dict:
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "egl")  # the camera renders: before mujoco creates a GL context
     from mjx_grasp.cell.report import CellVideo
     from mjx_grasp.cell.run import run_conveyor
     from mjx_grasp.cli import CliError, check_output_file, print_json
@@ -260,9 +253,6 @@ def conveyor(args: argparse.Namespace) -> dict:
 
 
 def conveyor_sweep(args: argparse.Namespace) -> dict:
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "egl")  # the camera renders: before mujoco creates a GL context
     from mjx_grasp.cell.sweep import SWEEP_FILES, conveyor_sweep, sweep_markdown, write_sweep
     from mjx_grasp.cli import CliError
     from mjx_grasp.media import check_rendering

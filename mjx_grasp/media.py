@@ -99,7 +99,6 @@ def _first_line(e: BaseException) -> str:
 def check_video_output(width: int, height: int) -> None:
     """Fail now, not after the episodes, if a video of this size cannot be made here: an
     OpenGL context for MuJoCo's renderer, a frame of this size, and ffmpeg for the encoder."""
-
     from mjx_grasp import scene as scene_lib
 
     try:

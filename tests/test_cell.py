@@ -383,7 +383,7 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
     pick.q_cmd = q.copy()
 
     class Waited(Exception):
-        pass
+        """The fence asked the arm to wait."""
 
     def wait(seconds: float) -> None:
         raise Waited

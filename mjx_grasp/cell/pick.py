@@ -203,10 +203,10 @@ class CellPick(Episode):
         """As the replay's, with the landing kept inside the placement area for the detected
         box (an object may lie anywhere across the belt), and swept with it."""
         box = self._believed()
+        footprint = box.obj.mesh.vertices @ box.rot.T + box.pos
         found = None
         for turn in transfer_turns(self.world, self.world.task.grasp):
-            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn,
-                             footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint)
             if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn)
             if plan is not None and self._clear(plan):
@@ -221,10 +221,11 @@ class CellPick(Episode):
         placement area, and the sweep carries the box (the object's true shape is not the
         controller's to know)."""
         box = self._believed()
+        footprint = box.obj.mesh.vertices @ box.rot.T + box.pos
         grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
         for lift, offset, turn in carry_options(self.world, grasp, self.seq):
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
-                                   footprint=box.obj.mesh.vertices @ box.rot.T + box.pos)
+                                   footprint=footprint)
             if plan is not None and self._clear(plan):
                 self.carry = plan
                 return plan
