@@ -137,7 +137,7 @@ def export(args: argparse.Namespace) -> dict:
 
 def replay(args: argparse.Namespace) -> dict:
     from mjx_grasp.cli import CliError, check_output_file, print_json
-    from mjx_grasp.config import TrainConfig
+    from mjx_grasp.config import SequenceConfig, TrainConfig
     from mjx_grasp.evaluation import with_rule
     from mjx_grasp.media import MediaError, VideoRecorder, check_video_output
     from mjx_grasp.pick_place.suite import replay_suite
@@ -166,9 +166,9 @@ def replay(args: argparse.Namespace) -> dict:
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                           plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
                           obs_noise=args.obs_noise, delay=args.delay, belt_speed=args.belt_speed,
-                          env=env)
+                          env=env, seq=SequenceConfig(belt_reach=args.belt_reach))
     result.update(noise=args.noise, obs_noise_m=args.obs_noise, delay=args.delay, seed=args.seed,
-                  belt_speed=args.belt_speed, estimator=dataclasses.asdict(env.estimator),
+                  belt_speed=args.belt_speed, belt_reach=args.belt_reach, estimator=dataclasses.asdict(env.estimator),
                   rule=env.reward.completion_rule)
     if video is not None:
         try:
@@ -197,7 +197,7 @@ def belt(args: argparse.Namespace) -> dict:
         raise CliError(f"{args.out / taken[0]} exists; choose another --out or pass --overwrite")
     kinds = tuple(dict.fromkeys(args.objects))
     result = belt_sweep(args.policy, sorted(set(args.speeds)), args.episodes, args.seed, kinds, workers=args.workers,
-                        progress=not args.json)
+                        progress=not args.json, belt_reach=args.belt_reach)
     written = write_sweep(result, args.out)
     if not args.json:
         print(sweep_markdown(result), end="")
@@ -208,7 +208,7 @@ def conveyor(args: argparse.Namespace) -> dict:
     from mjx_grasp.cell.report import CellVideo
     from mjx_grasp.cell.run import run_conveyor
     from mjx_grasp.cli import CliError, check_output_file, print_json
-    from mjx_grasp.config import CellConfig
+    from mjx_grasp.config import CellConfig, SequenceConfig
     from mjx_grasp.media import MediaError, check_rendering, check_video_output
     from mjx_grasp.rundir import check_writable, load_trained
 
@@ -239,7 +239,8 @@ def conveyor(args: argparse.Namespace) -> dict:
                   f"arms {line['arms'] or '-'}  {line['outcome']:<7} {line['reason']}", flush=True)
 
     try:
-        summary, written = run_conveyor(policy, cfg, args.seed, trained.env, noise=args.noise, reach=args.reach,
+        summary, written = run_conveyor(policy, cfg, args.seed, trained.env, SequenceConfig(belt_reach=args.belt_reach),
+                                        noise=args.noise, reach=args.reach,
                                         plots_dir=args.plots, video=video, on_object=show, progress=not args.json)
     except MediaError as e:
         raise CliError(str(e)) from None
@@ -266,7 +267,7 @@ def conveyor_sweep(args: argparse.Namespace) -> dict:
     if taken and not args.overwrite:
         raise CliError(f"{args.out / taken[0]} exists; choose another --out or pass --overwrite")
     result = conveyor_sweep(args.policy, args.rates, args.minutes, args.belt_speed, args.seed, args.workers,
-                            progress=not args.json)
+                            progress=not args.json, belt_reach=args.belt_reach)
     written = write_sweep(result, args.out)
     if not args.json:
         print(sweep_markdown(result), end="")
@@ -275,8 +276,13 @@ def conveyor_sweep(args: argparse.Namespace) -> dict:
 
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
-    from mjx_grasp.config import COMPLETION_RULES
+    from mjx_grasp.config import BELT_REACHES, COMPLETION_RULES
     from mjx_grasp.evaluation import ROBUSTNESS_NOISES
+
+    def belt_reach(sub: argparse.ArgumentParser) -> None:
+        sub.add_argument("--belt-reach", choices=BELT_REACHES, default=BELT_REACHES[0],
+                         help="how the reach meets an object on a moving belt: intercept (wait where it will be) "
+                              "or track (chase it from the start); default intercept")
 
     def disturbances(sub: argparse.ArgumentParser, action: bool = True) -> None:
         if action:
@@ -318,6 +324,7 @@ def parser() -> argparse.ArgumentParser:
     disturbances(rp, action=False)
     rp.add_argument("--belt-speed", type=cli.belt_speed, default=0.0,
                     help="m/s: the belt runs and carries the object and the coal (a conveyor-preset policy sees it)")
+    belt_reach(rp)
     rp.add_argument("--json", action="store_true", help="one JSON line per episode, then the summary")
     rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
@@ -335,6 +342,7 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
     bs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1,
                     help="processes that run the (speed, kind) cells side by side")
+    belt_reach(bs)
     bs.add_argument("--json", action="store_true", help="print only the JSON line")
     cv = sub.add_parser("conveyor", help="the cell on a running belt: a stream of objects, the camera, the dispatcher")
     cv.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
@@ -349,6 +357,7 @@ def parser() -> argparse.ArgumentParser:
     cv.add_argument("--noise", type=cli.noise, default=0.0, help="sigma of Gaussian noise on the policy's actions")
     cv.add_argument("--reach", choices=["policy", "oracle"], default="policy",
                     help="oracle: the reach's ceiling controller (the IK of the camera's points) instead of the policy")
+    belt_reach(cv)
     cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
     cv.add_argument("--plots", type=pathlib.Path, default=None, help="folder for the timeline and throughput PNGs")
     cv.add_argument("--video", type=pathlib.Path, default=None,
@@ -364,6 +373,7 @@ def parser() -> argparse.ArgumentParser:
     cs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1)
     cs.add_argument("--out", type=pathlib.Path, required=True, help="folder for conveyor_sweep.{json,md,png}")
     cs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
+    belt_reach(cs)
     cs.add_argument("--json", action="store_true", help="print only the JSON line")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
     rb.add_argument("policy", type=pathlib.Path, help=policy_help)

@@ -19,6 +19,7 @@ from mjx_grasp import kinematics
 COMPLETION_RULES = ("hold", "count")
 SERVO_CYCLE = 0.006  # s: the controller's shortest joint move (3 physics steps of the replay)
 EVAL_ACTORS = ("online", "target")
+BELT_REACHES = ("intercept", "track")  # how the replay's reach meets an object on a moving belt
 
 
 class ConfigError(ValueError):
@@ -248,8 +249,18 @@ class SequenceConfig:
     # at 0.1 m/s, seed 2027: 3.8-4.4 s against one arm's 2.5-3 s): a two-arm task starts this
     # much reach further upstream, and is gripped about at its drawn pose too.
     dual_reach_time: float = 4.0  # s
+    # How the reach meets an object on a moving belt: "intercept" sends the arms to where its
+    # pre-grasp points will be when the approach starts (a still target, the belt's lead ahead)
+    # and has them wait there; "track" chases the moving points under conveyor tracking from
+    # the start (docs/conveyor.md, "Intercept"). Either way tracking takes over if the object
+    # arrives before the arms hold.
+    belt_reach: str = "intercept"
+    # s a grip on a moving belt may ride on with the object while no clear carry exists from it
+    carry_search_time: float = 2.0
 
     def validate(self) -> None:
+        _check(self.belt_reach in BELT_REACHES,
+               f"sequence.belt_reach must be one of {BELT_REACHES}, got {self.belt_reach!r}")
         for name in ("interp_steps", "align_steps", "descend_steps",
                      "open_steps", "retreat_steps", "settle_steps", "plan_tries"):
             _check(getattr(self, name) >= 1, f"sequence.{name} must be >= 1, got {getattr(self, name)}")
@@ -259,6 +270,7 @@ class SequenceConfig:
             _check(getattr(self, name) > 0, f"sequence.{name} must be > 0, got {getattr(self, name)}")
         _check(self.approach_lead_time >= 0, f"sequence.approach_lead_time must be >= 0, got {self.approach_lead_time}")
         _check(self.dual_reach_time >= 0, f"sequence.dual_reach_time must be >= 0, got {self.dual_reach_time}")
+        _check(self.carry_search_time >= 0, f"sequence.carry_search_time must be >= 0, got {self.carry_search_time}")
         _check(self.lift_height > 0, f"sequence.lift_height must be > 0, got {self.lift_height}")
         _check(self.high_lift_height >= self.lift_height,
                f"sequence.high_lift_height ({self.high_lift_height}) must be >= lift_height ({self.lift_height})")
@@ -304,8 +316,10 @@ class CellConfig:
     coal_clearance: float = 0.1  # m: coal lies at least this far from a foreign object's footprint
     fence_wait: float = 3.0  # s an arm waits for the virtual fence before its pick is given up
     # the dispatcher's estimates (s), from the replay's measured cycles (docs/conveyor.md)
-    block_cycle: float = 9.0  # a block, reach to release, one arm
-    rod_cycle: float = 10.0  # a rod, both arms
+    # s an arm is taken by a pick, from its start until it is home again (the cell, 0.1 m/s,
+    # seed 7070: blocks 9.2-13.7 s, rods 14.1-16.4 s)
+    block_busy: float = 11.0
+    rod_busy: float = 14.0
     reach_lead: float = 4.0  # s from a block's pick start to its grip (replay: reach 2.8, approach 0.95)
     # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
     # and grip (replay, 0.1 m/s, seed 2027: 4.0 + 1.4 s); a rod's window is the band of belt where
@@ -328,7 +342,7 @@ class CellConfig:
         _check(sum(w for _, w in self.mix) > 0, "cell.mix: the weights must not all be 0")
         _check(self.feed_y < self.exit_y, f"cell.feed_y ({self.feed_y}) must lie upstream of cell.exit_y ({self.exit_y})")
         _check(self.coal_per_metre >= 0, f"cell.coal_per_metre must be >= 0, got {self.coal_per_metre}")
-        for name in ("coal_clearance", "fence_wait", "block_cycle", "rod_cycle", "reach_lead", "rod_reach_lead"):
+        for name in ("coal_clearance", "fence_wait", "block_busy", "rod_busy", "reach_lead", "rod_reach_lead"):
             _check(getattr(self, name) >= 0, f"cell.{name} must be >= 0, got {getattr(self, name)}")
         self.camera.validate()
 

@@ -303,21 +303,83 @@ def test_a_grasp_on_the_moving_belt_follows_the_object_and_lifts_it_clear():
     assert log["object_pos"][lift][-1, 2] - log["object_pos"][grip][-1, 2] > 0.9 * SequenceConfig().lift_height
 
 
+def test_a_grip_without_a_clear_carry_rides_the_belt_and_looks_again():
+    from mjx_grasp import pick_place
+    from mjx_grasp.pick_place import episode as episode_lib
+
+    speed, misses = 0.05, []
+    real = episode_lib.Episode._carry_plan
+
+    def blocked_twice(self):  # the first two looks find no clear carry
+        if len(misses) < 2:
+            misses.append(self.world.data.time)
+            return None
+        return real(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(episode_lib.Episode, "_carry_plan", blocked_twice)
+        result = pick_place.run_episode(None, "gangue", np.random.default_rng(4), reach="ik", belt_speed=speed)
+    assert result.outcome == "success", result.summary()
+    assert result.carry_search == pytest.approx(2 * episode_lib.RIDE_STEP)
+    assert misses[1] - misses[0] == pytest.approx(episode_lib.RIDE_STEP, abs=0.01)
+    log = result.log.arrays()
+    grip = log["phase"] == pick_place.PHASES.index("grip")
+    t, tcp = log["time"][grip], log["tcp"][grip]
+    y = tcp[:, int(np.argmax(np.abs(tcp[-1, :, 1] - tcp[0, :, 1]))), 1]  # the gripping arm's
+    ride = t > misses[0] - 1e-9
+    # holding the object, the gripper rode on with the belt while it looked
+    assert (y[ride][-1] - y[ride][0]) / (t[ride][-1] - t[ride][0]) == pytest.approx(speed, rel=0.2)
+    # and never longer than the search allows: none found in time is a fence stop at the grip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(episode_lib.Episode, "_carry_plan", lambda self: None)
+        result = pick_place.run_episode(None, "gangue", np.random.default_rng(4), reach="ik", belt_speed=speed)
+    assert result.outcome == "fence" and "no safe, clear carry" in result.detail
+    assert result.carry_search == pytest.approx(SequenceConfig().carry_search_time, abs=episode_lib.RIDE_STEP)
+
+
+def test_an_approach_only_plan_ends_with_the_grip_and_sweeps():
+    from mjx_grasp import pick_place
+    from mjx_grasp.pick_place.plan import make_plan, plan_is_clear
+
+    task, full = pick_place.sample_replay_task(np.random.default_rng(2), "wood")
+    world = pick_place.ReplayWorld(task)
+    plan = make_plan(world, world.home_q.copy(), SequenceConfig(), carry=False)
+    assert plan.attached_from == plan.attached_until == len(plan.q)
+    assert pick_place.PHASES[plan.phase[-1]] == "grip"
+    np.testing.assert_allclose(plan.q, full.q[: len(plan.q)])  # the whole plan's first part
+    assert plan_is_clear(world, plan)
+
+
 def test_a_replay_task_starts_its_reach_and_approach_upstream_and_two_arms_lead_longer():
     from mjx_grasp import pick_place
     from mjx_grasp.pick_place.episode import belt_start
 
-    seq, env = SequenceConfig(), EnvConfig()
-    for kind, reach_time in (("rod", seq.dual_reach_time), ("gangue", env.belt_lead_time)):
+    def start(speed: float, seq: SequenceConfig) -> tuple:
+        out = belt_start(task, speed, SCENE, env, seq)
+        return out.shift, out.drift, out.meet
+
+    env = EnvConfig()
+    track, intercept = SequenceConfig(belt_reach="track"), SequenceConfig(belt_reach="intercept")
+    approach = intercept.approach_lead_time
+    for kind, reach_time in (("rod", intercept.dual_reach_time), ("gangue", env.belt_lead_time)):
         task, _ = pick_place.sample_replay_task(np.random.default_rng(6), kind)
         has = np.isin(np.arange(2), task.arms)
         entry = float(reach.window_entry(np.where(has[:, None], task.pregrasp, 0.0), has, SCENE, np))
-        lead = reach_time + seq.approach_lead_time
-        assert entry > 0.1  # it was drawn well inside its arms' window
+        grasp_entry = float(reach.window_entry(np.where(has[:, None], task.grasp, 0.0), has, SCENE, np))
+        lead = reach_time + approach
+        assert entry > 0.1 and grasp_entry > 0.1  # it was drawn well inside its arms' window
+        # tracked from the start: the object starts both leads upstream, unless the window clips it
         slow = 0.5 * entry / lead  # the whole lead fits in the window: gripped at the drawn pose
-        assert belt_start(task, slow, SCENE, env, seq) == pytest.approx((slow * lead, 0.0))
+        assert start(slow, track)[:2] == pytest.approx((slow * lead, 0.0)) and start(slow, track)[2] is None
         fast = 2.0 * entry / lead  # the window clips the start: the grip comes that much later
-        assert belt_start(task, fast, SCENE, env, seq) == pytest.approx((entry, fast * lead - entry))
+        assert start(fast, track)[:2] == pytest.approx((entry, fast * lead - entry))
+        # an intercept: the arms meet it an approach upstream of its drawn pose; it starts a
+        # reach further up, which may lie outside the window (the reach does not follow it)
+        inside = min(entry, grasp_entry)
+        slow = 0.5 * inside / approach
+        assert start(slow, intercept) == pytest.approx((slow * lead, 0.0, slow * approach))
+        fast = 2.0 * inside / approach  # the meeting is clipped to where its points come into reach
+        assert start(fast, intercept) == pytest.approx((fast * reach_time + inside, fast * approach - inside, inside))
 
 
 def test_a_task_the_window_makes_late_is_drawn_only_if_its_pick_exists_where_it_will_be_gripped():
@@ -354,7 +416,8 @@ def test_the_replay_controller_tracks_the_belt_with_the_arm_that_has_a_target():
     from mjx_grasp import pick_place
 
     speed, env = 0.1, dataclasses.replace(BELT, episode_length=30)
-    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), SequenceConfig(belt_reach="track"),
+                                    env=env, belt_speed=speed)
     assert result.outcome == "reach_timeout"
     log = result.log.arrays()
     reach_steps = log["phase"] == pick_place.PHASES.index("reach")
@@ -365,6 +428,45 @@ def test_the_replay_controller_tracks_the_belt_with_the_arm_that_has_a_target():
     assert moved[arm, 1] / (t[-1] - t[0]) == pytest.approx(speed, rel=0.05)
     assert np.abs(moved[arm, [0, 2]]).max() < 2e-3
     assert np.abs(moved[1 - arm]).max() < 1e-3  # the idle arm stays where it is
+
+
+def test_an_intercept_waits_still_where_the_object_will_be_and_picks_it_as_it_arrives():
+    """The ceiling's controller reaches the meeting point and holds it; the arm then waits,
+    still, while the belt brings the object, and the pick that follows succeeds."""
+    from mjx_grasp import pick_place
+
+    speed = 0.1
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=BELT, belt_speed=speed,
+                                    reach="oracle")
+    assert result.outcome == "success", result.summary()
+    assert result.reach_end == "held" and result.meet_wait > 0.3
+    log = result.log.arrays()
+    reach_steps = np.flatnonzero(log["phase"] == pick_place.PHASES.index("reach"))
+    t_end = log["time"][reach_steps[-1]]
+    waiting = reach_steps[log["time"][reach_steps] > t_end - result.meet_wait + 1e-6]
+    assert len(waiting) >= 3
+    tcp, obj, t = log["tcp"][waiting], log["object_pos"][waiting], log["time"][waiting]
+    assert np.abs(tcp - tcp[0]).max() < 2e-3  # the arms stood still
+    assert (obj[-1, 1] - obj[0, 1]) / (t[-1] - t[0]) == pytest.approx(speed, rel=0.05)  # while the belt brought it
+
+
+def test_an_object_that_arrives_before_the_arms_hold_is_tracked_from_then_on():
+    from mjx_grasp import pick_place
+
+    speed, env = 0.1, dataclasses.replace(BELT, episode_length=1500)
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
+    assert result.reach_end == "tracked" and result.outcome in ("missed", "reach_timeout")
+    log = result.log.arrays()
+    reach_steps = log["phase"] == pick_place.PHASES.index("reach")
+    t, tcp = log["time"][reach_steps], log["tcp"][reach_steps]
+    arm = int(np.argmax(np.abs(tcp[-1, :, 1] - tcp[0, :, 1])))
+    moving = np.flatnonzero(np.abs(tcp[:, arm, 1] - tcp[0, arm, 1]) > 1e-3)
+    switch = moving[0]
+    # still until the object reached the meeting point, a reach's lead after the start ...
+    assert t[switch] > 0.9 * BELT.belt_lead_time
+    # ... then riding the belt with it
+    late = slice(switch + 5, None)
+    assert (tcp[late][-1, arm, 1] - tcp[late][0, arm, 1]) / (t[late][-1] - t[late][0]) == pytest.approx(speed, rel=0.05)
 
 
 def test_the_belt_curriculum_raises_the_drawn_speeds_over_its_ramp(belt_env):

@@ -208,7 +208,7 @@ def test_box_of_points_stands_on_the_belt():
 
 
 # --------------------------------------------------------------------------- dispatcher -----
-CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, block_cycle=9.0)
+CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, block_busy=11.0, rod_busy=14.0)
 
 
 def _c(key: int, arms: tuple[int, ...], opens: float, closes: float) -> dispatch.Candidate:
@@ -229,17 +229,35 @@ def test_a_rod_takes_both_arms_and_blocks_wait_for_it():
     rod = _c(7, (0, 1), 0.0, 9.0)
     later_block = _c(1, (0,), 0.0, 15.0)
     assert dispatch.choose([later_block, rod], (0, 1), now=1.0, cell=CELL) == [(7, (0, 1))]
-    # one arm busy: the rod cannot start, and a block that would outlast its window must not either
-    assert dispatch.choose([later_block, rod], (0,), now=1.0, cell=CELL) == []
-    # a rod still far upstream (its window opens after a block's cycle) reserves nothing
+    # the other arm home in a second: the rod waits for it, and a block that would keep this
+    # arm busy through the rod's window must not start
+    soon = {1: 2.0}
+    assert dispatch.choose([later_block, rod], (0,), now=1.0, cell=CELL, busy_until=soon) == []
+    # the other arm busy past the rod's window: the rod is lost anyway, so the block goes
+    assert dispatch.choose([later_block, rod], (0,), now=1.0, cell=CELL, busy_until={1: 20.0}) == [(1, (0,))]
+    # a rod still far upstream (both arms are free again before its window) reserves nothing
     far_rod = _c(7, (0, 1), 20.0, 26.0)
-    assert dispatch.choose([later_block, far_rod], (0,), now=1.0, cell=CELL) == [(1, (0,))]
+    assert dispatch.choose([later_block, far_rod], (0,), now=1.0, cell=CELL, busy_until=soon) == [(1, (0,))]
     # a block more urgent than the rod goes first
     urgent = _c(2, (0,), 0.0, 6.0)
-    assert dispatch.choose([urgent, rod], (0,), now=1.0, cell=CELL) == [(2, (0,))]
+    assert dispatch.choose([urgent, rod], (0,), now=1.0, cell=CELL, busy_until=soon) == [(2, (0,))]
     # a rod's pick takes longer to its grip than a block's: a window a block could still use is too short for it
     assert dispatch.choose([_c(8, (0, 1), 0.0, 4.5)], (0, 1), now=1.0, cell=CELL) == []
     assert dispatch.choose([_c(8, (0,), 0.0, 4.5)], (0, 1), now=1.0, cell=CELL) == [(8, (0,))]
+
+
+def test_a_block_is_left_to_the_arm_that_can_still_take_it_after_a_rod():
+    """A block in arm 1's area now and in arm 2's later, a rod coming into both: taking the
+    block with arm 1 now would keep it busy through the rod's window (a greedy rule's choice);
+    the plan starts the rod as it opens and leaves the block to arm 2 after it."""
+    block = [_c(1, (0,), 0.0, 10.0), _c(1, (1,), 5.0, 25.0)]
+    rod = _c(2, (0, 1), 2.0, 14.0)
+    assert dispatch.choose([*block, rod], (0, 1), now=1.0, cell=CELL) == []  # nothing now: the rod opens at 2 s
+    assert dispatch.choose([*block, rod], (0, 1), now=2.0, cell=CELL) == [(2, (0, 1))]
+    taken = dispatch.schedule([2, 1], {1: block, 2: [rod]}, {0: 2.0, 1: 2.0}, CELL)
+    assert taken == [(2, (0, 1), 2.0), (1, (1,), 2.0 + CELL.rod_busy)]
+    # without the rod the block goes at once to the arm whose window it is in
+    assert dispatch.choose(block, (0, 1), now=1.0, cell=CELL) == [(1, (0,))]
 
 
 def test_free_arms_get_the_most_urgent_blocks_each():
@@ -267,6 +285,28 @@ def test_a_window_is_when_the_belt_carries_the_point_through_the_arms_area():
     assert win.opens == pytest.approx(2.0 + (SCENE.belt_y[0] + 1.0) / v, abs=0.11)  # enters at the belt's end
     # arm 1's tool-down workspace reaches over the belt's middle: the window closes past y = 0
     assert win.closes > 2.0 + 1.0 / v
+
+
+def test_an_intercept_may_set_off_a_reach_before_its_points_come_into_reach():
+    v, reach_s, approach = 0.1, 2.6, 1.4
+    pregrasp = np.array([[0.65, -1.0, SCENE.belt_top + 0.15], [0.0, 0.0, 0.0]])
+    grasp = pregrasp - np.array([0.0, 0.0, 0.12])
+    each = [dispatch.window(p, (0,), at=2.0, speed=v, scene=SCENE) for p in (pregrasp, grasp)]
+    win = dispatch.meeting_window((pregrasp, grasp), (0,), 2.0, v, SCENE, reach_s, approach)
+    # the arms meet it once both points are in reach, and grip it before either leaves
+    assert win.meets == max(w.opens for w in each) and win.closes == min(w.closes for w in each)
+    assert win.opens == pytest.approx(win.meets - reach_s)  # a reach before the meeting, not before
+    # set off at the window's start: they meet it as it comes into reach; later, a reach after setting off
+    assert win.meeting_time(win.opens, reach_s) == pytest.approx(win.meets)
+    assert win.meeting_time(win.opens - 1.0, reach_s) == pytest.approx(win.meets)  # (they would wait)
+    assert win.meeting_time(win.meets + 1.0, reach_s) == pytest.approx(win.meets + 1.0 + reach_s)
+    # the dispatcher's start rule: from the window's start until the grip would fall past its close
+    lead = reach_s + approach
+    assert win.startable(win.opens, lead) and not win.startable(win.opens - 0.05, lead)
+    assert win.startable(win.closes - lead, lead) and not win.startable(win.closes - lead + 0.05, lead)
+    # points never in reach together for an approach: no window
+    far = grasp + np.array([0.6, 0.0, 0.0])  # off the belt's far side
+    assert dispatch.meeting_window((pregrasp, far), (0,), 2.0, v, SCENE, reach_s, approach) is None
 
 
 # ------------------------------------------------------------------------------ the cell -----

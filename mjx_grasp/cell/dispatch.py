@@ -1,33 +1,38 @@
 """The dispatcher: which arm (or both) takes which detected object, and when.
 
 Each detected object becomes a job for one arm (a block) or both (a rod-like object), by its
-detected class. A job can start only while its pre-grasp points are inside its arms' reachable
-areas and will stay there until the grip, ``lead`` seconds later (a block's ``reach_lead``, a
-rod's ``rod_reach_lead``: the reach and the approach must finish before the belt carries the
-points out); ``Window`` is that interval, computed from
-the detected position and the belt's speed. The rule, in order:
+detected class. A job can start only inside its ``Window``: from when its arms may set off
+(its points are in their reachable areas, or, with an intercept, will be a reach later) until
+its grip, ``lead`` seconds after the start (a block's ``reach_lead``, a rod's
+``rod_reach_lead``), would fall after the points leave those areas; computed from the detected
+position and the belt's speed.
 
-1. **Earliest deadline first.** Among the jobs that can start now, the one whose window closes
-   soonest goes first: an object about to leave is taken before one that will still be in
-   reach later (priority by time to the boundary).
-2. **A rod reserves both arms.** While a rod's window is open, or opens within a block's cycle,
-   no block starts unless its own deadline is sooner than the rod's: otherwise the block would
-   keep an arm busy through the rod's window and the rod would pass.
-3. **Free arms get the most urgent blocks** by the assignment that maximises the summed
-   urgency (1 / seconds to the deadline) over the free arms and the startable blocks, solved
-   with the Hungarian method (``scipy.optimize.linear_sum_assignment``); with two arms it is
-   also the exhaustive best.
+The rule: **plan the queue, start what the best plan starts now.** Every dispatch looks
+ahead over the waiting jobs: for each order of the (at most ``PLAN_JOBS``) most urgent ones it
+builds the schedule a list scheduler would (each job in turn starts as early as its window
+and its arms allow: a block on whichever arm can start it first, a rod when both are free;
+an arm is then busy for ``CellConfig.block_busy`` or ``rod_busy`` seconds, start to home; a
+job that cannot start inside its window is dropped), and keeps the schedule that takes the
+most objects; among those, the first in earliest-deadline order. The jobs that schedule
+starts now, on the free arms, are started. What this gets right that a greedy rule does not:
+
+- **an object about to leave goes first** (earliest deadline first, when it costs nothing);
+- **a rod takes both arms, and a block waits for it** when taking the block now would keep an
+  arm busy through the rod's window, unless the block would otherwise be lost and the rod
+  not (then the block goes, and the rod is dropped only if it must be);
+- **a block goes to the arm that leaves the other free** for what is coming: the upstream
+  arm is not given a block the downstream arm can still take after a rod.
 
 Arms do not return to a fixed order: a block upstream can go to arm 1 and the next to arm 2 or
-arm 1 again, whichever is free while the block is in its area.
+arm 1 again, whichever the plan has free while the block is in its area.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from mjx_grasp import reach as reach_core
 from mjx_grasp.config import CellConfig, SceneConfig
@@ -38,10 +43,21 @@ WINDOW_STEP = 0.01  # m of belt between the positions a window is judged at
 
 @dataclass(frozen=True)
 class Window:
-    """When (s, simulated) a job's points are all in their arms' areas: [opens, closes]."""
+    """When (s, simulated) a job may start and by when its grip must be made: [opens, closes].
+
+    With conveyor tracking from the start these are when its points are all in their arms'
+    areas. With an intercept (``SequenceConfig.belt_reach``) a pick may start its reach before
+    the object comes into reach, and ``meets`` is the earliest time its arms may meet it (its
+    pre-grasp and grasp points all in reach): the arms go to where it will be then, or a
+    reach's lead after the start if that is later (``meeting_time``)."""
 
     opens: float
     closes: float
+    meets: float | None = None
+
+    def meeting_time(self, now: float, reach: float) -> float:
+        """When arms that set off at ``now`` on a reach of ``reach`` s meet the object."""
+        return max(now + reach, self.meets if self.meets is not None else self.opens)
 
     def startable(self, now: float, lead: float) -> bool:
         return self.opens <= now <= self.closes - lead
@@ -60,6 +76,21 @@ def window(points: np.ndarray, arms: tuple[int, ...], at: float, speed: float, s
     if run is None:
         return None
     return Window(opens=at + shifts[run[0]] / speed, closes=at + shifts[run[1]] / speed)
+
+
+def meeting_window(points: tuple[np.ndarray, ...], arms: tuple[int, ...], at: float, speed: float,
+                   scene: SceneConfig, reach: float, approach: float) -> Window | None:
+    """An intercept's window for the point sets ``points`` (each (2, 3), known at ``at``): the
+    arms meet the object once every set is in reach and grip it ``approach`` s later, before
+    any set leaves; a pick may set off ``reach`` s before the earliest meeting. None if the
+    sets are never in reach together for the approach."""
+    windows = [window(p, arms, at, speed, scene) for p in points]
+    if any(w is None for w in windows):
+        return None
+    meets, closes = max(w.opens for w in windows), min(w.closes for w in windows)
+    if meets + approach > closes:
+        return None
+    return Window(opens=meets - reach, closes=closes, meets=meets)
 
 
 def first_run(flags: np.ndarray) -> tuple[int, int] | None:
@@ -85,28 +116,53 @@ def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
     return cell.rod_reach_lead if len(arms) == 2 else cell.reach_lead
 
 
-def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig
-           ) -> list[tuple[int, tuple[int, ...]]]:
+PLAN_JOBS = 5  # the most urgent waiting jobs whose orders the plan tries (5! = 120 schedules)
+
+
+def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,
+           busy_until: dict[int, float] | None = None) -> list[tuple[int, tuple[int, ...]]]:
     """The jobs to start now: (object key, arms) pairs by the rule above. ``candidates`` may
-    list one object once per arm that could take it (a block passes both arms' areas)."""
-    startable = [c for c in candidates if c.window.startable(now, lead(c.arms, cell))]
-    out: list[tuple[int, tuple[int, ...]]] = []
-    rods = [c for c in candidates if len(c.arms) == 2 and c.window.opens <= now + cell.block_cycle
-            and c.window.closes - cell.rod_reach_lead >= now]
-    urgent_rod = min(rods, key=lambda c: c.window.closes, default=None)
-    if urgent_rod is not None and urgent_rod in startable and set(free) == {0, 1}:
-        return [(urgent_rod.key, (0, 1))]
-    blocks = [c for c in startable if len(c.arms) == 1 and c.arms[0] in free
-              and (urgent_rod is None or c.window.closes < urgent_rod.window.closes)]
-    keys = sorted({c.key for c in blocks})
-    if not blocks:
-        return out
-    arms = sorted({c.arms[0] for c in blocks})
-    benefit = np.full((len(arms), len(keys)), -1e9)
-    for c in blocks:
-        benefit[arms.index(c.arms[0]), keys.index(c.key)] = 1.0 / max(c.window.closes - now, 1e-3)
-    rows, cols = linear_sum_assignment(benefit, maximize=True)
-    for r, k in zip(rows, cols):
-        if benefit[r, k] > -1e9:
-            out.append((keys[k], (arms[r],)))
-    return out
+    list one object once per arm that could take it (a block passes both arms' areas);
+    ``busy_until``: when each arm not in ``free`` is expected home (default: a block's
+    ``block_busy`` from now)."""
+    options: dict[int, list[Candidate]] = {}
+    for c in candidates:
+        if c.window.closes - lead(c.arms, cell) >= now:  # it can still start, now or later
+            options.setdefault(c.key, []).append(c)
+    if not options or not free:
+        return []
+    busy_until = busy_until or {}
+    ready = {a: now if a in free else max(busy_until.get(a, now + cell.block_busy), now) for a in range(N_AGENTS)}
+
+    def deadline(key: int) -> float:
+        return max(c.window.closes - lead(c.arms, cell) for c in options[key])
+
+    keys = sorted(options, key=deadline)
+    head, tail = keys[:PLAN_JOBS], keys[PLAN_JOBS:]
+    best: tuple[int, list[tuple[int, tuple[int, ...], float]]] | None = None
+    for order in itertools.permutations(head):
+        taken = schedule([*order, *tail], options, ready, cell)
+        if best is None or len(taken) > best[0]:
+            best = (len(taken), taken)
+    return [(key, arms) for key, arms, start in best[1] if start <= now + 1e-9 and set(arms) <= set(free)]
+
+
+def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[int, float], cell: CellConfig
+             ) -> list[tuple[int, tuple[int, ...], float]]:
+    """The list schedule of ``order``: (key, arms, start) of each job that can start inside its
+    window, each as early as its arms are ``ready`` (arm -> s) and its window allows."""
+    ready = dict(ready)
+    taken = []
+    for key in order:
+        pick = None
+        for c in options[key]:
+            start = max([c.window.opens, *(ready[a] for a in c.arms)])
+            if start <= c.window.closes - lead(c.arms, cell) and (pick is None or start < pick[1]):
+                pick = (c, start)
+        if pick is None:
+            continue
+        c, start = pick
+        for a in c.arms:
+            ready[a] = start + (cell.rod_busy if len(c.arms) == 2 else cell.block_busy)
+        taken.append((key, c.arms, start))
+    return taken

@@ -62,8 +62,10 @@ class CellPick(Episode):
     """The replay's episode as one arm's (or both arms') pick in the cell; see the module."""
 
     def __init__(self, cell, world, index: int, arms: tuple[int, ...], planned_at: float, policy,
-                 seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy") -> None:
+                 seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
+                 meet_at: float | None = None) -> None:
         super().__init__(world, policy, seq, noise, rng)
+        self.meet_at = meet_at  # s: with an intercept, when the arms meet the object (``dispatch.Window``)
         self.cell, self.index, self.arms, self.reach_mode = cell, index, tuple(arms), reach
         self.others = [a for a in range(N_AGENTS) if a not in self.arms]
         self.q_cmd = cell.commands.copy()
@@ -107,6 +109,9 @@ class CellPick(Episode):
     def _main(self) -> None:
         try:
             self._reanchor()  # the detection's points, where the belt has them now
+            if self.meet_at is not None:  # and where it will have them when the arms meet it
+                ahead = self.world.belt_speed * max(self.meet_at - self.planned_at, 0.0)
+                self.meet = self.world.task.pregrasp + np.array([0.0, ahead, 0.0])
             self.result = self.run(self.reach_mode)
             self.world.set_servo_stiffness(1.0)  # a two-arm pick that ended mid-carry leaves them soft
             try:
@@ -201,20 +206,22 @@ class CellPick(Episode):
 
     def _first_plan(self):
         """As the replay's, with the landing kept inside the placement area for the detected
-        box (an object may lie anywhere across the belt), and swept with it."""
+        box (an object may lie anywhere across the belt), and swept with it. The carry is
+        planned again at the grip, where the belt will have taken the object, so where no
+        whole sequence from here is clear the approach alone will do (swept; the carry's own
+        sweep then comes at the grip)."""
         box = self._believed()
         footprint = box.obj.mesh.vertices @ box.rot.T + box.pos
-        found = None
         for turn in transfer_turns(self.world, self.world.task.grasp):
             plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint)
             if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn)
             if plan is not None and self._clear(plan):
                 return plan
-            found = found or plan
-        if found is not None:
-            raise FenceStop("the sequence from the reached pose would touch something (swept with the detected box)")
-        return None
+        plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
+        if plan is not None and not self._clear(plan):
+            raise FenceStop("the approach from the reached pose would touch something (swept with the detected box)")
+        return plan
 
     def _carry_plan(self):
         """As the replay's, from the camera's box: the landing keeps the detected box inside the

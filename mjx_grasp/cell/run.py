@@ -114,6 +114,7 @@ class Cell:
         cfg.validate()
         seq.validate()
         self.cfg, self.env, self.seq, self.scene, self.policy = cfg, env, seq, scene, policy
+        self.intercept = seq.belt_reach == "intercept"  # the arms may set off before an object is in reach
         self.noise, self.reach_mode, self.frame_callback, self.progress = noise, reach, frame_callback, progress
         root = np.random.SeedSequence(seed)
         s_stream, s_camera, s_picks = root.spawn(3)
@@ -172,33 +173,53 @@ class Cell:
         and too near it there is no tool-down pose); each listed grasp separation is tried over
         the belt's travel (``ROD_BAND_STEP``) for a whole feasible sequence from the pre-grasp
         poses, the widest band is kept, and the rod's window is the part of its reach window
-        from which a pick, ``rod_reach_lead`` seconds to the grip, grips inside that band."""
+        from which a pick, ``rod_reach_lead`` seconds to the grip, grips inside that band.
+
+        With an intercept (``seq.belt_reach``) the window's start comes a reach earlier
+        (``dispatch.meeting_window``: the arms may set off before the object is in reach, to
+        where it will be), the grasp points must be in reach as well as the pre-grasp points
+        (the descent's end), and a rod's band starts an approach after the earliest meeting."""
         key = (i, det.time, arms)
         if key in self._tasks:
             return self._tasks[key]
         placed = detected_placed(det, self.scene.belt_top)
         v = self.cfg.belt_speed
+        lead = dispatch.lead(arms, self.cfg)
+        approach = self.seq.approach_lead_time if self.intercept else lead  # from the earliest start to the grip
+
+        def reach_window(task: ReplayTask) -> dispatch.Window | None:
+            if self.intercept:
+                return dispatch.meeting_window((task.pregrasp, task.grasp), arms, det.time, v, self.scene,
+                                               lead - approach, approach)
+            return dispatch.window(task.pregrasp, arms, det.time, v, self.scene)
+
         out = None
         if len(arms) == 1:
             task = grasp_task(placed, arms, self.scene, self.env, self.seq, check_reach=False)
             if task is not None:
-                win = dispatch.window(task.pregrasp, arms, det.time, v, self.scene)
+                win = reach_window(task)
                 out = (task, win) if win is not None else None
         else:
             best = None
             for sep in rod_separations(placed, self.seq):
                 task = grasp_task(placed, arms, self.scene, self.env, self.seq, separation=sep, check_reach=False)
-                reach = None if task is None else dispatch.window(task.pregrasp, arms, det.time, v, self.scene)
+                reach = None if task is None else reach_window(task)
                 if reach is None:
                     continue
-                # the grip falls between the window's opening plus the lead and its close
-                band = self._rod_band(i, task, (reach.opens - det.time + self.cfg.rod_reach_lead) * v,
-                                      (reach.closes - det.time) * v)
+                first = reach.meets if self.intercept else reach.opens  # the earliest meeting (or start)
+                # the grip falls between the window's first meeting (or start) plus the approach and its close
+                band = self._rod_band(i, task, (first - det.time + approach) * v, (reach.closes - det.time) * v)
                 if band is None:
                     continue
-                win = dispatch.Window(max(reach.opens, det.time + band[0] / v - self.cfg.rod_reach_lead),
-                                      min(reach.closes, det.time + band[1] / v))
-                if win.opens < win.closes and (best is None or win.closes - win.opens > best[1].closes - best[1].opens):
+                grip_opens, closes = det.time + band[0] / v, min(reach.closes, det.time + band[1] / v)
+                if self.intercept:
+                    meets = max(reach.meets, grip_opens - approach)
+                    win = dispatch.Window(meets - (lead - approach), closes, meets)
+                    ok = meets + approach <= closes
+                else:
+                    win = dispatch.Window(max(reach.opens, grip_opens - lead), closes)
+                    ok = win.opens < win.closes
+                if ok and (best is None or win.closes - win.opens > best[1].closes - best[1].opens):
                     best = (task, win)
             out = best
         self._tasks[key] = out
@@ -257,15 +278,22 @@ class Cell:
         free = tuple(a for a in range(N_AGENTS) if a not in self.jobs and a not in self.out_of_service)
         if not free:
             return
-        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg):
-            task, det = next((t, d) for c, t, d in found if c.key == key and c.arms == arms)
-            self._start(key, arms, task, det)
+        busy_until = {a: math.inf for a in self.out_of_service}
+        for a, pick in self.jobs.items():  # expected home a pick's busy time after its start
+            busy_until[a] = pick.started + (self.cfg.rod_busy if len(pick.arms) == 2 else self.cfg.block_busy)
+        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until):
+            c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
+            self._start(key, arms, task, det, c.window)
 
-    def _start(self, i: int, arms: tuple[int, ...], task: ReplayTask, det: Detection) -> None:
+    def _start(self, i: int, arms: tuple[int, ...], task: ReplayTask, det: Detection, win: dispatch.Window) -> None:
         task = copy.deepcopy(task)  # the pick moves its points with the belt
         view = self.world.view(i, task, arms)
+        meet_at = None
+        if self.intercept:  # where the arms wait for it: its pre-grasp points at the meeting time
+            now = float(self.world.data.time)
+            meet_at = win.meeting_time(now, dispatch.lead(arms, self.cfg) - self.seq.approach_lead_time)
         pick = CellPick(self, view, i, arms, det.time, self.policy, self.seq,
-                        np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode)
+                        np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at)
         self.records[i].attempts.append(Attempt(arms=arms, start=float(self.world.data.time)))
         self.tracks.pop(i, None)
         for a in arms:

@@ -14,6 +14,7 @@ import json
 import pathlib
 from typing import Any
 
+from mjx_grasp.config import BELT_REACHES
 from mjx_grasp.files import atomic_write
 from mjx_grasp.objects import FOREIGN_KINDS
 
@@ -22,13 +23,15 @@ CSV_FIELDS = ("belt_speed", "kind", "episodes", "successes", "success_rate", "ci
               "mean_cycle_time_s", "mean_reach_time_s", "failures")
 
 
-def _cell(policy_path: str, kind: str, speed: float, episodes: int, seed: int) -> dict[str, Any]:
+def _cell(policy_path: str, kind: str, speed: float, episodes: int, seed: int, belt_reach: str) -> dict[str, Any]:
     """One kind at one speed: the replay suite's summary of it (run in a worker process)."""
+    from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.rundir import load_trained
 
     policy, trained = load_trained(pathlib.Path(policy_path))
-    out = replay_suite(policy, kind, episodes, seed, belt_speed=speed, env=trained.env)
+    out = replay_suite(policy, kind, episodes, seed, belt_speed=speed, env=trained.env,
+                       seq=SequenceConfig(belt_reach=belt_reach))
     entry = out["by_class"][kind]
     phases = entry["mean_phase_time_s"] or {}
     return {"belt_speed": speed, "kind": kind, "episodes": entry["episodes"], "successes": entry["successes"],
@@ -38,9 +41,11 @@ def _cell(policy_path: str, kind: str, speed: float, episodes: int, seed: int) -
 
 
 def belt_sweep(policy_path: pathlib.Path, speeds: list[float], episodes: int, seed: int,
-               kinds: tuple[str, ...] = FOREIGN_KINDS, workers: int = 1, progress: bool = False) -> dict[str, Any]:
-    """Replay success per kind at each belt speed, ``episodes`` per cell, and the cycle times."""
-    jobs = [(str(policy_path), kind, float(v), episodes, seed) for v in speeds for kind in kinds]
+               kinds: tuple[str, ...] = FOREIGN_KINDS, workers: int = 1, progress: bool = False,
+               belt_reach: str = BELT_REACHES[0]) -> dict[str, Any]:
+    """Replay success per kind at each belt speed, ``episodes`` per cell, and the cycle times;
+    ``belt_reach``: how the reach meets the object (``SequenceConfig.belt_reach``)."""
+    jobs = [(str(policy_path), kind, float(v), episodes, seed, belt_reach) for v in speeds for kind in kinds]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -63,7 +68,8 @@ def belt_sweep(policy_path: pathlib.Path, speeds: list[float], episodes: int, se
         bar.close()
     cells.sort(key=lambda c: (c["belt_speed"], kinds.index(c["kind"])))
     below = [v for v in sorted(set(speeds)) if any(c["success_rate"] < 0.5 for c in cells if c["belt_speed"] == v)]
-    return {"policy": str(policy_path), "episodes_per_cell": episodes, "seed": seed, "speeds": sorted(set(speeds)),
+    return {"policy": str(policy_path), "belt_reach": belt_reach, "episodes_per_cell": episodes, "seed": seed,
+            "speeds": sorted(set(speeds)),
             "kinds": list(kinds), "cells": cells, "first_speed_below_50pct": below[0] if below else None}
 
 

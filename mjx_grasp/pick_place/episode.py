@@ -45,6 +45,8 @@ IK_TRACK_STEP = 0.04  # s: a step of the IK reach's tracking on a moving belt (n
 REACHES = ("policy", "oracle", "ik")  # what drives the reach: the trained actors, the ceiling's controller, a scripted move
 WRIST3 = 5  # the joint index of wrist 3 (the flange's rotation about the tool axis)
 INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
+MEET_WAIT_STEP = 0.1  # s: the longest held step while the arms wait at the intercept
+RIDE_STEP = 0.2  # s: a gripping arm rides the belt this long between looks for a clear carry
 
 
 @dataclass
@@ -75,6 +77,9 @@ class EpisodeResult:
     max_slip: float = 0.0  # m the object moved in the gripper while carried
     sim_time: float = 0.0  # simulated seconds
     phase_time: dict[str, float] = field(default_factory=dict)  # simulated seconds per phase
+    meet_wait: float = 0.0  # s the arms held at the intercept point for the object (part of the reach)
+    reach_end: str = ""  # how an intercept ended (``Episode.reach_end``)
+    carry_search: float = 0.0  # s the grip rode the belt before a clear carry was found (``Episode._ride_to_a_carry``)
     log: EpisodeLog | None = None
 
     @property
@@ -94,6 +99,8 @@ class EpisodeResult:
                 "reach_steps": self.reach_steps, "total_steps": self.total_steps, "detail": self.detail,
                 "redraws": self.redraws, "max_slip_mm": round(1000 * self.max_slip, 1), "sim_time_s": round(self.sim_time, 2),
                 "phase_time_s": {p: round(t, 3) for p, t in self.phase_time.items()},
+                "meet_wait_s": round(self.meet_wait, 3), "reach_end": self.reach_end,
+                "carry_search_s": round(self.carry_search, 3),
                 "cycle_time_s": None if self.cycle_time is None else round(self.cycle_time, 2)}
 
 
@@ -125,11 +132,12 @@ class Setpoints:
         self.tolerance = seq.settle_tolerance
         self.substeps = seq.max_substeps if settle else self.ramp
         self.belt = np.array([0.0, belt_speed, 0.0])
+        self.at_rest = np.zeros_like(self.velocity[0])  # the feed-forward once the ramp is over
         self.goal = self.previous = q_from
 
     def at(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """The set-point (2, 6) and its velocity (12,) at physics step ``n`` (from 1)."""
-        along, feed = (self.fraction[n - 1], self.velocity[n - 1]) if n <= self.ramp else (1.0, 0.0)
+        along, feed = (self.fraction[n - 1], self.velocity[n - 1]) if n <= self.ramp else (1.0, self.at_rest)
         point = self.q_from + (self.q_cmd - self.q_from) * along
         self.goal = self.q_cmd
         if self.ride is not None:  # the set-point rides the belt: its speed is the feed-forward now
@@ -155,10 +163,15 @@ class Episode:
 
     def __init__(self, world: ReplayWorld, policy, seq: SequenceConfig = SequenceConfig(),
                  noise: float = 0.0, rng: np.random.Generator | None = None, frame_callback=None,
-                 obs_noise: float = 0.0, delay: bool = False) -> None:
+                 obs_noise: float = 0.0, delay: bool = False, meet: np.ndarray | None = None) -> None:
         """``noise``: sigma on the policy's normalised actions; ``obs_noise``: m, sigma of the
-        camera's error on each observed pre-grasp point; ``delay``: actions one step late."""
-        self.world, self.policy, self.seq = world, policy, seq
+        camera's error on each observed pre-grasp point; ``delay``: actions one step late;
+        ``meet`` (2, 3): on a moving belt, the intercept: where the arms wait for the object's
+        pre-grasp points (None: they track the points from the start)."""
+        self.world, self.policy, self.seq, self.meet = world, policy, seq, meet
+        self.meet_wait = 0.0
+        self.reach_end = ""  # with an intercept: "held" (then waited), "arrived" (on the points) or "tracked"
+        self.carry_search = 0.0  # s the gripping arms rode the belt looking for a clear carry
         self.noise, self.obs_noise, self.delay = noise, obs_noise, delay
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.frame_callback = frame_callback
@@ -256,13 +269,18 @@ class Episode:
         axis, no observation, distance or target of the reach depends on it, and the policy's
         commands to it would only spin the gripper and lengthen every step. The controller turns
         it toward the grasp yaw instead, within each step's time, so the align move that follows
-        is short (docs/replay_physics.md, "Cycle time")."""
+        is short (docs/replay_physics.md, "Cycle time").
+
+        On a moving belt with an intercept (``meet``) the targets are the meeting points, still,
+        and the policy sees a stopped belt; arms that hold them wait there for the object, and
+        if it arrives first the targets become its moving points, tracked, from then on."""
         w, d, env = self.world, self.world.data, self.world.env
         has_target = np.zeros(N_AGENTS, bool)
         has_target[list(w.task.arms)] = True
         tcp = d.site_xpos[w.index.tcp_site].copy()
+        meeting = self.meet is not None and w.belt_speed > 0  # until the object reaches the meeting points
         # the idle arm's target is its own TCP: it is done from the start
-        targets = np.where(has_target[:, None], w.task.pregrasp, tcp)
+        targets = np.where(has_target[:, None], self._meeting_points() if meeting else w.task.pregrasp, tcp)
         goal = tasks.Task(targets=targets, has_target=has_target, mode=np.int32(w.task.mode), coal_pos=np.zeros((0, 3)),
                           coal_quat=np.zeros((0, 4)), coal_lo=np.zeros((0, 3)), coal_hi=np.zeros((0, 3)),
                           valid=np.array(True))  # the coal lies in the replay world
@@ -271,7 +289,8 @@ class Episode:
         belt = np.array([0.0, w.belt_speed, 0.0], np.float32)
         state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
                                          self.policy.step_size, levels, self._target_draw(),
-                                         None, reward_lib.term_names(env.reward), np, belt=belt, cfg=env)
+                                         None, reward_lib.term_names(env.reward), np,
+                                         belt=belt * (not meeting), cfg=env)
         no_contact = np.zeros(N_AGENTS, bool)
         options = grasp_wrist3_options(w, self.q_cmd)
         wrist_goal = self.q_cmd[:, WRIST3].copy()
@@ -290,10 +309,20 @@ class Episode:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
             q, pending = reach_core.disturbed_command(commanded, actions, noise, env, np)
             q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
-            self.control(q, self.finger_cmd, "reach", ride=has_target if tracking else None)
+            self.control(q, self.finger_cmd, "reach", ride=has_target if tracking and not meeting else None)
             out_of_area = None
-            if w.belt_speed > 0:  # the targets are where the belt took the object
-                targets = np.where(has_target[:, None], self._on_object(w.task.pregrasp), tcp)
+            if meeting and self._arrived():  # the object is here before the arms hold
+                meeting = False
+                now = self._on_object(w.task.pregrasp)
+                gap = np.linalg.norm(d.site_xpos[w.index.tcp_site] - now, axis=-1)[list(w.task.arms)]
+                if np.all(gap < env.reward.done_radius):  # the arms are on its points: the approach starts
+                    self.reach_end = "arrived"
+                    return True, k + 1
+                self.reach_end = "tracked"  # else the arms track its moving points from now on
+                state = state.replace(belt=belt)
+            if w.belt_speed > 0:  # the targets are where the belt took the object (or will take it)
+                points = self._meeting_points() if meeting else self._on_object(w.task.pregrasp)
+                targets = np.where(has_target[:, None], points, tcp)
                 state = state.replace(task=state.task.replace(targets=targets))
                 out_of_area, entered = reach_core.area_exit(state.entered, targets, w.scene, np)
                 state = state.replace(entered=entered)
@@ -302,13 +331,46 @@ class Episode:
                                        np, out_of_area)
             if state.terminated:  # every targeted arm holds, or one missed its target
                 self.missed = bool(np.any(state.failed))
+                if meeting and not self.missed:
+                    self.reach_end = "held"
+                    self._wait_for_object()
                 return not self.missed, k + 1
         return False, env.episode_length
 
+    def _meeting_points(self) -> np.ndarray:
+        """The object's pre-grasp points as they are now, carried along the belt to the meeting
+        line (``meet``'s y): a still target once the object has settled on the belt (a lump
+        may tip from its drawn rest pose in its first second there)."""
+        lead = self.world.task.arms[0]
+        now = self._on_object(self.world.task.pregrasp)
+        return now + np.array([0.0, self.meet[lead, 1] - now[lead, 1], 0.0])
+
+    def _arrived(self) -> bool:
+        """The object's pre-grasp points have reached the meeting points (along the belt)."""
+        lead = self.world.task.arms[0]
+        return bool(self._on_object(self.world.task.pregrasp)[lead, 1] >= self.meet[lead, 1])
+
+    def _wait_for_object(self) -> None:
+        """Hold the reached pose until the belt brings the object's pre-grasp points to the
+        meeting points, in steps of at most ``MEET_WAIT_STEP`` (contacts are judged each step)."""
+        w, lead = self.world, self.world.task.arms[0]
+        left = (self.meet[lead, 1] - self._on_object(w.task.pregrasp)[lead, 1]) / w.belt_speed
+        if left <= 0.0:
+            return
+        n = int(np.ceil(left / MEET_WAIT_STEP))
+        for _ in range(n):
+            self.control(self.q_cmd.copy(), self.finger_cmd, "reach", left / n, settle=False)
+        self.meet_wait += left
+
     def _first_plan(self) -> Plan | None:
-        """The scripted sequence from the reached pose (on a moving belt its carry is planned
-        again at the grip)."""
-        return make_plan(self.world, self.q_cmd.copy(), self.seq, turn=self.world.task.transfer_turn)
+        """The scripted sequence from the reached pose. On a moving belt its carry is planned
+        again at the grip (the sampler checked one there: ``plan.pickable_downstream``), so
+        where none exists from here, upstream of the grip, the approach alone will do."""
+        w = self.world
+        plan = make_plan(w, self.q_cmd.copy(), self.seq, turn=w.task.transfer_turn)
+        if plan is None and w.belt_speed > 0:
+            plan = make_plan(w, self.q_cmd.copy(), self.seq, carry=False)
+        return plan
 
     def _carry_plan(self) -> Plan | None:
         """The first feasible, collision-free carry from the grip (``carry_options``: landings,
@@ -320,6 +382,24 @@ class Episode:
             if plan is not None and plan_is_clear(w, plan, attached_pose=w.data, fence_margin=self.seq.fence_margin):
                 return plan
         return None
+
+    def _ride_to_a_carry(self, q_grip: np.ndarray, fingers: np.ndarray, t_plan: float) -> Plan | None:
+        """The carry from the grip on a moving belt (``_carry_plan``); while there is none, the
+        gripping arms ride on with the belt, holding the object, and look again every
+        ``RIDE_STEP`` for up to ``seq.carry_search_time`` (a carry that sweeps an arm at one place
+        along the belt may clear it a few cm on). ``q_grip``: the plan's grip pose, tracked
+        from ``t_plan`` as the approach was. None if none was found in time."""
+        w = self.world
+        deadline = w.data.time + self.seq.carry_search_time
+        while True:
+            carry = self._carry_plan()
+            if carry is not None or w.data.time + RIDE_STEP > deadline + 1e-9:
+                return carry
+            shift = np.array([0.0, w.belt_speed * (w.data.time + RIDE_STEP - t_plan), 0.0])
+            self.control(self._track(q_grip, shift), fingers, "grip", RIDE_STEP)
+            if self.collisions or not w.holding(w.data, w.task.arms):
+                return None
+            self.carry_search += RIDE_STEP
 
     def _turn_wrist(self, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Wrist 3's command for a reach step to ``q`` (2, 6): toward ``goal`` (2,), by no more
@@ -407,7 +487,8 @@ class Episode:
             return EpisodeResult(kind=kind, grasp=grasp, outcome=outcome, reach_steps=reach_steps,
                                  total_steps=len(self.log.phase), detail=detail, redraws=task.redraws,
                                  max_slip=self.max_slip, sim_time=self.sim_time, phase_time=dict(self.phase_time),
-                                 log=self.log)
+                                 meet_wait=self.meet_wait, reach_end=self.reach_end,
+                                 carry_search=self.carry_search, log=self.log)
 
         try:
             reached, reach_steps = self.reach_by_ik() if reach == "ik" else self.reach(oracle=reach == "oracle")
@@ -462,9 +543,14 @@ class Episode:
                     if gripped >= seq.grip_settle_time:
                         k = plan.attached_from  # the fingers hold: go on to the lift
                         if following:  # lift off the belt from where the object was gripped
-                            plan, k, following = self._carry_plan(), 0, False
-                            if plan is None:
+                            carry = self._ride_to_a_carry(plan.q[k - 1], plan.fingers[k - 1], t_plan)
+                            if self.collisions:
+                                return result("collision", reach_steps, self.collisions[0])
+                            if carry is None and not w.holding(w.data, task.arms):
+                                return result("grip_failed", reach_steps, "the fingers lost the object riding the belt")
+                            if carry is None:
                                 return result("fence", reach_steps, "no safe, clear carry from the grasp on the belt")
+                            plan, k, following = carry, 0, False
                         lead = task.arms[0]
                         obj_in_grip = np.linalg.inv(site_pose(d, w.index.tcp_site[lead]))[:3] @ np.r_[d.xpos[w.object_body], 1]
                         continue
@@ -511,19 +597,39 @@ class Episode:
         return "success", ""
 
 
+@dataclass(frozen=True)
+class BeltStart:
+    """Where a drawn task starts on a running belt (``belt_start``), all in m along the belt."""
+
+    shift: float  # upstream of its drawn pose, where the object starts
+    drift: float  # past its drawn pose, where the belt will have carried it at the grip
+    meet: float | None  # upstream of the drawn pre-grasp points, where the arms wait for it (None: tracked from the start)
+
+
 def belt_start(task: ReplayTask, belt_speed: float, scene: SceneConfig, env: EnvConfig,
-               seq: SequenceConfig) -> tuple[float, float]:
-    """Where a drawn task starts on a belt at ``belt_speed``: how far (m) upstream of its drawn
-    pose, and how far past that pose the belt will then have carried it at the grip. The lead
-    is the reach's (``env.belt_lead_time``; two arms', ``seq.dual_reach_time``) and the
-    approach's (``seq.approach_lead_time``); the start never lies further up than where the
-    task enters its arms' window (``reach.upstream_shift``), and what that clips off the lead
-    is the drift."""
-    lead = (seq.dual_reach_time if task.dual else env.belt_lead_time) + seq.approach_lead_time
+               seq: SequenceConfig) -> BeltStart:
+    """Where a drawn task starts on a belt at ``belt_speed``, so that it is gripped about at its
+    drawn (planned and swept) pose. The reach's lead is ``env.belt_lead_time`` (two arms':
+    ``seq.dual_reach_time``), the approach's ``seq.approach_lead_time``.
+
+    ``seq.belt_reach`` "intercept": the arms wait for the object where its pre-grasp points
+    will be when the approach starts, the approach's travel upstream of the drawn pose, and the
+    object starts the reach's travel further up (it may lie outside the arms' areas then).
+    "track": the object starts both leads upstream, as the arms chase it from the start.
+    Either way the meeting (or the start) never lies further up than where the task enters its
+    arms' window (``reach.window_entry``; for a meeting, that of its grasp points too, the
+    descent's end), and what that clips off the lead is the drift."""
     has_target = np.isin(np.arange(N_AGENTS), task.arms)
     targets = np.where(has_target[:, None], task.pregrasp, 0.0)
-    shift = float(reach_core.upstream_shift(targets, has_target, belt_speed, lead, scene, np))
-    return shift, belt_speed * lead - shift
+    reach = seq.dual_reach_time if task.dual else env.belt_lead_time
+    approach = belt_speed * seq.approach_lead_time
+    if seq.belt_reach == "intercept":  # the descent from the meeting must be in reach too
+        grasp = np.where(has_target[:, None], task.grasp, 0.0)
+        meet = float(min(reach_core.upstream_shift(points, has_target, belt_speed, seq.approach_lead_time, scene, np)
+                         for points in (targets, grasp)))
+        return BeltStart(shift=belt_speed * reach + meet, drift=approach - meet, meet=meet)
+    shift = float(reach_core.upstream_shift(targets, has_target, belt_speed, reach + seq.approach_lead_time, scene, np))
+    return BeltStart(shift=shift, drift=belt_speed * reach + approach - shift, meet=None)
 
 
 def run_episode(policy, kind: str, rng: np.random.Generator,
@@ -538,7 +644,7 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
     then (``plan.pickable_downstream``; else it is redrawn, and "no_window" if no draw has one)."""
     if reach not in REACHES:
         raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
-    drift = (lambda task: belt_start(task, belt_speed, scene, env, seq)[1]) if belt_speed > 0 else None
+    drift = (lambda task: belt_start(task, belt_speed, scene, env, seq).drift) if belt_speed > 0 else None
     try:
         task, _ = sample_replay_task(rng, kind, scene, env, seq, drift)
     except NoFeasibleTask as e:
@@ -547,7 +653,11 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
         # the belt takes every pose drawn past its arms before the pick: a failure of the cell, not an error
         return EpisodeResult(kind=kind, grasp=e.mode.label if e.mode is not None else "",
                              outcome="no_window", reach_steps=0, total_steps=0, detail=str(e), redraws=seq.plan_tries)
+    meet = None
     if belt_speed > 0:
-        shift_task(task, np.array([0.0, -belt_start(task, belt_speed, scene, env, seq)[0], 0.0]))
+        start = belt_start(task, belt_speed, scene, env, seq)
+        if start.meet is not None:
+            meet = task.pregrasp - np.array([0.0, start.meet, 0.0])
+        shift_task(task, np.array([0.0, -start.shift, 0.0]))
     world = ReplayWorld(task, scene, env, belt_speed)
-    return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay).run(reach)
+    return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay, meet).run(reach)

@@ -294,14 +294,15 @@ def transfer_turns(world: ReplayWorld, grasp: np.ndarray) -> tuple[str, ...]:
 
 
 def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
-              footprint: np.ndarray | None = None, turn: str = TURNS[0]) -> Plan | None:
+              footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
     that keep the whole sequence inside the joint limits. By default the object lands at the
     mirror of its grasp; with ``footprint`` (its points (n, 3) as the controller believes them)
     the landing moves as ``landing_shift`` keeps them inside the placement area. ``turn``: the
-    one-arm transfer's way round (``TURNS``)."""
+    one-arm transfer's way round (``TURNS``). Without ``carry`` the plan ends with the grip
+    (on a moving belt, where the carry is planned at the grip: ``make_carry_plan``)."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
@@ -309,14 +310,14 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
     options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
-            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn)
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry)
         except Unreachable:
             continue
     return None
 
 
 def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
-               shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> Plan:
+               shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
@@ -331,7 +332,7 @@ def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, a
     script.hold("grip", GRIP_CLOSE_STEPS + waiting, np.r_[_finger_ramp(FINGERS_OPEN, FINGERS_CLOSED, GRIP_CLOSE_STEPS),
                                                         np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn)
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn) if carry else attached_from
     return script.finish(attached_from, attached_until)
 
 
@@ -535,10 +536,11 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
     m, d, index = world.model, world.scratch, world.index
     t = world.task.target
     lead = world.task.arms[0]
+    attach = attach and plan.attached_until > plan.attached_from  # an approach-only plan carries nothing
     d.qpos[:] = world.data.qpos
     for adr in world.sweep_hidden:  # free bodies the sweep leaves out (far below the scene)
         d.qpos[adr: adr + 3] = SWEEP_HIDDEN_AT
-    d.qpos[index.arm_qpos.ravel()] = plan.q[plan.attached_from].ravel()
+    d.qpos[index.arm_qpos.ravel()] = plan.q[min(plan.attached_from, len(plan.q) - 1)].ravel()
     mujoco.mj_kinematics(m, d)
     tcp0 = site_pose(d, index.tcp_site[lead])
     obj0 = np.eye(4)
@@ -645,9 +647,8 @@ def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: Seque
 def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> bool:
     """Whether a planned task still has its pick when the belt has carried it ``dy`` m on: as
     the run plans it there, the approach (and the carry to the mirror) inside the joint limits,
-    then a clear carry from the grip of those the run tries (``carry_options``)."""
-    if dy <= 0.0:
-        return True
+    then a clear carry from the grip of those the run tries (``carry_options``). At ``dy`` 0
+    too: on a moving belt the carry is planned again at the grip, not taken from the drawn plan."""
     if not _reachable(task.pregrasp, task.arms, dy, scene):
         return False
     moved = dataclasses.replace(task, target=dataclasses.replace(task.target),
@@ -659,8 +660,13 @@ def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: En
         return False
     q_grip = plan.q[plan.attached_from - 1]
     grasp = np.array([world.tcp_of(a, q_grip[a]) for a in range(N_AGENTS)])
+    # the object hangs from the gripper as gripped at q_grip, as the run's sweep at the grip has it
+    gripped = mujoco.MjData(world.model)
+    gripped.qpos[:] = world.data.qpos
+    gripped.qpos[world.index.arm_qpos.ravel()] = q_grip.ravel()
+    mujoco.mj_kinematics(world.model, gripped)
     for lift, offset, turn in carry_options(world, grasp, seq):
         carry = make_carry_plan(world, q_grip.copy(), seq, offset, turn=turn, lift=lift)
-        if carry is not None and plan_is_clear(world, carry, fence_margin=seq.fence_margin):
+        if carry is not None and plan_is_clear(world, carry, attached_pose=gripped, fence_margin=seq.fence_margin):
             return True
     return False
