@@ -337,6 +337,35 @@ def test_a_grip_without_a_clear_carry_rides_the_belt_and_looks_again():
     assert result.carry_search == pytest.approx(SequenceConfig().carry_search_time, abs=episode_lib.RIDE_STEP)
 
 
+def test_the_grasp_is_planned_again_for_a_lump_that_turned_on_the_belt():
+    import math
+
+    import mujoco
+
+    from mjx_grasp import kinematics, pick_place
+    from mjx_grasp.pick_place.episode import Episode
+    from mjx_grasp.pick_place.tasks import grip_centre
+
+    task, _ = pick_place.sample_replay_task(np.random.default_rng(2), "gangue")
+    yaw0, z0 = task.finger_yaw, task.grasp[task.arms[0], 2]
+    world = pick_place.ReplayWorld(task, belt_speed=0.1)
+    m, d = world.model, world.data
+    turn = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), math.radians(30.0))
+    q = d.qpos[world.object_qpos + 3: world.object_qpos + 7].copy()
+    mujoco.mju_mulQuat(q, turn, q)  # the lump turned 30 degrees on the belt, and moved 4 cm along it
+    d.qpos[world.object_qpos + 3: world.object_qpos + 7] = q
+    d.qpos[world.object_qpos + 1] += 0.04
+    mujoco.mj_forward(m, d)
+    Episode(world, None)._grasp_as_settled()
+    a = task.arms[0]
+    assert kinematics.wrap_angle(2 * (task.finger_yaw - yaw0)) == pytest.approx(math.radians(60.0), abs=1e-6)  # axes
+    np.testing.assert_allclose(task.grasp[a, :2], grip_centre(task.target), atol=1e-9)
+    np.testing.assert_allclose(task.target.pos, d.xpos[world.object_body])
+    assert task.grasp[a, 2] == pytest.approx(z0, abs=0.02) and task.pregrasp[a, 2] > task.grasp[a, 2]
+    np.testing.assert_allclose(task.pregrasp[a, :2], task.grasp[a, :2])
+
+
 def test_an_approach_only_plan_ends_with_the_grip_and_sweeps():
     from mjx_grasp import pick_place
     from mjx_grasp.pick_place.plan import make_plan, plan_is_clear

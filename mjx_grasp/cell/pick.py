@@ -192,6 +192,10 @@ class CellPick(Episode):
         task.target.pos = self._on_object(task.target.pos[None])[0]
         self.planned_at = float(self.world.data.time)
 
+    def _grasp_as_settled(self) -> None:
+        """The cell plans from its camera's detection, never from the true pose: the grasp
+        stays the one planned from the detected box."""
+
     def _believed(self) -> Placed:
         """The detected box where the belt has carried it by now."""
         t = self.world.task.target

@@ -35,7 +35,7 @@ from mjx_grasp.pick_place.plan import (
     release_fingers,
     sample_replay_task,
 )
-from mjx_grasp.pick_place.tasks import ReplayTask, shift_task
+from mjx_grasp.pick_place.tasks import ReplayTask, grasp_task, shift_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
 
 OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "collision", "fence", "missed_placement",
@@ -396,7 +396,11 @@ class Episode:
             if carry is not None or w.data.time + RIDE_STEP > deadline + 1e-9:
                 return carry
             shift = np.array([0.0, w.belt_speed * (w.data.time + RIDE_STEP - t_plan), 0.0])
-            self.control(self._track(q_grip, shift), fingers, "grip", RIDE_STEP)
+            try:
+                q = self._track(q_grip, shift)
+            except FenceStop:  # the belt would carry the grip out of reach: no carry from here on
+                return None
+            self.control(q, fingers, "grip", RIDE_STEP)
             if self.collisions or not w.holding(w.data, w.task.arms):
                 return None
             self.carry_search += RIDE_STEP
@@ -422,6 +426,24 @@ class Episode:
         task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
         self.object_pos0 = w.data.xpos[w.object_body].copy()
         self.object_rot0 = w.data.xmat[w.object_body].reshape(3, 3).copy()
+
+    def _grasp_as_settled(self) -> None:
+        """The grasp planned again for the object as it lies now (a lump may tip or turn from
+        its drawn rest pose on a running belt: its top then stands higher, its width lies
+        otherwise): the grasp and pre-grasp points and the fingers' yaw by the drawn task's
+        rules (``tasks.grasp_task``; a rod keeps its grasp separation)."""
+        w, task = self.world, self.world.task
+        d = w.data
+        rot = d.xmat[w.object_body].reshape(3, 3).copy()
+        turn = rot @ task.target.rot.T  # from the drawn pose to now
+        axis = turn @ np.array([np.cos(task.target.yaw), np.sin(task.target.yaw), 0.0])
+        placed = dataclasses.replace(task.target, pos=d.xpos[w.object_body].copy(), rot=rot,
+                                     yaw=float(np.arctan2(axis[1], axis[0])))
+        sep = float(np.linalg.norm(np.diff(task.grasp[:, :2], axis=0))) if task.dual else None
+        fresh = grasp_task(placed, task.arms, w.scene, w.env, self.seq, separation=sep, check_reach=False)
+        if fresh is None:
+            return
+        task.target, task.grasp, task.pregrasp, task.finger_yaw = placed, fresh.grasp, fresh.pregrasp, fresh.finger_yaw
 
     def _track(self, q_plan: np.ndarray, shift: np.ndarray) -> np.ndarray:
         """The planned joint targets (2, 6) with the gripping TCPs moved by ``shift`` (3,) m, the
@@ -503,6 +525,7 @@ class Episode:
         moving = w.belt_speed > 0
         if moving:  # plan the approach to where the object is now; it follows the belt from here
             self._reanchor()
+            self._grasp_as_settled()
         t_plan = w.data.time
         try:
             plan = self._first_plan()
