@@ -265,9 +265,10 @@ class CellPick(Episode):
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
             self._run_path(np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]]), fingers)
-        # one arm after the other, in the first order whose whole way keeps the fence's margin
+        # both arms at once where that way keeps the fence's margin all along, else one arm
+        # after the other, in the first order whose whole way keeps it
         orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
-        ways = [self._way_home(order) for order in orders]
+        ways = ([self._way_home_together()] if len(self.arms) == N_AGENTS else []) + [self._way_home(o) for o in orders]
         way = next((x for x in ways if all(self._keeps_margin(part) for part in x)), ways[0])  # none: the fence stops it
         for part in way:  # each part from rest to rest
             self._run_path(part, fingers)
@@ -289,6 +290,24 @@ class CellPick(Episode):
             home[a] = w.home_q[a]
             parts.append(lerp(q, home, RETURN_STEPS))
             q = home
+        return parts
+
+    def _way_home_together(self) -> list[np.ndarray]:
+        """Both arms home at once: each gripper that is low up first (both together), then one
+        joint move of both (the moves ``_way_home`` makes one arm after the other)."""
+        w = self.world
+        q = self.q_cmd.copy()
+        parts = []
+        raised = [self._raised(a, q) if w.tcp_of(a, q[a])[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT else None
+                  for a in range(N_AGENTS)]
+        if any(r is not None for r in raised):
+            path = q[None].repeat(RETURN_STEPS, 0)
+            for a, r in enumerate(raised):
+                if r is not None:
+                    path[:, a] = r[:, a]
+            parts.append(path)
+            q = path[-1].copy()
+        parts.append(lerp(q, w.home_q.copy(), RETURN_STEPS))
         return parts
 
     def _raised(self, a: int, q: np.ndarray) -> np.ndarray | None:
