@@ -438,30 +438,6 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
         pick.fence(closer)
 
 
-def test_an_arm_on_its_way_home_waits_out_the_other_arms_pick_but_not_a_deadlock():
-    from types import SimpleNamespace
-
-    from mjx_grasp.cell import pick as pick_lib
-
-    cfg = CellConfig(fence_wait=3.0)
-
-    def arm(index: int, returning: bool = False, waiting: bool = False) -> pick_lib.CellPick:
-        p = object.__new__(pick_lib.CellPick)  # the rule reads only these
-        p.others, p.returning, p.waiting = [1 - index], returning, waiting
-        return p
-
-    home_bound, picking = arm(0, returning=True), arm(1)
-    home_bound.cell = SimpleNamespace(cfg=cfg, jobs={0: home_bound, 1: picking})
-    assert home_bound._wait_limit() == pick_lib.RETURN_WAIT  # the other arm's pick will move on
-    picking.waiting = True  # each waiting for the other: give up after the fence's wait
-    assert home_bound._wait_limit() == cfg.fence_wait
-    home_bound.cell.jobs = {0: home_bound}  # the other arm idle: waiting would not move it
-    assert home_bound._wait_limit() == cfg.fence_wait
-    mid_pick = arm(0)  # a pick's own moves wait no longer than the fence's wait
-    mid_pick.cell = SimpleNamespace(cfg=cfg, jobs={0: mid_pick, 1: arm(1)})
-    assert mid_pick._wait_limit() == cfg.fence_wait
-
-
 @pytest.mark.long
 def test_eval_renders_headless_when_mujoco_gl_is_not_set(tmp_path):
     """eval.py picks Mesa's EGL itself for the commands that render (mujoco reads MUJOCO_GL when

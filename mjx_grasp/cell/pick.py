@@ -48,7 +48,6 @@ from mjx_grasp.pick_place.tasks import Placed
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 
 WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
-RETURN_WAIT = 30.0  # s an arm on its way home waits at most for a fence the other arm's pick holds
 PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
 RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
 RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
@@ -85,8 +84,6 @@ class CellPick(Episode):
         self._to_pick, self._to_cell = threading.Semaphore(0), threading.Semaphore(0)
         self._thread = threading.Thread(target=self._main, daemon=True)
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
-        self.waiting = False  # held by the fence now
-        self.returning = False  # on the way home after the episode
 
     # -- the coroutine ----------------------------------------------------------------------
     def start(self) -> None:
@@ -117,7 +114,6 @@ class CellPick(Episode):
                 self.meet = self.world.task.pregrasp + np.array([0.0, ahead, 0.0])
             self.result = self.run(self.reach_mode)
             self.world.set_servo_stiffness(1.0)  # a two-arm pick that ended mid-carry leaves them soft
-            self.returning = True
             try:
                 self._go_home()
             except FenceStop as e:
@@ -169,32 +165,17 @@ class CellPick(Episode):
             q[list(self.arms)] = q_cmd[list(self.arms)]
             dist = self.world.arm_distance(q, margin)
             if dist >= margin:
-                self.waiting = False
                 return
             if len(self.arms) < N_AGENTS:
                 now = self.cell.commands.copy()
                 now[list(self.arms)] = self.q_cmd[list(self.arms)]
                 if dist > self.world.arm_distance(now, margin) + PARTING:
-                    self.waiting = False
                     return
-            if len(self.arms) == N_AGENTS or waited >= self._wait_limit():
-                self.waiting = False
+            if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
                 raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
-            self.waiting = True
             self._hold(WAIT_STEP)
             waited += WAIT_STEP
             self.wait_time += WAIT_STEP
-        self.waiting = False
-
-    def _wait_limit(self) -> float:
-        """How long a command may wait for the fence: ``CellConfig.fence_wait``, except on the
-        way home while the other arm is busy with a pick and not waiting itself: it will move
-        on, and an arm that gave up its way home would be out of service for the rest of the
-        run (then up to ``RETURN_WAIT``)."""
-        other = self.cell.jobs.get(self.others[0]) if self.others else None
-        if self.returning and other is not None and other is not self and not other.waiting:
-            return RETURN_WAIT
-        return self.cell.cfg.fence_wait
 
     def _hold(self, seconds: float) -> None:
         w = self.world
