@@ -44,3 +44,13 @@ def atomic_write(path: str | pathlib.Path, payload: bytes | str) -> pathlib.Path
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return pathlib.Path(path)
+
+
+def fresh_processes():
+    """The multiprocessing context for worker pools: "spawn", so a worker starts a fresh
+    interpreter instead of a fork of one that may hold JAX's threads or an OpenGL context
+    (the conveyor sweep's parent checks rendering first; forked workers then hung, never
+    running a step)."""
+    import multiprocessing
+
+    return multiprocessing.get_context("spawn")

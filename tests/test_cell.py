@@ -345,6 +345,25 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
     assert 0 < summary["arm_utilisation"]["arm1"] < 1 and summary["picks_per_minute"] > 0
 
 
+@pytest.mark.long
+def test_the_conveyor_sweep_runs_its_rates_in_worker_processes(tmp_path):
+    """Two workers, as users run it: forked from a parent that had rendered (its rendering
+    check) and imported JAX, the workers hung without running a step; they start fresh now."""
+    import subprocess
+    import sys
+
+    _need_rendering()
+    root = pathlib.Path(__file__).resolve().parents[1]
+    out = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, str(root / "eval.py"), "conveyor-sweep", str(CONVEYOR_POLICY), "--rates", "2",
+                           "6", "--minutes", "0.3", "--seed", "5", "--out", str(out), "--workers", "2", "--json"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-500:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert [r["rate_per_minute"] for r in result["runs"]] == [2.0, 6.0] and result["belt_reach"] == "intercept"
+    assert sorted(p.name for p in out.iterdir()) == ["conveyor_sweep.json", "conveyor_sweep.md", "conveyor_sweep.png"]
+
+
 def test_the_conveyor_command_refuses_a_stopped_belt_policy_and_bad_input(tmp_path, capsys):
     stopped = tmp_path / "stopped.npz"
     import jax
