@@ -111,6 +111,11 @@ class Candidate:
     window: Window
 
 
+def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
+    """Seconds a pick holds its arms, from its start until they are home again."""
+    return cell.rod_busy if len(arms) == 2 else cell.block_busy
+
+
 def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
     """Seconds from a pick's start to its grip: a block's (one arm) or a rod's (both)."""
     return cell.rod_reach_lead if len(arms) == 2 else cell.reach_lead
@@ -144,6 +149,8 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
         taken = schedule([*order, *tail], options, ready, cell)
         if best is None or len(taken) > best[0]:
             best = (len(taken), taken)
+        if best[0] == len(keys):  # every job fits: no later order can do better
+            break
     return [(key, arms) for key, arms, start in best[1] if start <= now + 1e-9 and set(arms) <= set(free)]
 
 
@@ -163,6 +170,6 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
             continue
         c, start = pick
         for a in c.arms:
-            ready[a] = start + (cell.rod_busy if len(c.arms) == 2 else cell.block_busy)
+            ready[a] = start + busy(c.arms, cell)
         taken.append((key, c.arms, start))
     return taken

@@ -280,7 +280,7 @@ class Cell:
             return
         busy_until = {a: math.inf for a in self.out_of_service}
         for a, pick in self.jobs.items():  # expected home a pick's busy time after its start
-            busy_until[a] = pick.started + (self.cfg.rod_busy if len(pick.arms) == 2 else self.cfg.block_busy)
+            busy_until[a] = pick.started + dispatch.busy(pick.arms, self.cfg)
         for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(key, arms, task, det, c.window)
