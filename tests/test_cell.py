@@ -268,6 +268,82 @@ def test_free_arms_get_the_most_urgent_blocks_each():
     assert len(dispatch.choose(twice, (0, 1), now=1.0, cell=CELL)) == 1
 
 
+def test_clashing_blocks_are_not_worked_by_both_arms_at_once():
+    """Two blocks side by side, one in each arm's window: if their arms would meet, the second
+    starts only once the first's belt phase (its start to BELT_CLEAR after its grip) is over;
+    blocks that do not clash go at once, and a clash with a pick already under way counts too."""
+    queue = [_c(1, (0,), 0.0, 12.0), _c(2, (1,), 0.0, 20.0)]
+    both = sorted(dispatch.choose(queue, (0, 1), now=1.0, cell=CELL))
+    assert both == [(1, (0,)), (2, (1,))]  # no clash rule: both at once
+
+    def clash(i: int, a: int, k: int, b: int) -> bool:
+        return {i, k} == {1, 2}
+
+    assert dispatch.choose(queue, (0, 1), now=1.0, cell=CELL, clash=clash) == [(1, (0,))]
+    taken = dispatch.schedule([1, 2], {1: [queue[0]], 2: [queue[1]]}, {0: 1.0, 1: 1.0}, CELL, clash=clash)
+    assert taken == [(1, (0,), 1.0), (2, (1,), 1.0 + CELL.reach_lead + dispatch.BELT_CLEAR)]
+    # arm 1 already on block 1 since t = 0.5: block 2 waits for it, an unrelated block does not
+    running = ((1, (0,), 0.5),)
+    assert dispatch.choose([queue[1]], (1,), now=1.0, cell=CELL, busy_until={0: 12.0}, running=running,
+                           clash=clash) == []
+    other = _c(3, (1,), 0.0, 20.0)
+    assert dispatch.choose([other], (1,), now=1.0, cell=CELL, busy_until={0: 12.0}, running=running,
+                           clash=clash) == [(3, (1,))]
+    # a clashing block whose window would close before the first is off the belt is dropped
+    short = _c(2, (1,), 0.0, 1.0 + CELL.reach_lead + 2.0)
+    assert dispatch.schedule([1, 2], {1: [queue[0]], 2: [short]}, {0: 1.0, 1: 1.0}, CELL, clash=clash) == \
+        [(1, (0,), 1.0)]
+
+
+def _most_by_brute_force(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig) -> int:
+    """Every subset in every order, each job on every arm option, as early as it can start."""
+    import itertools
+
+    keys = list(windows)
+    best = 0
+    for n in range(1, len(keys) + 1):
+        for subset in itertools.combinations(keys, n):
+            for order in itertools.permutations(subset):
+                for choice in itertools.product(*(windows[k] for k in order)):
+                    ready, ok = [-math.inf, -math.inf], True
+                    for c in choice:
+                        start = max([c.window.opens, *(ready[a] for a in c.arms)])
+                        if start > c.window.closes - dispatch.lead(c.arms, cell):
+                            ok = False
+                            break
+                        for a in c.arms:
+                            ready[a] = start + dispatch.busy(c.arms, cell)
+                    if ok:
+                        best = max(best, n)
+                        break
+    return best
+
+
+def test_the_capacity_bound_is_the_most_any_schedule_takes():
+    """Against brute force over every subset, order and arm on random queues; and by hand: two
+    rods a second apart, each holding both arms for rod_busy, can never both be taken."""
+    from mjx_grasp.cell import capacity
+
+    rng = np.random.default_rng(5)
+    for _ in range(25):
+        windows = {}
+        for key in range(5):
+            opens = float(rng.uniform(0.0, 30.0))
+            if rng.random() < 0.4:
+                windows[key] = [_c(key, (0, 1), opens, opens + float(rng.uniform(5.0, 14.0)))]
+            else:
+                windows[key] = [_c(key, (a,), opens + 6.0 * a, opens + 6.0 * a + float(rng.uniform(4.0, 12.0)))
+                                for a in (0, 1) if rng.random() < 0.8] or [_c(key, (0,), opens, opens + 9.0)]
+        bound = capacity.best_schedule(windows, CELL)
+        assert bound.most == _most_by_brute_force(windows, CELL)
+    rods = {1: [_c(1, (0, 1), 0.0, 12.0)], 2: [_c(2, (0, 1), 1.0, 13.0)]}
+    assert capacity.best_schedule(rods, CELL).most == 1
+    late = {1: [_c(1, (0, 1), 0.0, 12.0)], 2: [_c(2, (0, 1), 1.0, 6.5 + CELL.rod_busy + CELL.rod_reach_lead)]}
+    assert capacity.best_schedule(late, CELL).most == 2  # the second rod's window outlasts the first pick
+    blocks = {1: [_c(1, (0,), 0.0, 9.0)], 2: [_c(2, (1,), 0.0, 9.0)], 3: [_c(3, (0,), 0.0, 4.5)]}
+    assert capacity.best_schedule(blocks, CELL) == capacity.Bound(jobs=3, most=2)
+
+
 def test_a_window_is_when_the_belt_carries_the_point_through_the_arms_area():
     from mjx_grasp import reach
 
@@ -455,6 +531,87 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
     pick.fence(apart)  # passes without waiting
     with pytest.raises(Waited):
         pick.fence(closer)
+
+
+def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commanded(conveyor_policy):
+    """A servo lags its command: the other arm commanded far away but still physically close
+    keeps this arm's command waiting (judging the command alone let the arms touch)."""
+    _need_rendering()
+    import mujoco
+
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.pick import CellPick
+    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.config import SequenceConfig
+
+    policy, trained = conveyor_policy
+    seq = SequenceConfig()
+    cell = Cell(policy, CellConfig(rate=30.0, minutes=0.2), seed=1, env=trained.env)
+    w = cell.world
+    z = SCENE.belt_top + 0.2
+
+    def pose(arm: int, y: float) -> np.ndarray:
+        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
+        assert ok
+        return kinematics.unwrap_near(q, w.home_q[arm])
+
+    near, target = w.home_q.copy(), w.home_q.copy()
+    near[0] = pose(0, 0.0)  # arm 1 still here, over the middle of the belt ...
+    target[1] = pose(1, 0.12)  # ... where arm 2's command would bring it within the margin
+    target[0] = near[0]
+    assert w.arm_distance(target, seq.fence_margin) < seq.fence_margin
+    far = w.home_q.copy()
+    far[1] = target[1]
+    assert w.arm_distance(far, seq.fence_margin) >= seq.fence_margin  # arm 1 at home: no conflict
+    cell.commands[:] = w.home_q  # arm 1 commanded home ...
+    w.data.qpos[w.index.arm_qpos[0]] = near[0]  # ... but its joints not there yet
+    mujoco.mj_kinematics(w.model, w.data)
+    pick = CellPick(cell, w.view(0, None, (1,)), 0, (1,), 0.0, policy, seq, np.random.default_rng(0))
+    pick.q_cmd = w.home_q.copy()
+
+    class Waited(Exception):
+        """The fence asked the arm to wait."""
+
+    def wait(seconds: float) -> None:
+        raise Waited
+
+    pick._hold = wait
+    with pytest.raises(Waited):
+        pick.fence(target)
+    w.data.qpos[w.index.arm_qpos[0]] = w.home_q[0]  # arm 1 home at last: the command passes
+    pick.fence(target)
+
+
+def test_an_arm_that_could_not_get_home_is_brought_back_into_service(conveyor_policy):
+    """An arm left out of service (its way home was stopped by the fence) is sent home again
+    once the other arm is idle, and the run's log says when it was out and when it came back."""
+    _need_rendering()
+    import mujoco
+
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.report import summarize
+    from mjx_grasp.cell.run import Cell
+
+    policy, trained = conveyor_policy
+    cell = Cell(policy, CellConfig(rate=30.0, minutes=0.1), seed=2, env=trained.env)
+    w = cell.world
+    q, ok = kinematics.tool_down_ik(np.array([0.6, -0.3, SCENE.belt_top + 0.05]) - np.array(SCENE.arm_bases[0]))
+    assert ok
+    stopped = kinematics.unwrap_near(q, w.home_q[0])
+    cell.commands[0] = stopped
+    w.data.qpos[w.index.arm_qpos[0]] = stopped
+    mujoco.mj_forward(w.model, w.data)
+    cell.out_of_service[0] = "return home: test"
+    cell.service_log.append([0, 0.0, None, "return home: test"])
+    cell._stuck_views[0] = w.view(0, None, (0,))
+    cell.run(until=4.0)
+    assert cell.out_of_service == {}
+    assert cell.service_log[0][2] is not None and 0.0 < cell.service_log[0][2] < 4.0
+    assert np.abs(w.data.qpos[w.index.arm_qpos[0]] - w.home_q[0]).max() < 0.01  # home
+    assert len(cell.homings) == 1 and not cell.finished_jobs  # a homing is not a pick
+    summary = summarize(cell)
+    assert summary["arms_out_of_service"] == {}
+    assert summary["out_of_service"][0]["until_s"] == pytest.approx(cell.service_log[0][2], abs=0.01)
 
 
 @pytest.mark.long

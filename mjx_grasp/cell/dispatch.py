@@ -25,11 +25,20 @@ starts now, on the free arms, are started. What this gets right that a greedy ru
 
 Arms do not return to a fixed order: a block upstream can go to arm 1 and the next to arm 2 or
 arm 1 again, whichever the plan has free while the block is in its area.
+
+**Arms keep out of each other's way.** Two blocks that lie close together on the belt (side by
+side across it, or one just behind the other) cannot be worked at once by the two arms: at the
+meeting and the grip their arms would come within the fence's margin, each would wait for the
+other, and both picks would be given up (at 8 objects a minute this was the cell's one source
+of arm-arm contacts). The cell says which pairs clash (``clash``, from the arms' poses at both
+objects); the plan then starts a block only once the belt phase of a clashing pick on the
+other arm is over (its start to ``BELT_CLEAR`` after its grip).
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +48,10 @@ from mjx_grasp.config import CellConfig, SceneConfig
 from mjx_grasp.observation import N_AGENTS
 
 WINDOW_STEP = 0.01  # m of belt between the positions a window is judged at
+BELT_CLEAR = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
+
+# (object, arm, object, arm) -> whether those two single-arm picks may not be under way at once
+Clash = Callable[[int, int, int, int], bool]
 
 
 @dataclass(frozen=True)
@@ -125,11 +138,13 @@ PLAN_JOBS = 5  # the most urgent waiting jobs whose orders the plan tries (5! = 
 
 
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,
-           busy_until: dict[int, float] | None = None) -> list[tuple[int, tuple[int, ...]]]:
+           busy_until: dict[int, float] | None = None, running: tuple[tuple[int, tuple[int, ...], float], ...] = (),
+           clash: Clash | None = None) -> list[tuple[int, tuple[int, ...]]]:
     """The jobs to start now: (object key, arms) pairs by the rule above. ``candidates`` may
     list one object once per arm that could take it (a block passes both arms' areas);
     ``busy_until``: when each arm not in ``free`` is expected home (default: a block's
-    ``block_busy`` from now)."""
+    ``block_busy`` from now); ``running``: (key, arms, start) of the picks under way, which
+    ``clash`` judges the waiting blocks against (None: no pair clashes)."""
     options: dict[int, list[Candidate]] = {}
     for c in candidates:
         if c.window.closes - lead(c.arms, cell) >= now:  # it can still start, now or later
@@ -146,7 +161,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     head, tail = keys[:PLAN_JOBS], keys[PLAN_JOBS:]
     best: tuple[int, list[tuple[int, tuple[int, ...], float]]] | None = None
     for order in itertools.permutations(head):
-        taken = schedule([*order, *tail], options, ready, cell)
+        taken = schedule([*order, *tail], options, ready, cell, running, clash)
         if best is None or len(taken) > best[0]:
             best = (len(taken), taken)
         if best[0] == len(keys):  # every job fits: no later order can do better
@@ -154,16 +169,20 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     return [(key, arms) for key, arms, start in best[1] if start <= now + 1e-9 and set(arms) <= set(free)]
 
 
-def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[int, float], cell: CellConfig
+def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[int, float], cell: CellConfig,
+             running: tuple[tuple[int, tuple[int, ...], float], ...] = (), clash: Clash | None = None
              ) -> list[tuple[int, tuple[int, ...], float]]:
     """The list schedule of ``order``: (key, arms, start) of each job that can start inside its
-    window, each as early as its arms are ``ready`` (arm -> s) and its window allows."""
+    window, each as early as its arms are ``ready`` (arm -> s), its window allows, and no
+    clashing block on the other arm (``running`` or scheduled before it) is on the belt."""
     ready = dict(ready)
-    taken = []
+    taken: list[tuple[int, tuple[int, ...], float]] = []
     for key in order:
         pick = None
         for c in options[key]:
             start = max([c.window.opens, *(ready[a] for a in c.arms)])
+            if clash is not None and len(c.arms) == 1:
+                start = _after_clashes(c, start, [*running, *taken], cell, clash)
             if start <= c.window.closes - lead(c.arms, cell) and (pick is None or start < pick[1]):
                 pick = (c, start)
         if pick is None:
@@ -173,3 +192,16 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
             ready[a] = start + busy(c.arms, cell)
         taken.append((key, c.arms, start))
     return taken
+
+
+def _after_clashes(c: Candidate, start: float, others: list[tuple[int, tuple[int, ...], float]], cell: CellConfig,
+                   clash: Clash) -> float:
+    """The earliest start from ``start`` at which block ``c``'s belt phase (its start until
+    ``BELT_CLEAR`` after its grip) overlaps no clashing block's on the other arm."""
+    phase = lead(c.arms, cell) + BELT_CLEAR
+    spans = sorted(s for key, arms, s in others
+                   if len(arms) == 1 and arms != c.arms and clash(c.key, c.arms[0], key, arms[0]))
+    for s in spans:
+        if start < s + phase and s < start + phase:  # overlapping: after it
+            start = s + phase
+    return start

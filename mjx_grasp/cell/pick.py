@@ -108,12 +108,7 @@ class CellPick(Episode):
 
     def _main(self) -> None:
         try:
-            self._reanchor()  # the detection's points, where the belt has them now
-            if self.meet_at is not None:  # and where it will have them when the arms meet it
-                ahead = self.world.belt_speed * max(self.meet_at - self.planned_at, 0.0)
-                self.meet = self.world.task.pregrasp + np.array([0.0, ahead, 0.0])
-            self.result = self.run(self.reach_mode)
-            self.world.set_servo_stiffness(1.0)  # a two-arm pick that ended mid-carry leaves them soft
+            self._episode()
             try:
                 self._go_home()
             except FenceStop as e:
@@ -125,6 +120,14 @@ class CellPick(Episode):
         self.finished = float(self.world.data.time)
         self.move = None
         self._to_cell.release()
+
+    def _episode(self) -> None:
+        self._reanchor()  # the detection's points, where the belt has them now
+        if self.meet_at is not None:  # and where it will have them when the arms meet it
+            ahead = self.world.belt_speed * max(self.meet_at - self.planned_at, 0.0)
+            self.meet = self.world.task.pregrasp + np.array([0.0, ahead, 0.0])
+        self.result = self.run(self.reach_mode)
+        self.world.set_servo_stiffness(1.0)  # a two-arm pick that ended mid-carry leaves them soft
 
     def _move(self, move: Setpoints) -> np.ndarray:
         """Hand the move to the cell's loop; come back when it is done."""
@@ -154,28 +157,39 @@ class CellPick(Episode):
     def fence(self, q_cmd: np.ndarray) -> None:
         """The replay's fence, shared with the other arm: a command that would bring the arms
         within the margin waits for it, unless it moves this arm away from the other (two
-        arms that came close, each waiting for the other, could otherwise never part)."""
+        arms that came close, each waiting for the other, could otherwise never part). The
+        other arm counts both where it is commanded and where its joints are (``_distance``)."""
         for a in self.arms:
             if not kinematics.within_limits(q_cmd[a]):
                 raise FenceStop(f"arm{a + 1} command leaves its joint limits")
         waited = 0.0
         margin = self.seq.fence_margin
         while True:
-            q = self.cell.commands.copy()
-            q[list(self.arms)] = q_cmd[list(self.arms)]
-            dist = self.world.arm_distance(q, margin)
+            dist = self._distance(q_cmd)
             if dist >= margin:
                 return
-            if len(self.arms) < N_AGENTS:
-                now = self.cell.commands.copy()
-                now[list(self.arms)] = self.q_cmd[list(self.arms)]
-                if dist > self.world.arm_distance(now, margin) + PARTING:
-                    return
+            if len(self.arms) < N_AGENTS and dist > self._distance(self.q_cmd) + PARTING:
+                return
             if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
                 raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
             self._hold(WAIT_STEP)
             waited += WAIT_STEP
             self.wait_time += WAIT_STEP
+
+    def _distance(self, q_cmd: np.ndarray) -> float:
+        """Least distance (capped at the fence's margin) between this pick's arms at ``q_cmd``
+        and the other arm, both where it is commanded and where its joints are: a servo lags its
+        command (most on the way home, at the CR5's limits), and judging the command alone let
+        an arm move into the place the other was still leaving (2 arm-arm contacts at 8 / min)."""
+        margin = self.seq.fence_margin
+        q = self.cell.commands.copy()
+        q[list(self.arms)] = q_cmd[list(self.arms)]
+        dist = self.world.arm_distance(q, margin)
+        if self.others and dist >= margin:
+            w = self.world
+            q[self.others] = w.data.qpos[w.index.arm_qpos[self.others]]
+            dist = min(dist, w.arm_distance(q, margin))
+        return dist
 
     def _hold(self, seconds: float) -> None:
         w = self.world
@@ -343,3 +357,16 @@ class CellPick(Episode):
             move = Setpoints(self.q_cmd, q_k, w.env, self.seq, w.model.opt.timestep, w.belt_speed, False, float(dt_k))
             self.q_cmd = q_k
             self._move(move)
+
+
+class Homing(CellPick):
+    """An arm (or both) that could not get home after a pick, sent home again: the way home of
+    ``CellPick`` alone, from where the arm stopped, under the same fence. The cell tries it
+    when the other arm is idle (or stuck too, then both go together); if the fence stops it
+    again the arm stays out of service until the next try."""
+
+    def __init__(self, cell, world, arms: tuple[int, ...]) -> None:
+        super().__init__(cell, world, -1, arms, float(world.data.time), None, cell.seq, np.random.default_rng(0))
+
+    def _episode(self) -> None:
+        """No pick: straight to the way home."""

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from mjx_grasp.cell import capacity
 from mjx_grasp.evaluation import rate
 from mjx_grasp.files import atomic_path
 from mjx_grasp.observation import N_AGENTS
@@ -35,7 +36,7 @@ def _stats(values: list[float], scale: float = 1.0, digits: int = 1) -> dict[str
 def activity_intervals(cell) -> dict[int, list[tuple[float, float, str]]]:
     """Per arm, (start, end, activity) of every pick, from each pick's own log."""
     out: dict[int, list[tuple[float, float, str]]] = {a: [] for a in range(N_AGENTS)}
-    for pick in cell.finished_jobs + [p for p in {id(p): p for p in cell.jobs.values()}.values()]:
+    for pick in cell.finished_jobs + cell.homings + [p for p in {id(p): p for p in cell.jobs.values()}.values()]:
         log = pick.log
         t0 = pick.started
         for phase, t1 in zip(log.phase, log.time):
@@ -98,13 +99,31 @@ def summarize(cell) -> dict[str, Any]:
             "shape_accuracy": round(sum(r.detected_shape == r.true_shape for r in seen) / len(seen), 4) if seen else None,
             "confusion": dict(Counter(f"{r.true_mode}->{r.detected_mode}" for r in seen)),
         },
+        "capacity": capacity_summary(cell, len(removed)),
         "arm_arm_contacts": len(cell.arm_contacts),
         "fence_wait_s": round(sum(p.wait_time for p in cell.finished_jobs), 2),
-        "arms_out_of_service": {f"arm{a + 1}": why for a, why in cell.out_of_service.items()},
+        "arms_out_of_service": {f"arm{a + 1}": why for a, why in cell.out_of_service.items()},  # at the end
+        # each time an arm could not get home after a pick: when, why, and when a later try brought it back
+        "out_of_service": [{"arm": a + 1, "from_s": round(t0, 2), "until_s": None if t1 is None else round(t1, 2),
+                            "why": why} for a, t0, t1, why in cell.service_log],
+        "out_of_service_s": {f"arm{a + 1}": round(sum((sim if t1 is None else t1) - t0
+                                                      for b, t0, t1, _ in cell.service_log if b == a), 1)
+                             for a in range(N_AGENTS)},
         "camera_frames": cell.camera.frames,
         "wall_s": round(cell.wall_time, 1),
         "wall_s_per_simulated_minute": round(cell.wall_time / minutes, 1) if minutes else None,
     }
+
+
+def capacity_summary(cell, removed: int) -> dict[str, Any]:
+    """The most objects any dispatcher could have removed with the run's windows (each job's
+    first) and the dispatcher's busy times (``capacity.best_schedule``), against what this one did."""
+    bound = capacity.best_schedule({k: list(v.values()) for k, v in cell.windows.items()}, cell.cfg)
+    n = len(cell.records)
+    return {"objects_with_a_window": bound.jobs, "most_removable": bound.most,
+            "most_removable_rate": round(bound.most / n, 4) if bound.most is not None and n else None,
+            "removed_of_most": round(removed / bound.most, 4) if bound.most else None,
+            "busy_s": {"block": cell.cfg.block_busy, "rod": cell.cfg.rod_busy}}
 
 
 def plot_timeline(cell, path: pathlib.Path, row_seconds: float = 150.0) -> pathlib.Path:

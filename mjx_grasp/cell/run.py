@@ -22,7 +22,7 @@ import trimesh
 from mjx_grasp import kinematics, objects
 from mjx_grasp.cell import dispatch
 from mjx_grasp.cell.camera import Camera, Detection, true_box
-from mjx_grasp.cell.pick import CellPick
+from mjx_grasp.cell.pick import CellPick, Homing
 from mjx_grasp.cell.stream import Stream, draw_stream
 from mjx_grasp.cell.world import CellWorld
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
@@ -31,12 +31,18 @@ from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.plan import make_plan
 from mjx_grasp.pick_place.tasks import Placed, ReplayTask, grasp_task, rod_separations
 from mjx_grasp.pick_place.world import FINGERS_OPEN
+from mjx_grasp.reach import in_reach_area as reach_area
 
 DISPATCH_PERIOD = 0.1  # s between the dispatcher's decisions
 RETIRE_PERIOD = 0.1  # s between checks for objects that left the belt
 CONTACT_CHECK = 5  # physics steps between arm-arm contact checks
 FELL_BELOW = 0.05  # m below the belt top: an object this low has fallen off
 ROD_BAND_STEP = 0.05  # m of belt between the positions a rod's carry is tried at
+HOME_RETRY = 1.0  # s between tries to bring an arm home that could not get there after a pick
+# Two blocks clash (``Cell.clash``) when their arms, posed at the blocks' pre-grasp or grasp
+# points, come within this distance: the fence's margin and room for the align's wrist turn
+CLASH_CLEARANCE = 0.06  # m
+CLASH_STEP = 0.1  # m of belt between the common positions the two blocks are judged at
 
 
 @dataclass
@@ -134,11 +140,19 @@ class Cell:
         self.tracks: dict[int, Detection] = {}  # the latest complete view of each object on the belt
         self.jobs: dict[int, CellPick] = {}  # by arm
         self.finished_jobs: list[CellPick] = []
-        self.out_of_service: dict[int, str] = {}
+        self.out_of_service: dict[int, str] = {}  # arms that could not get home, and why
+        self.service_log: list[list] = []  # [arm, out since, back at (None: still out), why]
+        self.homings: list[Homing] = []
+        self._stuck_views: dict[int, object] = {}  # the world view each stuck arm's pick had
+        self._next_home_try = 0.0
         self.arm_contacts: list[tuple[float, str]] = []
         self.wall_time = 0.0
         self._tasks: dict[tuple, tuple[ReplayTask, dispatch.Window] | None] = {}
         self.planned: dict[int, Detection] = {}  # the view each object's next pick is planned from
+        # each block's pre-grasp and grasp point for an arm, and when the belt had them there
+        self._points: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = {}
+        self._clashes: dict[tuple, bool] = {}
+        self.windows: dict[int, dict[tuple[int, ...], dispatch.Candidate]] = {}  # each job's first window
 
     # -- perception -----------------------------------------------------------------------
     def _look(self) -> None:
@@ -264,10 +278,33 @@ class Cell:
                 basis = self._plan_basis(i, det, arms)
                 if basis is not None:
                     task, win = basis
+                    self.windows.setdefault(i, {}).setdefault(arms, dispatch.Candidate(key=i, arms=arms, window=win))
+                    if len(arms) == 1:
+                        a = arms[0]
+                        self._points[(i, a)] = (task.pregrasp[a].copy(), task.grasp[a].copy(), det.time)
                     out.append((dispatch.Candidate(key=i, arms=arms, window=win), task, det))
         return out
 
+    def _send_home(self) -> None:
+        """Try again to bring home the arms that could not get there after a pick, once the
+        other arm is idle or stuck too (then both go together)."""
+        now = float(self.world.data.time)
+        stuck = tuple(sorted(a for a in self.out_of_service if a not in self.jobs))
+        if not stuck or now < self._next_home_try:
+            return
+        if any(a in self.jobs for a in range(N_AGENTS) if a not in stuck):
+            return  # the other arm is at work: its moves would block the way or be blocked by it
+        self._next_home_try = now + HOME_RETRY
+        job = Homing(self, self._stuck_views[stuck[0]], stuck)
+        for a in stuck:
+            self.jobs[a] = job
+        job.start()
+        if job.done:
+            self._finish(job)
+
     def _dispatch(self) -> None:
+        if self.out_of_service:
+            self._send_home()
         if not self.tracks:
             return
         found = self.candidates()
@@ -281,9 +318,43 @@ class Cell:
         busy_until = {a: math.inf for a in self.out_of_service}
         for a, pick in self.jobs.items():  # expected home a pick's busy time after its start
             busy_until[a] = pick.started + dispatch.busy(pick.arms, self.cfg)
-        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until):
+        running = tuple({id(p): (p.index, p.arms, p.started) for p in self.jobs.values()}.values())
+        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until, running,
+                                         self.clash):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(key, arms, task, det, c.window)
+
+    def clash(self, i: int, a: int, k: int, b: int) -> bool:
+        """Whether arm ``a``'s pick of block ``i`` and arm ``b``'s of block ``k`` may not be
+        under way at once: somewhere along the belt where both blocks are in their arms' reach
+        (the two ride it together, a fixed distance apart), the arms posed tool-down at their
+        pre-grasp points, or at their grasp points, come within ``CLASH_CLEARANCE``."""
+        (pre_i, grasp_i, t_i), (pre_k, grasp_k, t_k) = self._points[(i, a)], self._points[(k, b)]
+        key = (i, a, t_i, k, b, t_k)  # a retry plans from a new view
+        if key not in self._clashes:
+            v = np.array([0.0, self.cfg.belt_speed, 0.0])
+            later = max(t_i, t_k)  # both where the belt has them then
+            pre_i, grasp_i = pre_i + v * (later - t_i), grasp_i + v * (later - t_i)
+            pre_k, grasp_k = pre_k + v * (later - t_k), grasp_k + v * (later - t_k)
+            w = self.world
+            span = self.scene.belt_y[1] - self.scene.belt_y[0] + 2.0 * kinematics.MAX_REACH
+            near = False
+            for shift in np.arange(-span, span + 1e-9, CLASH_STEP):
+                dy = np.array([0.0, shift, 0.0])
+                for p_i, p_k in ((pre_i + dy, pre_k + dy), (grasp_i + dy, grasp_k + dy)):
+                    points = np.zeros((N_AGENTS, 3))
+                    points[a], points[b] = p_i, p_k
+                    if not reach_area(points, self.scene, np).all():
+                        continue
+                    q = w.home_q.copy()
+                    for arm in (a, b):
+                        q_arm, ok = kinematics.tool_down_ik(points[arm] - w.bases[arm])
+                        q[arm] = kinematics.unwrap_near(q_arm, w.home_q[arm]) if ok else q[arm]
+                    near |= w.arm_distance(q, CLASH_CLEARANCE) < CLASH_CLEARANCE
+                if near:
+                    break
+            self._clashes[key] = self._clashes[(k, b, t_k, i, a, t_i)] = bool(near)
+        return self._clashes[key]
 
     def _start(self, i: int, arms: tuple[int, ...], task: ReplayTask, det: Detection, win: dispatch.Window) -> None:
         task = copy.deepcopy(task)  # the pick moves its points with the belt
@@ -307,9 +378,20 @@ class Cell:
             raise pick.error
         for a in pick.arms:
             self.jobs.pop(a, None)
-        if pick.stuck is not None:
-            for a in pick.arms:
+        now = float(self.world.data.time)
+        for a in pick.arms:
+            if pick.stuck is not None and a not in self.out_of_service:
+                self.service_log.append([a, now, None, pick.stuck])
+                self._stuck_views[a] = pick.world
+            elif pick.stuck is None and a in self.out_of_service:
+                next(e for e in self.service_log if e[0] == a and e[2] is None)[2] = now
+            if pick.stuck is not None:
                 self.out_of_service[a] = pick.stuck
+            else:
+                self.out_of_service.pop(a, None)
+        if isinstance(pick, Homing):
+            self.homings.append(pick)
+            return
         self.finished_jobs.append(pick)
         self.planned.pop(pick.index, None)  # a retry is planned from a new view
         rec = self.records[pick.index]
