@@ -19,13 +19,15 @@ moves reach the servos:
   seconds before the pick is given up; a two-arm pick's own fence stop is immediate, as in the
   replay.
 - **Back home.** After its episode the arm returns to the home pose (the reach's start), raised
-  first if it is low, at the CR5's limits.
+  first if it is low, at the CR5's limits (two arms that carried a rod: back along the carry
+  only as far as a clear joint move home needs, ``CellPick._go_home``).
 """
 
 from __future__ import annotations
 
 import threading
 
+import mujoco
 import numpy as np
 
 from mjx_grasp import kinematics
@@ -52,6 +54,7 @@ PARTING = 1e-4  # m: a command that widens the arms' distance by more than this 
 RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
 RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
 RETURN_STEPS = 20  # waypoints of each stretch of the way home
+SHORTCUT_STRIDE = 5  # waypoints of the transfer backwards between the places a straight way home is tried from
 
 
 class Cancelled(BaseException):
@@ -266,8 +269,10 @@ class CellPick(Episode):
         is low, then a joint move home, which swings an arm back the way its transfer came. A
         two-arm pick that placed its object first goes back along its transfer, both arms in
         lock step (their bases turned inwards to carry it: swung home from the placement area
-        they would pass through each other), then sends its arms home one after the other, in
-        the order that keeps them the fence's margin apart, each step under the fence."""
+        they would pass through each other), until a joint move of both straight home keeps the
+        fence's margin and touches nothing; that far back and then home is one move. Failing
+        that, it goes all the way back and sends its arms home together or one after the
+        other, in the order that keeps them the fence's margin apart, each step under the fence."""
         w = self.world
         t0 = float(w.data.time)
         fingers = self.finger_cmd.copy()
@@ -275,10 +280,19 @@ class CellPick(Episode):
         self.finger_cmd = fingers
         behind = all(w.tcp_of(a, self.q_cmd[a])[0] < w.bases[a][0] for a in self.arms)  # over the placement side
         if len(self.arms) == N_AGENTS and behind and self.carry is not None:
-            # the transfer's joint path backwards, from above the landing to above the belt
+            # the transfer's joint path backwards, from above the landing to above the belt,
+            # as far as needed: from the first of its waypoints whose joint move home is clear
+            # the arms go straight home, all in one move
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
-            self._run_path(np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]]), fingers)
+            back = np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]])
+            for k in range(0, len(back), SHORTCUT_STRIDE):
+                home = lerp(back[k], w.home_q, RETURN_STEPS)
+                if self._keeps_margin(home) and self._clear_of_the_cell(home):
+                    self._run_path(np.concatenate([back[: k + 1], home]), fingers)
+                    self.return_time = float(w.data.time) - t0
+                    return
+            self._run_path(back, fingers)
         # both arms at once where that way keeps the fence's margin all along, else one arm
         # after the other, in the first order whose whole way keeps it
         orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
@@ -323,6 +337,20 @@ class CellPick(Episode):
             q = path[-1].copy()
         parts.append(lerp(q, w.home_q.copy(), RETURN_STEPS))
         return parts
+
+    def _clear_of_the_cell(self, path: np.ndarray) -> bool:
+        """Every waypoint of ``path`` (K, 2, 6) keeps this pick's arms off the belt, the
+        platform, the placement table, the coal and every object (kinematics on a scratch copy)."""
+        w = self.world
+        m, d = w.model, w.scratch
+        for q in path:
+            d.qpos[:] = w.data.qpos
+            d.qpos[w.index.arm_qpos.ravel()] = q.ravel()
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_collision(m, d)
+            if w.arm_collisions(d, fingers_on_object=False):
+                return False
+        return True
 
     def _raised(self, a: int, q: np.ndarray) -> np.ndarray | None:
         """Arm ``a``'s TCP straight up ``RETURN_RAISE`` from joint angles ``q`` (2, 6), as joint

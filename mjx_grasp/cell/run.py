@@ -239,6 +239,21 @@ class Cell:
         self._tasks[key] = out
         return out
 
+    def true_windows(self) -> dict[int, list[dispatch.Candidate]]:
+        """Every arrival's windows (one per arm option its true class has) as the dispatcher
+        would plan them from a perfect view of it as it lands: its true box, at its arrival
+        time. For capacity studies (``capacity.best_schedule``) without running the picks."""
+        out: dict[int, list[dispatch.Candidate]] = {}
+        for a in self.stream.arrivals:
+            centre, yaw, extents = true_box(a.placed.obj, a.placed.pos, a.placed.rot, self.scene.belt_top)
+            det = Detection(geom=-1, time=a.time, centre=centre, yaw=yaw, extents=extents, pixels=0, complete=True)
+            options = [(arm,) for arm in range(N_AGENTS)] if det.mode == Mode.SINGLE else [(0, 1)]
+            for arms in options:
+                basis = self._plan_basis(a.index, det, arms)
+                if basis is not None:
+                    out.setdefault(a.index, []).append(dispatch.Candidate(key=a.index, arms=arms, window=basis[1]))
+        return out
+
     def _rod_band(self, i: int, task: ReplayTask, start: float, stop: float) -> tuple[float, float] | None:
         """The belt travel (m from the task's position, between ``start`` and ``stop``) over
         which a rod's whole sequence is feasible from its pre-grasp poses: the first run of

@@ -1,0 +1,74 @@
+"""The conveyor cell's capacity: the most objects any dispatcher could remove, against arrivals.
+
+    python bench/cell_capacity.py POLICY [--rates 1 2 4] [--seeds 101 102 ...] [--minutes 10]
+        [--belt-speed 0.1] [--busy 11/14 8/10 6/8 4/5]
+
+For each rate and stream seed, every arrival's pick windows are planned from its true box as it
+lands (``Cell.true_windows``: a perfect camera; the picks are not run), and the exact best
+schedule (``capacity.best_schedule``) is found for each pair of busy times (block / rod, seconds
+an arm is held from a pick's start until it is home; the cell's dispatcher assumes 11 / 14, and
+measured picks take 9-15 s). One JSON line per rate and seed, then one summary line per rate:
+the bound's share of the arrivals over all seeds, at each busy pair. This says what a rate asks
+of the cell before any pick runs (docs/conveyor_cell.md, "Capacity").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def _busy(text: str) -> tuple[float, float]:
+    block, rod = text.split("/")
+    return float(block), float(rod)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("policy", type=pathlib.Path, help="a conveyor policy (its env config sets the scene)")
+    p.add_argument("--rates", type=float, nargs="+", default=[1.0, 2.0, 4.0])
+    p.add_argument("--seeds", type=int, nargs="+", default=list(range(101, 109)))
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--belt-speed", type=float, default=0.1)
+    p.add_argument("--busy", type=_busy, nargs="+", default=[(11.0, 14.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)])
+    args = p.parse_args()
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from mjx_grasp.cell import capacity
+    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.config import CellConfig
+    from mjx_grasp.rundir import load_trained
+
+    policy, trained = load_trained(args.policy)
+    for rate in args.rates:
+        total = {f"{b:g}/{r:g}": 0 for b, r in args.busy}
+        arrived = 0
+        for seed in args.seeds:
+            cfg = CellConfig(belt_speed=args.belt_speed, rate=rate, minutes=args.minutes)
+            cell = Cell(policy, cfg, seed, trained.env)
+            try:
+                windows = cell.true_windows()
+            finally:
+                cell.camera.close()
+            recs = cell.records
+            row = {"rate_per_minute": rate, "seed": seed, "objects": len(recs),
+                   "slender": sum(r.true_mode == "dual" for r in recs), "with_a_window": len(windows)}
+            for block, rod in args.busy:
+                most = capacity.best_schedule(windows, CellConfig(block_busy=block, rod_busy=rod)).most
+                row[f"most_removable_{block:g}/{rod:g}"] = most
+                total[f"{block:g}/{rod:g}"] += most if most is not None else 0
+            arrived += len(recs)
+            print(json.dumps(row), flush=True)
+        print(json.dumps({"rate_per_minute": rate, "belt_speed": args.belt_speed, "minutes": args.minutes,
+                          "seeds": args.seeds, "objects": arrived,
+                          "most_removable_share": {k: round(v / arrived, 4) for k, v in total.items()}}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
