@@ -419,6 +419,19 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
     assert summary["arm_arm_contacts"] == 0 and summary["removal_rate"] == 1.0
     assert summary["localisation_error_mm"]["max"] < 15.0
     assert 0 < summary["arm_utilisation"]["arm1"] < 1 and summary["picks_per_minute"] > 0
+    # the windows the camera's views gave are the ones a perfect view at the feed gives, about
+    truth = Cell(policy, cell_cfg, seed=3, env=trained.env, stream=stream)
+    try:
+        ideal = {i: {c.arms: c.window for c in cands} for i, cands in truth.true_windows().items()}
+    finally:
+        truth.camera.close()
+    assert ideal.keys() == cell.windows.keys() == {0, 1, 2}
+    for i, seen in cell.windows.items():
+        assert seen.keys() == ideal[i].keys()
+        for arms, c in seen.items():
+            assert c.window.opens == pytest.approx(ideal[i][arms].opens, abs=0.5)
+            assert c.window.closes == pytest.approx(ideal[i][arms].closes, abs=0.5)
+    assert summary["capacity"]["most_removable"] == 3 and summary["capacity"]["removed_of_most"] == 1.0
 
 
 @pytest.mark.long
