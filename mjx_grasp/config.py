@@ -317,9 +317,10 @@ class CellConfig:
     fence_wait: float = 3.0  # s an arm waits for the virtual fence before its pick is given up
     # the dispatcher's estimates (s), from the replay's measured cycles (docs/conveyor.md)
     # s an arm is taken by a pick, from its start until it is home again (the cell, 0.1 m/s,
-    # seed 7070: blocks 9.2-13.7 s, rods 14.1-16.4 s)
+    # 4 a minute, seed 6262, session 14: blocks median 9.9 s, 90 % within 12.5 s; rods 12.8 s,
+    # 13.5 s, since their way home leaves the carry's path as soon as it can)
     block_busy: float = 11.0
-    rod_busy: float = 14.0
+    rod_busy: float = 13.0
     reach_lead: float = 4.0  # s from a block's pick start to its grip (replay: reach 2.8, approach 0.95)
     # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
     # and grip (replay, 0.1 m/s, seed 2027: 4.0 + 1.4 s); a rod's window is the band of belt where

@@ -266,6 +266,11 @@ def test_free_arms_get_the_most_urgent_blocks_each():
     # one object never goes to two arms at once, even if both could take it now
     twice = [_c(4, (0,), 0.0, 10.0), _c(4, (1,), 0.0, 12.0)]
     assert len(dispatch.choose(twice, (0, 1), now=1.0, cell=CELL)) == 1
+    # both could start it now: it goes to the arm whose window it has longer left (deeper in its area)
+    assert dispatch.choose(twice, (0, 1), now=1.0, cell=CELL) == [(4, (1,))]
+    assert dispatch.choose(twice[::-1], (0, 1), now=1.0, cell=CELL) == [(4, (1,))]
+    # an arm that can start it sooner still goes first
+    assert dispatch.choose(twice, (0,), now=1.0, cell=CELL, busy_until={1: 3.0}) == [(4, (0,))]
 
 
 def test_clashing_blocks_are_not_worked_by_both_arms_at_once():

@@ -21,7 +21,10 @@ starts now, on the free arms, are started. What this gets right that a greedy ru
   arm busy through the rod's window, unless the block would otherwise be lost and the rod
   not (then the block goes, and the rod is dropped only if it must be);
 - **a block goes to the arm that leaves the other free** for what is coming: the upstream
-  arm is not given a block the downstream arm can still take after a rod.
+  arm is not given a block the downstream arm can still take after a rod; of two arms free to
+  start it at once, it goes to the one whose window it has longer left (it lies deeper in that
+  arm's area: taken at the far end of arm 1's, its lift passed within the fence's margin of
+  arm 2 at home, and the pick was given up).
 
 Arms do not return to a fixed order: a block upstream can go to arm 1 and the next to arm 2 or
 arm 1 again, whichever the plan has free while the block is in its area.
@@ -183,7 +186,12 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
             start = max([c.window.opens, *(ready[a] for a in c.arms)])
             if clash is not None and len(c.arms) == 1:
                 start = _after_clashes(c, start, [*running, *taken], cell, clash)
-            if start <= c.window.closes - lead(c.arms, cell) and (pick is None or start < pick[1]):
+            if start > c.window.closes - lead(c.arms, cell):
+                continue
+            # the arm that can start it first; of two at once, the one it has longer left with
+            # (the object deeper in that arm's area: at the near end of the other's, the other
+            # arm's lift would pass over this one's home)
+            if pick is None or (start, -c.window.closes) < (pick[1], -pick[0].window.closes):
                 pick = (c, start)
         if pick is None:
             continue
