@@ -607,6 +607,7 @@ def test_an_arm_that_could_not_get_home_is_brought_back_into_service(conveyor_po
     import mujoco
 
     from mjx_grasp import kinematics
+    from mjx_grasp.cell.pick import Homing
     from mjx_grasp.cell.report import summarize
     from mjx_grasp.cell.run import Cell
 
@@ -622,6 +623,9 @@ def test_an_arm_that_could_not_get_home_is_brought_back_into_service(conveyor_po
     cell.out_of_service[0] = "return home: test"
     cell.service_log.append([0, 0.0, None, "return home: test"])
     cell._stuck_views[0] = w.view(0, None, (0,))
+    cell._send_home()  # arm 2 is idle: arm 1 goes home at once
+    assert isinstance(cell.jobs[0], Homing) and 1 not in cell.jobs
+    assert cell.running() == ()  # no object of it for the dispatcher's clash rule to judge
     cell.run(until=4.0)
     assert cell.out_of_service == {}
     assert cell.service_log[0][2] is not None and 0.0 < cell.service_log[0][2] < 4.0

@@ -3,7 +3,7 @@
 A missed object is either the dispatcher's loss or the cell's: with the windows the camera gave
 (``dispatch.Window``: when each job could start) and the time a pick holds its arms
 (``dispatch.busy``), some sets of jobs cannot all be done by two arms, however they are ordered
-(two rods a second apart on the belt, each holding both arms for 14 s, in windows of 8 s).
+(two rods a second apart on the belt, each holding both arms for 13 s, in windows of 8 s).
 ``best_schedule`` finds the largest set that can: an exact search over every order, each job
 as early as its window and arms allow, knowing every arrival in advance (no real dispatcher
 does). Its count bounds the removals of any dispatcher with those windows and busy times, so

@@ -333,11 +333,16 @@ class Cell:
         busy_until = {a: math.inf for a in self.out_of_service}
         for a, pick in self.jobs.items():  # expected home a pick's busy time after its start
             busy_until[a] = pick.started + dispatch.busy(pick.arms, self.cfg)
-        running = tuple({id(p): (p.index, p.arms, p.started) for p in self.jobs.values()}.values())
-        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until, running,
+        for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until, self.running(),
                                          self.clash):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(key, arms, task, det, c.window)
+
+    def running(self) -> tuple[tuple[int, tuple[int, ...], float], ...]:
+        """(object, arms, start) of each pick under way (an arm on its way back into service
+        is not one: it has no object on the belt)."""
+        picks = {id(p): p for p in self.jobs.values() if not isinstance(p, Homing)}.values()
+        return tuple((p.index, p.arms, p.started) for p in picks)
 
     def clash(self, i: int, a: int, k: int, b: int) -> bool:
         """Whether arm ``a``'s pick of block ``i`` and arm ``b``'s of block ``k`` may not be
