@@ -551,6 +551,21 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
         pick.fence(closer)
 
 
+def test_the_way_home_is_judged_at_waypoints_close_enough_for_the_fence():
+    """The fence and the sweep judge waypoints: a joint move home comes in steps of at most
+    RETURN_STEP_RAD (20 coarse waypoints over a half turn let two arms pass through each other
+    between checks: 13 arm-arm contacts at 12 a minute), and short moves keep RETURN_STEPS."""
+    from mjx_grasp.cell import pick
+
+    q0, q1 = np.zeros((2, 6)), np.zeros((2, 6))
+    q1[0, 0], q1[1, 2] = math.pi, -0.3
+    path = pick._joint_move(q0, q1)
+    assert np.allclose(path[-1], q1) and not np.allclose(path[0], q0)
+    steps = np.abs(np.diff(np.concatenate([q0[None], path]), axis=0)).max(axis=(1, 2))
+    assert steps.max() <= pick.RETURN_STEP_RAD + 1e-12 and len(path) > pick.RETURN_STEPS
+    assert len(pick._joint_move(q0, q1 * 0.01)) == pick.RETURN_STEPS
+
+
 def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commanded(conveyor_policy):
     """A servo lags its command: the other arm commanded far away but still physically close
     keeps this arm's command waiting (judging the command alone let the arms touch)."""

@@ -53,8 +53,18 @@ WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
 PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
 RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
 RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
-RETURN_STEPS = 20  # waypoints of each stretch of the way home
+RETURN_STEPS = 20  # waypoints of each stretch of the way home, at least
+# ... and at most this far apart (rad, the largest joint's move): the fence and the sweep judge
+# the waypoints, and an arm's links 1 m out move 2 cm between two (the fence's margin is 3 cm)
+RETURN_STEP_RAD = 0.02
 SHORTCUT_STRIDE = 5  # waypoints of the transfer backwards between the places a straight way home is tried from
+
+
+def _joint_move(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    """Joint targets (K, 2, 6) from ``q_from`` (exclusive) to ``q_to``: ``RETURN_STEPS`` of
+    them, or more, so that no joint moves more than ``RETURN_STEP_RAD`` between two."""
+    steps = max(RETURN_STEPS, int(np.ceil(np.abs(q_to - q_from).max() / RETURN_STEP_RAD)))
+    return lerp(q_from, q_to, steps)
 
 
 class Cancelled(BaseException):
@@ -285,9 +295,9 @@ class CellPick(Episode):
             # the arms go straight home, all in one move
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
-            back = np.concatenate([lerp(self.q_cmd, back[0], RETURN_STEPS // 2), back[1:]])
+            back = np.concatenate([_joint_move(self.q_cmd, back[0]), back[1:]])
             for k in range(0, len(back), SHORTCUT_STRIDE):
-                home = lerp(back[k], w.home_q, RETURN_STEPS)
+                home = _joint_move(back[k], w.home_q)
                 if self._keeps_margin(home) and self._clear_of_the_cell(home):
                     self._run_path(np.concatenate([back[: k + 1], home]), fingers)
                     self.return_time = float(w.data.time) - t0
@@ -316,7 +326,7 @@ class CellPick(Episode):
                 q = raised[-1].copy()
             home = q.copy()
             home[a] = w.home_q[a]
-            parts.append(lerp(q, home, RETURN_STEPS))
+            parts.append(_joint_move(q, home))
             q = home
         return parts
 
@@ -335,7 +345,7 @@ class CellPick(Episode):
                     path[:, a] = r[:, a]
             parts.append(path)
             q = path[-1].copy()
-        parts.append(lerp(q, w.home_q.copy(), RETURN_STEPS))
+        parts.append(_joint_move(q, w.home_q.copy()))
         return parts
 
     def _clear_of_the_cell(self, path: np.ndarray) -> bool:

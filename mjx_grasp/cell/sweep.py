@@ -53,14 +53,18 @@ def conveyor_sweep(policy_path: pathlib.Path, rates: list[float], minutes: float
 
 
 def sweep_markdown(result: dict[str, Any]) -> str:
-    lines = ["| arrivals / min | objects | removed | removal [95 % CI] | picks / min (arm 1, arm 2) "
-             "| utilisation (arm 1, arm 2) | arm-arm contacts |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| arrivals / min | objects | removed | removal [95 % CI] | most any dispatcher could remove "
+             "| picks / min (arm 1, arm 2) | utilisation (arm 1, arm 2) | arm-arm contacts |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in result["runs"]:
         lo, hi = r["ci95"]
         per = r["picks_per_minute_per_arm"]
         use = r["arm_utilisation"]
+        cap = r.get("capacity", {})
+        most = "-" if cap.get("most_removable") is None else \
+            f"{cap['most_removable']} ({100 * cap['most_removable_rate']:.0f} %)"
         lines.append(f"| {r['rate_per_minute']:g} | {r['objects']} | {r['removed']} | {100 * r['removal_rate']:.0f} % "
-                     f"[{100 * lo:.0f}, {100 * hi:.0f}] | {r['picks_per_minute']} ({per['arm1']}, {per['arm2']}) | "
+                     f"[{100 * lo:.0f}, {100 * hi:.0f}] | {most} | {r['picks_per_minute']} ({per['arm1']}, {per['arm2']}) | "
                      f"{use['arm1']:.2f}, {use['arm2']:.2f} | {r['arm_arm_contacts']} |")
     return "\n".join(lines) + "\n"
 
@@ -80,6 +84,11 @@ def plot_sweep(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
     lo = [100 * (r["removal_rate"] - r["ci95"][0]) for r in runs]
     hi = [100 * (r["ci95"][1] - r["removal_rate"]) for r in runs]
     ax.errorbar(x, y, yerr=[lo, hi], marker="o", capsize=3, label="removed (95 % CI)")
+    bound = [(r["rate_per_minute"], 100 * r["capacity"]["most_removable_rate"]) for r in runs
+             if r.get("capacity", {}).get("most_removable_rate") is not None]
+    if bound:
+        ax.plot(*zip(*bound), color="tab:green", ls=":", marker="^", label="the most any dispatcher could remove")
+    ax.legend(loc="lower left", fontsize=8)
     ax.axhline(100 * GOOD_REMOVAL, color="grey", ls="--", lw=1)
     ax.set_xlabel("foreign objects arriving per minute")
     ax.set_ylabel("removed (%)")
