@@ -651,6 +651,48 @@ def test_an_arm_that_could_not_get_home_is_brought_back_into_service(conveyor_po
     assert summary["out_of_service"][0]["until_s"] == pytest.approx(cell.service_log[0][2], abs=0.01)
 
 
+def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyor_policy):
+    """Both arms stopped on their ways home inside the fence's margin of each other (each was
+    waiting for the other): with neither at work the cell sends both home in one move, which
+    the fence lets through because it parts them; a two-arm pick's own fence would stop it."""
+    _need_rendering()
+    import mujoco
+
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.config import SequenceConfig
+
+    policy, trained = conveyor_policy
+    seq = SequenceConfig()
+    cell = Cell(policy, CellConfig(rate=30.0, minutes=0.1), seed=2, env=trained.env)
+    w = cell.world
+    z = SCENE.belt_top + 0.2
+
+    def pose(arm: int, y: float) -> np.ndarray:
+        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
+        assert ok
+        return kinematics.unwrap_near(q, w.home_q[arm])
+
+    q = w.home_q.copy()
+    q[0] = pose(0, -0.05)
+    for y in np.arange(0.3, -0.05, -0.001):  # arm 2 toward arm 1 until 1 cm apart, deep inside the margin
+        q[1] = pose(1, y)
+        if w.arm_distance(q, seq.fence_margin) < 0.01:
+            break
+    assert 0.0 < w.arm_distance(q, seq.fence_margin) < 0.01
+    cell.commands[:] = q
+    w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
+    mujoco.mj_forward(w.model, w.data)
+    for a in range(2):
+        cell.out_of_service[a] = "return home: test"
+        cell.service_log.append([a, 0.0, None, "return home: test"])
+        cell._stuck_views[a] = w.view(0, None, (a,))
+    cell.run(until=5.0)
+    assert cell.out_of_service == {} and all(e[2] is not None for e in cell.service_log)
+    assert np.abs(w.data.qpos[w.index.arm_qpos.ravel()] - w.home_q.ravel()).max() < 0.01
+    assert len(cell.homings) == 1 and cell.homings[0].arms == (0, 1) and not cell.arm_contacts
+
+
 @pytest.mark.long
 def test_eval_renders_headless_when_mujoco_gl_is_not_set(tmp_path):
     """eval.py picks Mesa's EGL itself for the commands that render (mujoco reads MUJOCO_GL when

@@ -74,6 +74,10 @@ class Cancelled(BaseException):
 class CellPick(Episode):
     """The replay's episode as one arm's (or both arms') pick in the cell; see the module."""
 
+    # whether a move of both arms that widens their distance may pass the fence inside its
+    # margin (a two-arm pick's fence stop is immediate, as in the replay)
+    parts_arms = False
+
     def __init__(self, cell, world, index: int, arms: tuple[int, ...], planned_at: float, policy,
                  seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
                  meet_at: float | None = None) -> None:
@@ -181,7 +185,7 @@ class CellPick(Episode):
             dist = self._distance(q_cmd)
             if dist >= margin:
                 return
-            if len(self.arms) < N_AGENTS and dist > self._distance(self.q_cmd) + PARTING:
+            if (len(self.arms) < N_AGENTS or self.parts_arms) and dist > self._distance(self.q_cmd) + PARTING:
                 return
             if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
                 raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
@@ -402,6 +406,8 @@ class Homing(CellPick):
     ``CellPick`` alone, from where the arm stopped, under the same fence. The cell tries it
     when the other arm is idle (or stuck too, then both go together); if the fence stops it
     again the arm stays out of service until the next try."""
+
+    parts_arms = True  # two arms stuck close together go home by moves that part them
 
     def __init__(self, cell, world, arms: tuple[int, ...]) -> None:
         super().__init__(cell, world, -1, arms, float(world.data.time), None, cell.seq, np.random.default_rng(0))
