@@ -503,11 +503,32 @@ def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsy
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]  # no partial file left
 
 
+def _tool_down(w, arm: int, y: float) -> np.ndarray:
+    """Arm ``arm``'s joint angles with the TCP tool-down at (0.6, y), 20 cm over the belt."""
+    from mjx_grasp import kinematics
+
+    point = np.array([0.6, y, SCENE.belt_top + 0.2]) - np.array(SCENE.arm_bases[arm])
+    q, ok = kinematics.tool_down_ik(point)
+    assert ok
+    return kinematics.unwrap_near(q, w.home_q[arm])
+
+
+def _arms_closing_in(w, within: float) -> tuple[np.ndarray, float]:
+    """Both arms' joint angles (2, 6): arm 1 over the belt's middle, arm 2 brought toward it
+    (1 mm steps) until their links are less than ``within`` apart; and the y arm 2 stopped at."""
+    q = w.home_q.copy()
+    q[0] = _tool_down(w, 0, -0.05)
+    for y in np.arange(0.3, -0.05, -0.001):
+        q[1] = _tool_down(w, 1, y)
+        if w.arm_distance(q, 0.1) < within:
+            return q, float(y)
+    raise AssertionError("the arms never came that close")
+
+
 def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_policy):
     """Two arms within the fence's margin: a command that widens their distance passes at once
     (else two waiting arms would never part); one that narrows it waits for the other arm."""
     _need_rendering()
-    from mjx_grasp import kinematics
     from mjx_grasp.cell.pick import CellPick
     from mjx_grasp.cell.run import Cell
     from mjx_grasp.config import SequenceConfig
@@ -516,20 +537,8 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
     seq = SequenceConfig()
     cell = Cell(policy, CellConfig(rate=30.0, minutes=0.2), seed=1, env=trained.env)
     w = cell.world
-    z = SCENE.belt_top + 0.2
-
-    def pose(arm: int, y: float) -> np.ndarray:
-        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
-        assert ok
-        return kinematics.unwrap_near(q, w.home_q[arm])
-
-    q = w.home_q.copy()
-    q[0] = pose(0, -0.05)
-    for y in np.arange(0.3, -0.05, -0.002):  # arm 2 toward arm 1 until inside the margin
-        q[1] = pose(1, y)
-        dist = w.arm_distance(q, seq.fence_margin)
-        if dist < seq.fence_margin - 0.005:
-            break
+    q, y = _arms_closing_in(w, seq.fence_margin - 0.005)
+    dist = w.arm_distance(q, seq.fence_margin)
     assert 0.0 < dist < seq.fence_margin
     pick = CellPick(cell, w.view(0, None, (1,)), 0, (1,), 0.0, policy, seq, np.random.default_rng(0))
     cell.commands[:] = q
@@ -543,7 +552,7 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
 
     pick._hold = wait
     apart, closer = q.copy(), q.copy()
-    apart[1], closer[1] = pose(1, y + 0.002), pose(1, y - 0.004)
+    apart[1], closer[1] = _tool_down(w, 1, y + 0.002), _tool_down(w, 1, y - 0.004)
     assert dist < w.arm_distance(apart, seq.fence_margin) < seq.fence_margin  # apart, but still inside the margin
     assert w.arm_distance(closer, seq.fence_margin) < dist
     pick.fence(apart)  # passes without waiting
@@ -572,7 +581,6 @@ def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commande
     _need_rendering()
     import mujoco
 
-    from mjx_grasp import kinematics
     from mjx_grasp.cell.pick import CellPick
     from mjx_grasp.cell.run import Cell
     from mjx_grasp.config import SequenceConfig
@@ -581,16 +589,9 @@ def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commande
     seq = SequenceConfig()
     cell = Cell(policy, CellConfig(rate=30.0, minutes=0.2), seed=1, env=trained.env)
     w = cell.world
-    z = SCENE.belt_top + 0.2
-
-    def pose(arm: int, y: float) -> np.ndarray:
-        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
-        assert ok
-        return kinematics.unwrap_near(q, w.home_q[arm])
-
     near, target = w.home_q.copy(), w.home_q.copy()
-    near[0] = pose(0, 0.0)  # arm 1 still here, over the middle of the belt ...
-    target[1] = pose(1, 0.12)  # ... where arm 2's command would bring it within the margin
+    near[0] = _tool_down(w, 0, 0.0)  # arm 1 still here, over the middle of the belt ...
+    target[1] = _tool_down(w, 1, 0.12)  # ... where arm 2's command would bring it within the margin
     target[0] = near[0]
     assert w.arm_distance(target, seq.fence_margin) < seq.fence_margin
     far = w.home_q.copy()
@@ -658,7 +659,6 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     _need_rendering()
     import mujoco
 
-    from mjx_grasp import kinematics
     from mjx_grasp.cell.run import Cell
     from mjx_grasp.config import SequenceConfig
 
@@ -666,19 +666,7 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     seq = SequenceConfig()
     cell = Cell(policy, CellConfig(rate=30.0, minutes=0.1), seed=2, env=trained.env)
     w = cell.world
-    z = SCENE.belt_top + 0.2
-
-    def pose(arm: int, y: float) -> np.ndarray:
-        q, ok = kinematics.tool_down_ik(np.array([0.6, y, z]) - np.array(SCENE.arm_bases[arm]))
-        assert ok
-        return kinematics.unwrap_near(q, w.home_q[arm])
-
-    q = w.home_q.copy()
-    q[0] = pose(0, -0.05)
-    for y in np.arange(0.3, -0.05, -0.001):  # arm 2 toward arm 1 until 1 cm apart, deep inside the margin
-        q[1] = pose(1, y)
-        if w.arm_distance(q, seq.fence_margin) < 0.01:
-            break
+    q, _ = _arms_closing_in(w, 0.01)  # 1 cm apart, deep inside the margin
     assert 0.0 < w.arm_distance(q, seq.fence_margin) < 0.01
     cell.commands[:] = q
     w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
