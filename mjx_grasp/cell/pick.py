@@ -311,7 +311,7 @@ class CellPick(Episode):
         # after the other, in the first order whose whole way keeps it
         orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
         ways = ([self._way_home_together()] if len(self.arms) == N_AGENTS else []) + [self._way_home(o) for o in orders]
-        way = next((x for x in ways if all(self._keeps_margin(part) for part in x)), ways[0])  # none: the fence stops it
+        way = next((x for x in ways if self._keeps_margin(np.concatenate(x))), ways[0])  # none: the fence stops it
         for part in way:  # each part from rest to rest
             self._run_path(part, fingers)
         self.return_time = float(w.data.time) - t0
@@ -380,12 +380,17 @@ class CellPick(Episode):
 
     def _keeps_margin(self, path: np.ndarray) -> bool:
         """Every waypoint of ``path`` keeps the arms the fence's margin apart (the other arm
-        where it is commanded now)."""
+        where it is commanded now), or, for a move that may part them (``parts_arms``), at
+        least no nearer than the waypoint before while inside it: what the fence will let pass."""
+        margin = self.seq.fence_margin
+        before = self.world.arm_distance(self.cell.commands, margin) if self.parts_arms else 0.0
         for q in path:
             q = q.copy()
             q[self.others] = self.cell.commands[self.others]
-            if self.world.arm_distance(q, self.seq.fence_margin) < self.seq.fence_margin:
+            dist = self.world.arm_distance(q, margin)
+            if dist < margin and not (self.parts_arms and dist > before + PARTING):
                 return False
+            before = dist
         return True
 
     def _run_path(self, path: np.ndarray, fingers: np.ndarray) -> None:
