@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import threading
 
-import mujoco
 import numpy as np
 
 from mjx_grasp import kinematics
@@ -36,6 +35,7 @@ from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.episode import Episode, EpisodeResult, FenceStop, Setpoints
 from mjx_grasp.pick_place.plan import (
     PHASES,
+    Plan,
     Unreachable,
     carry_options,
     ik_path,
@@ -302,7 +302,7 @@ class CellPick(Episode):
             back = np.concatenate([_joint_move(self.q_cmd, back[0]), back[1:]])
             for k in range(0, len(back), SHORTCUT_STRIDE):
                 home = _joint_move(back[k], w.home_q)
-                if self._keeps_margin(home) and self._clear_of_the_cell(home):
+                if self._swept_clear(home):
                     self._run_path(np.concatenate([back[: k + 1], home]), fingers)
                     self.return_time = float(w.data.time) - t0
                     return
@@ -352,19 +352,14 @@ class CellPick(Episode):
         parts.append(_joint_move(q, w.home_q.copy()))
         return parts
 
-    def _clear_of_the_cell(self, path: np.ndarray) -> bool:
-        """Every waypoint of ``path`` (K, 2, 6) keeps this pick's arms off the belt, the
-        platform, the placement table, the coal and every object (kinematics on a scratch copy)."""
-        w = self.world
-        m, d = w.model, w.scratch
-        for q in path:
-            d.qpos[:] = w.data.qpos
-            d.qpos[w.index.arm_qpos.ravel()] = q.ravel()
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_collision(m, d)
-            if w.arm_collisions(d, fingers_on_object=False):
-                return False
-        return True
+    def _swept_clear(self, path: np.ndarray) -> bool:
+        """Both arms along ``path`` (K, 2, 6), fingers open, swept as the planner sweeps a plan
+        without the object (``plan_is_clear``): the fence's margin kept between them, and
+        neither touching the belt, the platform, the table, the coal or any object."""
+        k = len(path)
+        sweep = Plan(q=path, fingers=np.repeat(self.finger_cmd[None], k, 0), phase=np.zeros(k, int),
+                     tcp=np.zeros((k, N_AGENTS, 3)), attached_from=0, attached_until=0, duration=np.zeros(k))
+        return plan_is_clear(self.world, sweep, attach=False, fence_margin=self.seq.fence_margin)
 
     def _raised(self, a: int, q: np.ndarray) -> np.ndarray | None:
         """Arm ``a``'s TCP straight up ``RETURN_RAISE`` from joint angles ``q`` (2, 6), as joint
