@@ -135,7 +135,7 @@ def export(args: argparse.Namespace) -> dict:
     return {"written": written}
 
 
-def replay(args: argparse.Namespace) -> dict:
+def pick_place(args: argparse.Namespace) -> dict:
     from mjx_grasp.cli import CliError, check_output_file, print_json
     from mjx_grasp.config import SequenceConfig, TrainConfig
     from mjx_grasp.evaluation import with_rule
@@ -310,7 +310,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--belt-speed", type=cli.belt_speed, default=0.0,
                    help="m/s: the belt carries the targets at this speed (a conveyor-preset policy)")
     r.add_argument("--json", action="store_true", help="print only the JSON line")
-    rp = sub.add_parser("replay", help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
+    rp = sub.add_parser("pick-place", aliases=["replay"],
+                        help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
     rp.add_argument("policy", type=pathlib.Path, nargs="?", help=policy_help)
     rp.add_argument("--reach", choices=["policy", "oracle", "ik"], default="policy",
                     help="oracle: the ceiling's controller (the IK solution of the true points, every step, under "
@@ -418,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_grasp.rundir import RunDirError
     from mjx_grasp.trainer import TrainingError
 
-    command = {"reach": reach, "robustness": robustness, "experiments": experiments, "replay": replay,
+    command = {"reach": reach, "robustness": robustness, "experiments": experiments,
+               "pick-place": pick_place, "replay": pick_place,
                "belt": belt, "conveyor": conveyor, "conveyor-sweep": conveyor_sweep,
                "export": export}[args.cmd]
     try:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, reach, tasks
+from mjx_grasp import kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
@@ -102,11 +102,11 @@ class ReachEnv:
         # one split for the whole step, a reset included (each PRNG call is compile time)
         return StepKeys(*jax.random.split(rng, 4))
 
-    def sample_task(self, key: jax.Array, mode: jax.Array | int | None = None) -> tasks.Task:
+    def sample_task(self, key: jax.Array, mode: jax.Array | int | None = None) -> reach_tasks.Task:
         """A task of ``mode`` (Mode.SINGLE or Mode.DUAL), or of the training mix if None."""
-        return tasks.sample_task(key, self.scene, self.cfg, mode)
+        return reach_tasks.sample_task(key, self.scene, self.cfg, mode)
 
-    def reset_to_task(self, task: tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None,
+    def reset_to_task(self, task: reach_tasks.Task, key: jax.Array, step_size: jax.Array | float | None = None,
                       spec: reach.Spec | None = None, disturbed: jax.Array | bool = True,
                       belt_cap: jax.Array | float = 1.0) -> State:
         """An episode on ``task`` at the home pose (whose kinematics is precomputed); ``key``

@@ -26,7 +26,7 @@ from typing import Any
 
 from flax import struct
 
-from mjx_grasp import estimator, kinematics, tasks
+from mjx_grasp import estimator, kinematics, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import DisturbanceConfig, EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.observation import observe
@@ -84,7 +84,7 @@ class State:
     was_active: Any  # (2,) the agent had a live target during the last step
     terminated: Any  # () every targeted agent is done
     truncated: Any  # () the step limit ended the episode
-    task: Any  # tasks.Task
+    task: Any  # reach_tasks.Task
     hold: Any  # (2,) steps within the done radius, as the completion rule counts them
     dist: Any  # (2,) |target - TCP|
     step_count: Any  # () steps taken in this episode
@@ -185,7 +185,7 @@ def in_reach_area(targets: Any, scene: SceneConfig, xp: Any) -> Any:
     x, y = targets[..., 0], targets[..., 1]
     on_belt = (x >= scene.belt_x[0]) & (x <= scene.belt_x[1]) & (y >= scene.belt_y[0]) & (y <= scene.belt_y[1])
     bases = xp.asarray(scene.arm_bases, targets.dtype)
-    return on_belt & tasks.reachable(targets, bases, scene, xp)
+    return on_belt & reach_tasks.reachable(targets, bases, scene, xp)
 
 
 def ride_belt(task: Any, belt: Any, seconds: Any, xp: Any) -> Any:

@@ -13,7 +13,7 @@ import jax
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, reach, tasks
+from mjx_grasp import kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
@@ -32,8 +32,8 @@ class ClassicReachEnv:
         self.data = mujoco.MjData(self.model)
         self.index = scene_lib.SceneIndex.of(self.model)
         self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
-        self._sample = jax.jit(lambda key, mode: tasks.sample_task(key, scene, env, mode))
-        self._sample_mix = jax.jit(lambda key: tasks.sample_task(key, scene, env))
+        self._sample = jax.jit(lambda key, mode: reach_tasks.sample_task(key, scene, env, mode))
+        self._sample_mix = jax.jit(lambda key: reach_tasks.sample_task(key, scene, env))
 
     @property
     def term_names(self) -> tuple[str, ...]:
@@ -50,7 +50,7 @@ class ClassicReachEnv:
                         out[arm_of[g]] = True
         return out
 
-    def physics(self, task: tasks.Task, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def physics(self, task: reach_tasks.Task, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pose the arms at ``q`` among ``task``'s coal: joint anchors, TCPs, collision flags."""
         d = self.data
         d.mocap_pos[self.index.coal_mocap] = task.coal_pos
@@ -61,15 +61,15 @@ class ClassicReachEnv:
         return d.xanchor[self.index.arm_joint_ids].copy(), d.site_xpos[self.index.tcp_site].copy(), self._collisions()
 
     # --------------------------------------------------------------------------- public ----
-    def sample_task(self, key: jax.Array, mode: int | None = None) -> tasks.Task:
+    def sample_task(self, key: jax.Array, mode: int | None = None) -> reach_tasks.Task:
         """The MJX environment's task for the same key and mode, as numpy arrays."""
-        return tasks.to_numpy(self._sample_mix(key) if mode is None else self._sample(key, mode))
+        return reach_tasks.to_numpy(self._sample_mix(key) if mode is None else self._sample(key, mode))
 
-    def reset_to_task(self, task: tasks.Task, key: jax.Array | np.ndarray, step_size: float | None = None,
+    def reset_to_task(self, task: reach_tasks.Task, key: jax.Array | np.ndarray, step_size: float | None = None,
                       spec: reach.Spec | None = None) -> State:
         """An episode on ``task`` (numpy arrays); ``key`` seeds its disturbances, drawn from the
         config's ranges or fixed by ``spec``."""
-        task = tasks.to_numpy(task)
+        task = reach_tasks.to_numpy(task)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
         step = self.cfg.step_size if step_size is None else step_size
         stream = np.asarray(jax.random.key_data(key), np.uint32)

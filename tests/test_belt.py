@@ -271,8 +271,8 @@ def test_the_object_and_the_coal_ride_the_replay_belt_at_its_speed():
     from mjx_grasp import pick_place
 
     speed = 0.15
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(2), "wood")
-    world = pick_place.ReplayWorld(task, belt_speed=speed)
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(2), "wood")
+    world = pick_place.PickPlaceWorld(task, belt_speed=speed)
     m, d = world.model, world.data
     lump = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "lump0")
     start, lump0 = d.xpos[world.object_body].copy(), d.xpos[lump].copy()
@@ -285,7 +285,7 @@ def test_the_object_and_the_coal_ride_the_replay_belt_at_its_speed():
     np.testing.assert_allclose(d.xpos[lump] - lump0, [0.0, speed * (d.time - t0), 0.0], atol=2 * speed * m.opt.timestep)
     assert d.cvel[world.object_body][4] == pytest.approx(speed, rel=0.01)
     # a stopped belt is the static scene: no belt joint, nothing moves
-    still = pick_place.ReplayWorld(task)
+    still = pick_place.PickPlaceWorld(task)
     assert still.model.nq == m.nq - 1 and still.belt_dof is None
 
 
@@ -344,11 +344,11 @@ def test_the_grasp_is_planned_again_for_a_lump_that_turned_on_the_belt():
 
     from mjx_grasp import kinematics, pick_place
     from mjx_grasp.pick_place.episode import Episode
-    from mjx_grasp.pick_place.tasks import grip_centre
+    from mjx_grasp.pick_place.task import grip_centre
 
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(2), "gangue")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(2), "gangue")
     yaw0, z0 = task.finger_yaw, task.grasp[task.arms[0], 2]
-    world = pick_place.ReplayWorld(task, belt_speed=0.1)
+    world = pick_place.PickPlaceWorld(task, belt_speed=0.1)
     m, d = world.model, world.data
     turn = np.zeros(4)
     mujoco.mju_axisAngle2Quat(turn, np.array([0.0, 0.0, 1.0]), math.radians(30.0))
@@ -370,8 +370,8 @@ def test_an_approach_only_plan_ends_with_the_grip_and_sweeps():
     from mjx_grasp import pick_place
     from mjx_grasp.pick_place.plan import make_plan, plan_is_clear
 
-    task, full = pick_place.sample_replay_task(np.random.default_rng(2), "wood")
-    world = pick_place.ReplayWorld(task)
+    task, full = pick_place.sample_pick_place_task(np.random.default_rng(2), "wood")
+    world = pick_place.PickPlaceWorld(task)
     plan = make_plan(world, world.home_q.copy(), SequenceConfig(), carry=False)
     assert plan.attached_from == plan.attached_until == len(plan.q)
     assert pick_place.PHASES[plan.phase[-1]] == "grip"
@@ -391,7 +391,7 @@ def test_a_replay_task_starts_its_reach_and_approach_upstream_and_two_arms_lead_
     track, intercept = SequenceConfig(belt_reach="track"), SequenceConfig(belt_reach="intercept")
     approach = intercept.approach_lead_time
     for kind, reach_time in (("rod", intercept.dual_reach_time), ("gangue", env.belt_lead_time)):
-        task, _ = pick_place.sample_replay_task(np.random.default_rng(6), kind)
+        task, _ = pick_place.sample_pick_place_task(np.random.default_rng(6), kind)
         has = np.isin(np.arange(2), task.arms)
         entry = float(reach.window_entry(np.where(has[:, None], task.pregrasp, 0.0), has, SCENE, np))
         grasp_entry = float(reach.window_entry(np.where(has[:, None], task.grasp, 0.0), has, SCENE, np))
@@ -416,18 +416,18 @@ def test_a_task_the_window_makes_late_is_drawn_only_if_its_pick_exists_where_it_
     from mjx_grasp.pick_place.plan import pickable_downstream
 
     seq, env = SequenceConfig(), EnvConfig()
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(6), "rod")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(6), "rod")
     before = (task.target.pos.copy(), task.grasp.copy(), [c.pos.copy() for c in task.coal])
     assert pickable_downstream(task, 0.0, SCENE, env, seq)  # where it was drawn: planned and swept
     assert not pickable_downstream(task, 1.5, SCENE, env, seq)  # 1.5 m on: past its arms
     # the check moves a copy: the drawn task is left where it was
     assert np.array_equal(task.target.pos, before[0]) and np.array_equal(task.grasp, before[1])
     assert all(np.array_equal(c.pos, p) for c, p in zip(task.coal, before[2]))
-    late, _ = pick_place.sample_replay_task(np.random.default_rng(6), "rod", drift=lambda t: 0.25)
+    late, _ = pick_place.sample_pick_place_task(np.random.default_rng(6), "rod", drift=lambda t: 0.25)
     assert pickable_downstream(late, 0.25, SCENE, env, seq)
     # the redraw is the sampler's: with too late a grip no pose is accepted
     with pytest.raises(RuntimeError, match="no feasible rod pose"):
-        pick_place.sample_replay_task(np.random.default_rng(6), "rod", seq=dataclasses.replace(seq, plan_tries=3),
+        pick_place.sample_pick_place_task(np.random.default_rng(6), "rod", seq=dataclasses.replace(seq, plan_tries=3),
                                       drift=lambda t: 1.5)
 
 

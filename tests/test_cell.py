@@ -17,7 +17,7 @@ from mjx_grasp.cell.camera import back_project, box_of_points, min_area_rectangl
 from mjx_grasp.cell.stream import Arrival, Stream, arrival_times, draw_kinds, draw_stream
 from mjx_grasp.config import CameraConfig, CellConfig, ConfigError, EnvConfig, SceneConfig
 from mjx_grasp.modes import Mode
-from mjx_grasp.pick_place.tasks import lay_on_belt
+from mjx_grasp.pick_place.task import lay_on_belt
 from mjx_grasp.policy import load_policy
 from mjx_grasp.rundir import load_trained
 
@@ -127,7 +127,7 @@ def still_scene():
     (clear of the grippers, which hang over the belt at x = 0.65 m)."""
     _need_rendering()
     from mjx_grasp.cell.camera import Camera
-    from mjx_grasp.cell.world import CellWorld
+    from mjx_grasp.cell.cell_world import CellWorld
 
     rng = np.random.default_rng(5)
     placed = [lay_on_belt(objects.make_gangue(rng), np.array([0.55, -0.9]), 0.3, SCENE.belt_top),

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import kinematics, reach, tasks
+from mjx_grasp import kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.env import ReachEnv
@@ -32,7 +32,7 @@ def fns(env):
 def test_targets_avoid_grown_coal_boxes_and_are_reachable():
     scene, cfg = SceneConfig(), EnvConfig()
     keys = jax.random.split(jax.random.PRNGKey(3), 3000)
-    t = tasks.to_numpy(jax.jit(jax.vmap(lambda k: tasks.sample_task(k, scene, cfg)))(keys))
+    t = reach_tasks.to_numpy(jax.jit(jax.vmap(lambda k: reach_tasks.sample_task(k, scene, cfg)))(keys))
     assert t.valid.all()
     bases = np.array(scene.arm_bases)
     for arm in range(2):
@@ -68,7 +68,7 @@ def test_trig_free_reachability_equals_the_inverse_kinematics():
     base = np.array(scene.arm_bases[0])
     # points all around the arm, many of them near the edges of its tool-down reach
     p = base + r.uniform([-1.3, -1.3, -0.9], [1.3, 1.3, 0.9], (20000, 3))
-    got = np.asarray(tasks.reachable(jnp.asarray(p, jnp.float32), jnp.asarray(base, jnp.float32), scene))
+    got = np.asarray(reach_tasks.reachable(jnp.asarray(p, jnp.float32), jnp.asarray(base, jnp.float32), scene))
     _, ok = kinematics.tool_down_ik(p - base)
     want = ok & (np.linalg.norm(p - base, axis=1) <= scene.max_reach)
     assert 0.2 < want.mean() < 0.8  # both answers are common

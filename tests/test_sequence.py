@@ -22,12 +22,12 @@ from mjx_grasp.modes import Mode
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
 
 
-PLANS: dict[pick_place.ReplayWorld, pick_place.plan.Plan] = {}  # the plan each episode ran
+PLANS: dict[pick_place.PickPlaceWorld, pick_place.plan.Plan] = {}  # the plan each episode ran
 
 
-def _episode(kind: str, seed: int, plan_hook=None) -> tuple[pick_place.EpisodeResult, pick_place.ReplayWorld]:
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(seed), kind)
-    world = pick_place.ReplayWorld(task)
+def _episode(kind: str, seed: int, plan_hook=None) -> tuple[pick_place.EpisodeResult, pick_place.PickPlaceWorld]:
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(seed), kind)
+    world = pick_place.PickPlaceWorld(task)
 
     def hook(plan):
         PLANS[world] = plan if plan_hook is None else plan_hook(plan)
@@ -85,7 +85,7 @@ def test_wrist3_for_yaw_turns_the_fingers_to_the_asked_direction():
 def test_sampled_tasks_fit_the_object_and_the_scene(kind):
     rng = np.random.default_rng(11)
     for _ in range(6):
-        task, plan = pick_place.sample_replay_task(rng, kind)
+        task, plan = pick_place.sample_pick_place_task(rng, kind)
         assert task.dual == (task.target.obj.grasp == Mode.DUAL)
         assert task.dual == (kind in ("long_wood", "rod"))
         for a in task.arms:
@@ -149,7 +149,7 @@ def test_opening_the_gripper_mid_lift_is_reported_as_a_drop():
     assert result.outcome == "dropped", result.summary()
 
 
-def _replace_lift(arm: int, target: np.ndarray, world: pick_place.ReplayWorld):
+def _replace_lift(arm: int, target: np.ndarray, world: pick_place.PickPlaceWorld):
     """A plan hook that sends ``arm`` to ``target`` instead of lifting."""
     def hook(plan):
         lift = np.flatnonzero(plan.phase == pick_place.PHASES.index("lift"))
@@ -164,7 +164,7 @@ def _replace_lift(arm: int, target: np.ndarray, world: pick_place.ReplayWorld):
 
 
 def test_driving_the_fingers_into_the_belt_is_a_collision():
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(3), "wood")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(3), "wood")
     a = task.arms[0]
     # reach for a point 1 cm above the belt near its front edge, away from the object: the
     # fingertips go 1 cm into the belt
@@ -173,15 +173,15 @@ def test_driving_the_fingers_into_the_belt_is_a_collision():
     for lump in task.coal:
         lo, hi = lump.aabb()
         assert not (np.all(task.pregrasp[a, :2] >= lo[:2] - 0.05) and np.all(task.pregrasp[a, :2] <= hi[:2] + 0.05))
-    world = pick_place.ReplayWorld(task)
+    world = pick_place.PickPlaceWorld(task)
     result = pick_place.Episode(world, None, SEQ).run(reach="ik")
     assert result.outcome == "collision", result.summary()
     assert "finger" in result.detail and "cell_floor" in result.detail
 
 
 def test_the_fence_stops_an_arm_heading_into_the_other():
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(9), "wood")  # an object near the middle
-    world = pick_place.ReplayWorld(task)
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(9), "wood")  # an object near the middle
+    world = pick_place.PickPlaceWorld(task)
     ep = pick_place.Episode(world, None, SEQ)
     worker = task.arms[0]
     idle = 1 - worker
@@ -297,11 +297,11 @@ class _Recorder:
 def test_the_replay_reach_observes_the_target_through_the_camera_error():
     """Raw, each frame carries the camera's error; through the controller's camera filter the
     policy sees the running mean of the same frames."""
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(5), "wood")
     errors = {}
     for filtered in (False, True):
         env = dataclasses.replace(ENV, estimator=EstimatorConfig(filter_camera=filtered, predict_latency=False))
-        world = pick_place.ReplayWorld(task, env=env)
+        world = pick_place.PickPlaceWorld(task, env=env)
         tcp = world.data.site_xpos[world.index.tcp_site].copy()  # the arms hold their home pose throughout
         policy = _Recorder()
         reached, _ = pick_place.Episode(world, policy, SEQ, rng=np.random.default_rng(1), obs_noise=0.01).reach()
@@ -320,9 +320,9 @@ def test_the_replay_oracle_reaches_and_holds_without_the_policy():
     """``--reach oracle``: the ceiling's controller through the replay's reach step holds both
     of a rod's grasp points as soon as it is there (50 steps plus the move), and is never asked
     the policy (which would record what it was shown)."""
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(8), "rod")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(8), "rod")
     policy = _Recorder()
-    reached, steps = pick_place.Episode(pick_place.ReplayWorld(task), policy, SEQ,
+    reached, steps = pick_place.Episode(pick_place.PickPlaceWorld(task), policy, SEQ,
                                         rng=np.random.default_rng(2)).reach(oracle=True)
     assert reached and ENV.reward.done_hold_steps < steps < ENV.reward.done_hold_steps + 25
     assert policy.seen == []
@@ -331,11 +331,11 @@ def test_the_replay_oracle_reaches_and_holds_without_the_policy():
 def test_the_replay_reach_judges_by_the_configured_completion_rule():
     """Under noise 0.1 the same reach (same random numbers: the runs agree until one ends)
     completes under ``count`` (Eq. 19) no later than under ``hold``, which it may never meet."""
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(5), "wood")
     out = {}
     for rule in ("hold", "count"):
         env = dataclasses.replace(ENV, reward=dataclasses.replace(ENV.reward, completion_rule=rule))
-        out[rule] = pick_place.Episode(pick_place.ReplayWorld(task, env=env), _Recorder(), SEQ, noise=0.1,
+        out[rule] = pick_place.Episode(pick_place.PickPlaceWorld(task, env=env), _Recorder(), SEQ, noise=0.1,
                                        rng=np.random.default_rng(4)).reach(oracle=True)
     (held, hold_steps), (counted, count_steps) = out["hold"], out["count"]
     assert counted and count_steps >= ENV.reward.done_hold_steps
@@ -361,8 +361,8 @@ def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
 
 @pytest.mark.parametrize("kind", ["gangue", "rod"])
 def test_scripted_steps_keep_the_joint_carry_and_finger_limits(kind):
-    task, plan = pick_place.sample_replay_task(np.random.default_rng(4), kind)
-    q = np.concatenate([pick_place.ReplayWorld(task).home_q[None], plan.q])
+    task, plan = pick_place.sample_pick_place_task(np.random.default_rng(4), kind)
+    q = np.concatenate([pick_place.PickPlaceWorld(task).home_q[None], plan.q])
     joint_speed = np.abs(np.diff(q, axis=0)).max(axis=(1, 2)) / plan.duration
     assert joint_speed.max() <= SEQ.script_joint_speed * (1 + 1e-9)
     assert plan.duration.min() >= SEQ.script_min_step
@@ -416,12 +416,12 @@ def test_a_carry_planned_at_the_grip_is_tried_at_every_landing_and_turn_then_hig
 
 @pytest.mark.parametrize("seed, separation, crossing_y", [(5, 0.5, -0.1), (4, 0.6, 0.0)])
 def test_a_rod_gripped_off_the_middle_crosses_as_near_its_side_as_both_arms_reach(seed, separation, crossing_y):
-    from mjx_grasp.pick_place.tasks import shift_task
+    from mjx_grasp.pick_place.task import shift_task
 
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(seed), "rod")
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(seed), "rod")
     assert np.linalg.norm(task.grasp[1, :2] - task.grasp[0, :2]) == pytest.approx(separation)
     shift_task(task, np.array([0.0, -0.115 - task.grasp[:, 1].mean(), 0.0]))  # gripped 0.115 m toward arm 1
-    world = pick_place.ReplayWorld(task)
+    world = pick_place.PickPlaceWorld(task)
     q = world.home_q.copy()
     for a in (0, 1):
         q_a, ok = kinematics.tool_down_ik(task.grasp[a] - world.bases[a])
@@ -440,8 +440,8 @@ def test_a_one_arm_transfer_turns_the_shorter_way_unless_that_way_is_not_clear()
     rng = np.random.default_rng(21)
     seen = set()
     for _ in range(40):
-        task, plan = pick_place.sample_replay_task(rng, "gangue")
-        world = pick_place.ReplayWorld(task)
+        task, plan = pick_place.sample_pick_place_task(rng, "gangue")
+        world = pick_place.PickPlaceWorld(task)
         a = task.arms[0]
         tcp = plan.tcp[plan.phase == pick_place.PHASES.index("transfer"), a] - world.bases[a]
         azimuth = np.unwrap(np.arctan2(tcp[:, 1], tcp[:, 0]))
@@ -484,8 +484,8 @@ class _SpinWrist:
 
 
 def test_the_reach_turns_wrist3_toward_the_grasp_yaw_not_as_the_policy_asks():
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(5), "wood")
-    world = pick_place.ReplayWorld(task)
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(5), "wood")
+    world = pick_place.PickPlaceWorld(task)
     home = world.home_q.copy()
     goal = pick_place.plan.grasp_wrist3_options(world, home)
     episode = pick_place.Episode(world, _SpinWrist(), SEQ)
@@ -502,8 +502,8 @@ def test_the_reach_turns_wrist3_toward_the_grasp_yaw_not_as_the_policy_asks():
 def test_the_place_stops_lowering_once_the_object_touches_the_table():
     # a plan that would press the object 2 cm into the table: the guarded place releases it on touch
     deep = dataclasses.replace(SEQ, place_clearance=-0.02)
-    task, _ = pick_place.sample_replay_task(np.random.default_rng(3), "wood")
-    world = pick_place.ReplayWorld(task)
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(3), "wood")
+    world = pick_place.PickPlaceWorld(task)
     plans = []
     result = pick_place.Episode(world, None, deep).run(reach="ik", plan_hook=lambda p: plans.append(p) or p)
     assert result.outcome == "success", result.summary()

@@ -46,7 +46,7 @@ from mjx_grasp.pick_place.plan import (
     step_durations,
     transfer_turns,
 )
-from mjx_grasp.pick_place.tasks import Placed
+from mjx_grasp.pick_place.task import Placed
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 
 WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often

@@ -22,14 +22,14 @@ import trimesh
 from mjx_grasp import kinematics, objects
 from mjx_grasp.cell import dispatch
 from mjx_grasp.cell.camera import Camera, Detection, true_box
+from mjx_grasp.cell.cell_world import CellWorld
 from mjx_grasp.cell.pick import CellPick, Homing
 from mjx_grasp.cell.stream import Stream, draw_stream
-from mjx_grasp.cell.world import CellWorld
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.plan import make_plan
-from mjx_grasp.pick_place.tasks import Placed, ReplayTask, grasp_task, rod_separations
+from mjx_grasp.pick_place.task import PickPlaceTask, Placed, grasp_task, rod_separations
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 from mjx_grasp.reach import in_reach_area as reach_area
 
@@ -147,7 +147,7 @@ class Cell:
         self._next_home_try = 0.0
         self.arm_contacts: list[tuple[float, str]] = []
         self.wall_time = 0.0
-        self._tasks: dict[tuple, tuple[ReplayTask, dispatch.Window] | None] = {}
+        self._tasks: dict[tuple, tuple[PickPlaceTask, dispatch.Window] | None] = {}
         self.planned: dict[int, Detection] = {}  # the view each object's next pick is planned from
         # each block's pre-grasp and grasp point for an arm, and when the belt had them there
         self._points: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = {}
@@ -177,7 +177,7 @@ class Cell:
                     rec.yaw_error = _yaw_gap(det.yaw, yaw)
 
     # -- the dispatcher -------------------------------------------------------------------
-    def _plan_basis(self, i: int, det: Detection, arms: tuple[int, ...]) -> tuple[ReplayTask, dispatch.Window] | None:
+    def _plan_basis(self, i: int, det: Detection, arms: tuple[int, ...]) -> tuple[PickPlaceTask, dispatch.Window] | None:
         """The task (grasp and pre-grasp points) and the start window of object ``i`` for
         ``arms``, from the detection ``det`` (computed once per view the object is planned from).
 
@@ -201,7 +201,7 @@ class Cell:
         lead = dispatch.lead(arms, self.cfg)
         approach = self.seq.approach_lead_time if self.intercept else lead  # from the earliest start to the grip
 
-        def reach_window(task: ReplayTask) -> dispatch.Window | None:
+        def reach_window(task: PickPlaceTask) -> dispatch.Window | None:
             if self.intercept:
                 return dispatch.meeting_window((task.pregrasp, task.grasp), arms, det.time, v, self.scene,
                                                lead - approach, approach)
@@ -254,7 +254,7 @@ class Cell:
                     out.setdefault(a.index, []).append(dispatch.Candidate(key=a.index, arms=arms, window=basis[1]))
         return out
 
-    def _rod_band(self, i: int, task: ReplayTask, start: float, stop: float) -> tuple[float, float] | None:
+    def _rod_band(self, i: int, task: PickPlaceTask, start: float, stop: float) -> tuple[float, float] | None:
         """The belt travel (m from the task's position, between ``start`` and ``stop``) over
         which a rod's whole sequence is feasible from its pre-grasp poses: the first run of
         feasible positions, ``ROD_BAND_STEP`` apart."""
@@ -281,7 +281,7 @@ class Cell:
         run = dispatch.first_run(np.array(feasible, bool))
         return None if run is None else (start + run[0] * ROD_BAND_STEP, start + run[1] * ROD_BAND_STEP)
 
-    def candidates(self) -> list[tuple[dispatch.Candidate, ReplayTask, Detection]]:
+    def candidates(self) -> list[tuple[dispatch.Candidate, PickPlaceTask, Detection]]:
         busy = {j.index for j in self.jobs.values()}
         out = []
         for i, det in self.tracks.items():
@@ -376,7 +376,7 @@ class Cell:
             self._clashes[key] = self._clashes[(k, b, t_k, i, a, t_i)] = bool(near)
         return self._clashes[key]
 
-    def _start(self, i: int, arms: tuple[int, ...], task: ReplayTask, det: Detection, win: dispatch.Window) -> None:
+    def _start(self, i: int, arms: tuple[int, ...], task: PickPlaceTask, det: Detection, win: dispatch.Window) -> None:
         task = copy.deepcopy(task)  # the pick moves its points with the belt
         view = self.world.view(i, task, arms)
         meet_at = None

@@ -22,7 +22,7 @@ import numpy as np
 from mjx_grasp import objects
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig
 from mjx_grasp.modes import Mode
-from mjx_grasp.pick_place.tasks import Placed, lay_on_belt
+from mjx_grasp.pick_place.task import Placed, lay_on_belt
 
 FEED_TRIES = 20  # poses drawn for an arrival before it waits for the belt to clear
 FEED_WAIT = 0.5  # s an arrival waits each time no pose was clear

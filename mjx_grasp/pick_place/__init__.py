@@ -17,15 +17,15 @@ from mjx_grasp.pick_place.plan import (
     lerp,
     make_plan,
     plan_is_clear,
-    sample_replay_task,
+    sample_pick_place_task,
     wrist3_branches,
 )
-from mjx_grasp.pick_place.tasks import Placed, ReplayTask, grasp_height, grip_centre, propose_task
-from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, ReplayWorld
+from mjx_grasp.pick_place.task import PickPlaceTask, Placed, grasp_height, grip_centre, propose_task
+from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PickPlaceWorld
 
 __all__ = [
     "FINGERS_CLOSED", "FINGERS_OPEN", "OUTCOMES", "PHASES",
-    "Episode", "EpisodeLog", "EpisodeResult", "FenceStop", "Placed", "Plan", "ReplayTask", "ReplayWorld", "Unreachable",
+    "Episode", "EpisodeLog", "EpisodeResult", "FenceStop", "Placed", "Plan", "PickPlaceTask", "PickPlaceWorld", "Unreachable",
     "grasp_height", "grip_centre", "lerp", "make_plan", "plan_is_clear", "propose_task", "run_episode",
-    "sample_replay_task", "wrist3_branches",
+    "sample_pick_place_task", "wrist3_branches",
 ]

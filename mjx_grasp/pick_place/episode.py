@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, tasks
+from mjx_grasp import kinematics, reach_tasks
 from mjx_grasp import reach as reach_core
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
@@ -33,10 +33,10 @@ from mjx_grasp.pick_place.plan import (
     make_plan,
     plan_is_clear,
     release_fingers,
-    sample_replay_task,
+    sample_pick_place_task,
 )
-from mjx_grasp.pick_place.tasks import ReplayTask, grasp_task, shift_task
-from mjx_grasp.pick_place.world import FINGERS_OPEN, ReplayWorld, site_pose
+from mjx_grasp.pick_place.task import PickPlaceTask, grasp_task, shift_task
+from mjx_grasp.pick_place.world import FINGERS_OPEN, PickPlaceWorld, site_pose
 
 OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "collision", "fence", "missed_placement",
             "not_at_rest", "no_window")
@@ -161,7 +161,7 @@ class FenceStop(Exception):
 class Episode:
     """Runs one task in the replay world: the policy's reach, then the plan, under the fence."""
 
-    def __init__(self, world: ReplayWorld, policy, seq: SequenceConfig = SequenceConfig(),
+    def __init__(self, world: PickPlaceWorld, policy, seq: SequenceConfig = SequenceConfig(),
                  noise: float = 0.0, rng: np.random.Generator | None = None, frame_callback=None,
                  obs_noise: float = 0.0, delay: bool = False, meet: np.ndarray | None = None) -> None:
         """``noise``: sigma on the policy's normalised actions; ``obs_noise``: m, sigma of the
@@ -281,7 +281,7 @@ class Episode:
         meeting = self.meet is not None and w.belt_speed > 0  # until the object reaches the meeting points
         # the idle arm's target is its own TCP: it is done from the start
         targets = np.where(has_target[:, None], self._meeting_points() if meeting else w.task.pregrasp, tcp)
-        goal = tasks.Task(targets=targets, has_target=has_target, mode=np.int32(w.task.mode), coal_pos=np.zeros((0, 3)),
+        goal = reach_tasks.Task(targets=targets, has_target=has_target, mode=np.int32(w.task.mode), coal_pos=np.zeros((0, 3)),
                           coal_quat=np.zeros((0, 4)), coal_lo=np.zeros((0, 3)), coal_hi=np.zeros((0, 3)),
                           valid=np.array(True))  # the coal lies in the replay world
         levels = reach_core.Levels(action_noise=self.noise, target_noise=self.obs_noise,
@@ -431,7 +431,7 @@ class Episode:
         """The grasp planned again for the object as it lies now (a lump may tip or turn from
         its drawn rest pose on a running belt: its top then stands higher, its width lies
         otherwise): the grasp and pre-grasp points and the fingers' yaw by the drawn task's
-        rules (``tasks.grasp_task``; a rod keeps its grasp separation)."""
+        rules (``task.grasp_task``; a rod keeps its grasp separation)."""
         w, task = self.world, self.world.task
         d = w.data
         rot = d.xmat[w.object_body].reshape(3, 3).copy()
@@ -629,7 +629,7 @@ class BeltStart:
     meet: float | None  # upstream of the drawn pre-grasp points, where the arms wait for it (None: tracked from the start)
 
 
-def belt_start(task: ReplayTask, belt_speed: float, scene: SceneConfig, env: EnvConfig,
+def belt_start(task: PickPlaceTask, belt_speed: float, scene: SceneConfig, env: EnvConfig,
                seq: SequenceConfig) -> BeltStart:
     """Where a drawn task starts on a belt at ``belt_speed``, so that it is gripped about at its
     drawn (planned and swept) pose. The reach's lead is ``env.belt_lead_time`` (two arms':
@@ -669,7 +669,7 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
         raise ValueError(f"reach must be one of {REACHES}, got {reach!r}")
     drift = (lambda task: belt_start(task, belt_speed, scene, env, seq).drift) if belt_speed > 0 else None
     try:
-        task, _ = sample_replay_task(rng, kind, scene, env, seq, drift)
+        task, _ = sample_pick_place_task(rng, kind, scene, env, seq, drift)
     except NoFeasibleTask as e:
         if drift is None:
             raise
@@ -682,5 +682,5 @@ def run_episode(policy, kind: str, rng: np.random.Generator,
         if start.meet is not None:
             meet = task.pregrasp - np.array([0.0, start.meet, 0.0])
         shift_task(task, np.array([0.0, -start.shift, 0.0]))
-    world = ReplayWorld(task, scene, env, belt_speed)
+    world = PickPlaceWorld(task, scene, env, belt_speed)
     return Episode(world, policy, seq, noise, rng, frame_callback, obs_noise, delay, meet).run(reach)

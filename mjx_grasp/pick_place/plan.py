@@ -17,7 +17,7 @@ From the reached pre-grasp pose, every waypoint is solved by the analytic tool-d
 
 A plan exists only if every waypoint is reachable inside the joint limits. ``plan_is_clear``
 then sweeps it kinematically with the object attached: no contact between an arm and anything
-but the object in its fingers. ``sample_replay_task`` redraws poses that fail either check.
+but the object in its fingers. ``sample_pick_place_task`` redraws poses that fail either check.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import numpy as np
 from mjx_grasp import kinematics, objects
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place.tasks import (
-    ReplayTask,
+from mjx_grasp.pick_place.task import (
+    PickPlaceTask,
     draw_coal,
     grip_width,
     propose_task,
@@ -43,7 +43,7 @@ from mjx_grasp.pick_place.tasks import (
     rod_separations,
     shift_task,
 )
-from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PLACEMENT_RIM_WALL, ReplayWorld, site_pose
+from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PLACEMENT_RIM_WALL, PickPlaceWorld, site_pose
 
 PHASES = ("reach", "align", "descend", "grip", "lift", "transfer", "place", "release", "retreat", "settle")
 PLACEMENT_PLAN_MARGIN = 0.03  # planned landing footprint this far inside the rim (objects shift a little in the grip)
@@ -171,7 +171,7 @@ class _Script:
 
     A segment moves the gripping arms; the others hold their last targets with the fingers open."""
 
-    def __init__(self, world: ReplayWorld, q_start: np.ndarray, seq: SequenceConfig,
+    def __init__(self, world: PickPlaceWorld, q_start: np.ndarray, seq: SequenceConfig,
                  fingers_start: float = FINGERS_OPEN) -> None:
         self.world, self.arms, self.q_start, self.seq = world, world.task.arms, q_start, seq
         self.fingers_start = np.full(N_AGENTS, FINGERS_OPEN)
@@ -246,7 +246,7 @@ class _Script:
                     duration=np.concatenate(self.duration))
 
 
-def grasp_wrist3_options(world: ReplayWorld, q: np.ndarray) -> dict[int, np.ndarray] | None:
+def grasp_wrist3_options(world: PickPlaceWorld, q: np.ndarray) -> dict[int, np.ndarray] | None:
     """Per gripping arm, the wrist3 angles that close the fingers along the grasp yaw at the
     pre-grasp pose, nearest to ``q``'s (2, 6) wrist3 first; None if a pre-grasp point is out of reach."""
     options = {}
@@ -260,7 +260,7 @@ def grasp_wrist3_options(world: ReplayWorld, q: np.ndarray) -> dict[int, np.ndar
     return options
 
 
-def finger_openings(task: ReplayTask, seq: SequenceConfig) -> tuple[float, float]:
+def finger_openings(task: PickPlaceTask, seq: SequenceConfig) -> tuple[float, float]:
     """Finger targets (each finger's travel from the middle) as planned: where they stand
     holding the object (half its width) and how far the release opens them (``seq.finger_gap`` more)."""
     held = min(FINGERS_OPEN, grip_width(task) / 2)
@@ -281,7 +281,7 @@ def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: n
     return fingers
 
 
-def transfer_turns(world: ReplayWorld, grasp: np.ndarray) -> tuple[str, ...]:
+def transfer_turns(world: PickPlaceWorld, grasp: np.ndarray) -> tuple[str, ...]:
     """The ways round (of ``TURNS``) worth planning for a transfer from the grasp points
     (2, 3): one where the shorter turn is the one away from the other arm, or for two arms."""
     if world.task.dual:
@@ -293,7 +293,7 @@ def transfer_turns(world: ReplayWorld, grasp: np.ndarray) -> tuple[str, ...]:
     return TURNS[:1] if abs(_turn(a, phi0, phi1, "shorter") - _turn(a, phi0, phi1, "away")) < 1e-9 else TURNS
 
 
-def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
+def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
               footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
@@ -316,7 +316,7 @@ def make_plan(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig,
     return None
 
 
-def _plan_with(world: ReplayWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
+def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
                shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
@@ -360,7 +360,7 @@ def _carry(script: _Script, grasp: np.ndarray, yaw: dict[int, float], seq: Seque
     return attached_until
 
 
-def landing_shift(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray, offset: float = 0.0,
+def landing_shift(world: PickPlaceWorld, grasp: np.ndarray, points: np.ndarray, offset: float = 0.0,
                   across: bool = False) -> tuple[float, float]:
     """How far (x, y) the carry's landing moves from the mirror of the grasp points (2, 3) so
     that the held object's points (n, 3) land inside the placement area: along y by ``offset``
@@ -386,7 +386,7 @@ def landing_shift(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray, off
     return dx, dy
 
 
-def _mirrored(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray) -> np.ndarray:
+def _mirrored(world: PickPlaceWorld, grasp: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Points (n, 3) held at the grasp points (2, 3), where the unshifted transfer lands them:
     two arms translate them (the grasp centre's x to -x); one arm turns them about its base
     with the flange (wrist 3 is held), the TCP going to its mirror point."""
@@ -400,7 +400,7 @@ def _mirrored(world: ReplayWorld, grasp: np.ndarray, points: np.ndarray) -> np.n
     return (points - grasp[a]) @ rot.T + world.bases[a] + rel * np.array([-1.0, 1.0, 1.0])
 
 
-def carry_options(world: ReplayWorld, grasp: np.ndarray, seq: SequenceConfig):
+def carry_options(world: PickPlaceWorld, grasp: np.ndarray, seq: SequenceConfig):
     """The carries from the grasp points (2, 3) worth planning, in the order tried: (lift
     height, landing offset along y, transfer turn); the usual lift first, every landing and
     turn, then the high lift."""
@@ -410,7 +410,7 @@ def carry_options(world: ReplayWorld, grasp: np.ndarray, seq: SequenceConfig):
                 yield lift, offset, turn
 
 
-def make_carry_plan(world: ReplayWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
+def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
                     footprint: np.ndarray | None = None, turn: str = TURNS[0], lift: float | None = None) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
@@ -524,7 +524,7 @@ def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int,
 
 
 # ------------------------------------------------------------------------ the plan's sweep -----
-def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData | None = None,
+def plan_is_clear(world: PickPlaceWorld, plan: Plan, attached_pose: mujoco.MjData | None = None,
                   attach: bool = True, fence_margin: float = SequenceConfig.fence_margin) -> bool:
     """Kinematic sweep of the scripted part with the object attached to the gripper:
     no arm contact with anything but the held object, the arms never closer than the fence's
@@ -578,11 +578,11 @@ def plan_is_clear(world: ReplayWorld, plan: Plan, attached_pose: mujoco.MjData |
 
 
 # ------------------------------------------------------------------------- task sampling -----
-def sample_replay_task(rng: np.random.Generator, kind: str,
+def sample_pick_place_task(rng: np.random.Generator, kind: str,
                        scene: SceneConfig = SceneConfig(),
                        env: EnvConfig = EnvConfig(),
                        seq: SequenceConfig = SequenceConfig(),
-                       drift: Callable[[ReplayTask], float] | None = None) -> tuple[ReplayTask, Plan]:
+                       drift: Callable[[PickPlaceTask], float] | None = None) -> tuple[PickPlaceTask, Plan]:
     """A task whose whole plan is kinematically feasible and collision-free, and that plan.
 
     ``drift(task)``: on a moving belt, how far (m) downstream of its drawn pose the task will be
@@ -624,7 +624,7 @@ def _reachable(pregrasp: np.ndarray, arms: tuple[int, ...], dy: float, scene: Sc
     return all(kinematics.tool_down_ik(pregrasp[a] + np.array([0.0, max(dy, 0.0), 0.0]) - bases[a])[1] for a in arms)
 
 
-def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> Plan | None:
+def _clear_plan(task: PickPlaceTask, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> Plan | None:
     """The plan from the home pose if it is feasible and clear; a rod tries each grasp
     separation in turn (and keeps the points of the one that works), a block each way round of
     its transfer (and keeps the turn in ``task.transfer_turn``)."""
@@ -635,7 +635,7 @@ def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: Seque
             task.pregrasp[:, :2] = task.grasp[:, :2]
             if not all(kinematics.tool_down_ik(task.pregrasp[a] - bases[a])[1] for a in task.arms):
                 continue
-        world = ReplayWorld(task, scene, env)
+        world = PickPlaceWorld(task, scene, env)
         for turn in transfer_turns(world, task.grasp):
             plan = make_plan(world, world.home_q.copy(), seq, turn=turn)
             if plan is not None and plan_is_clear(world, plan, fence_margin=seq.fence_margin):
@@ -644,7 +644,7 @@ def _clear_plan(task: ReplayTask, scene: SceneConfig, env: EnvConfig, seq: Seque
     return None
 
 
-def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> bool:
+def pickable_downstream(task: PickPlaceTask, dy: float, scene: SceneConfig, env: EnvConfig, seq: SequenceConfig) -> bool:
     """Whether a planned task still has its pick when the belt has carried it ``dy`` m on: as
     the run plans it there, the approach (and the carry to the mirror) inside the joint limits,
     then a clear carry from the grip of those the run tries (``carry_options``). At ``dy`` 0
@@ -654,7 +654,7 @@ def pickable_downstream(task: ReplayTask, dy: float, scene: SceneConfig, env: En
     moved = dataclasses.replace(task, target=dataclasses.replace(task.target),
                                 coal=[dataclasses.replace(c) for c in task.coal])
     shift_task(moved, np.array([0.0, dy, 0.0]))
-    world = ReplayWorld(moved, scene, env)
+    world = PickPlaceWorld(moved, scene, env)
     plan = make_plan(world, world.home_q.copy(), seq, turn=moved.transfer_turn)
     if plan is None:
         return False

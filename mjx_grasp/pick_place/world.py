@@ -14,12 +14,12 @@ from mjx_grasp import kinematics, objects
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place.tasks import ReplayTask
+from mjx_grasp.pick_place.task import PickPlaceTask
 
 FINGERS_OPEN, FINGERS_CLOSED = 0.07, 0.0  # finger actuator targets
 # Elliptic friction cones plus MuJoCo's no-slip pass keep a held object from creeping out of
 # the soft contacts (docs/replay_physics.md).
-REPLAY_NOSLIP_ITERATIONS = 5
+NOSLIP_ITERATIONS = 5
 # Soft-finger contacts on the object: condim 4 adds torsional friction, so two finger pads
 # resist the object pivoting about the line between them (docs/replay_physics.md).
 OBJECT_CONDIM = 4
@@ -32,7 +32,7 @@ BELT_UPSTREAM = 8.0  # m of slab upstream of the cell: 40 s at 0.2 m/s
 BELT_DRIVE_GAIN = 2e4  # N s/m of the belt's velocity servo: a 0.2 t slab follows its speed within ~10 ms
 
 
-class ReplayWorld:
+class PickPlaceWorld:
     """The replay scene of one task: the reaching scene plus the object (a free convex mesh
     with its material's density) and the coal lumps (static convex meshes).
 
@@ -41,12 +41,12 @@ class ReplayWorld:
     contact friction alone. The slab reaches ``BELT_UPSTREAM`` m upstream of the cell, so
     whatever rode it stays over it for that far."""
 
-    def __init__(self, task: ReplayTask, scene: SceneConfig = SceneConfig(),
+    def __init__(self, task: PickPlaceTask, scene: SceneConfig = SceneConfig(),
                  env: EnvConfig = EnvConfig(), belt_speed: float = 0.0) -> None:
         self.task, self.scene, self.env, self.belt_speed = task, scene, env, float(belt_speed)
         spec = scene_lib.build_spec(scene, env)
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
+        spec.option.noslip_iterations = NOSLIP_ITERATIONS
         t = task.target
         key = spec.keys[0]
         qpos0, ctrl0 = list(key.qpos), list(key.ctrl)

@@ -40,7 +40,7 @@ class Placed:
 
 
 @dataclass
-class ReplayTask:
+class PickPlaceTask:
     target: Placed
     coal: list[Placed]
     arms: tuple[int, ...]  # gripping arms: (a,) or (0, 1)
@@ -86,7 +86,7 @@ def grip_centre(placed: Placed) -> np.ndarray:
     return along * (placed.pos[:2] @ along) + across * mid
 
 
-def grip_width(task: ReplayTask) -> float:
+def grip_width(task: PickPlaceTask) -> float:
     """The object's width along the fingers' closing direction (m): what the gripper must
     open to, and where its fingers stand once they hold it."""
     t = task.target
@@ -137,7 +137,7 @@ def draw_coal(rng: np.random.Generator, target: Placed, keep_clear: np.ndarray, 
     return lumps
 
 
-def shift_task(task: ReplayTask, shift: np.ndarray) -> None:
+def shift_task(task: PickPlaceTask, shift: np.ndarray) -> None:
     """Move the whole task (object, coal, grasp and pre-grasp points) by ``shift`` (3,) in place."""
     task.target.pos = task.target.pos + shift
     for lump in task.coal:
@@ -146,7 +146,7 @@ def shift_task(task: ReplayTask, shift: np.ndarray) -> None:
 
 
 def propose_task(rng: np.random.Generator, kind: str, scene: SceneConfig, env: EnvConfig,
-                 seq: SequenceConfig) -> ReplayTask | None:
+                 seq: SequenceConfig) -> PickPlaceTask | None:
     """One random pose of a new ``kind`` object with its grasp points; None if it does not fit."""
     obj = objects.make_object(kind, rng)
     if obj.grasp == Mode.SINGLE:
@@ -165,7 +165,7 @@ def propose_task(rng: np.random.Generator, kind: str, scene: SceneConfig, env: E
 
 
 def grasp_task(placed: Placed, arms: tuple[int, ...], scene: SceneConfig, env: EnvConfig, seq: SequenceConfig,
-               separation: float | None = None, check_reach: bool = True) -> ReplayTask | None:
+               separation: float | None = None, check_reach: bool = True) -> PickPlaceTask | None:
     """The task of taking ``placed`` with ``arms``: grasp points (one arm across the width at
     the centre; two arms ``separation`` apart along a rod, by default the widest listed that
     fits) and pre-grasp points above them; None if a pre-grasp point is out of its arm's reach
@@ -176,7 +176,7 @@ def grasp_task(placed: Placed, arms: tuple[int, ...], scene: SceneConfig, env: E
     if len(arms) == 1:
         grasp[arms[0]] = [*grip_centre(placed), z]
     else:
-        # sample_replay_task tries the listed separations in turn; start with the widest that fits the rod
+        # sample_pick_place_task tries the listed separations in turn; start with the widest that fits the rod
         sep = separation if separation is not None else min(max(seq.rod_separations),
                                                             placed.obj.mbb.extents[0] - 2 * seq.rod_end_margin)
         grasp = rod_points(placed, sep, z)
@@ -187,7 +187,7 @@ def grasp_task(placed: Placed, arms: tuple[int, ...], scene: SceneConfig, env: E
         _, ok = kinematics.tool_down_ik(pregrasp[a] - bases[a])
         if not ok or np.linalg.norm(pregrasp[a] - bases[a]) > scene.max_reach:
             return None
-    return ReplayTask(target=placed, coal=[], arms=tuple(arms), grasp=grasp, pregrasp=pregrasp,
+    return PickPlaceTask(target=placed, coal=[], arms=tuple(arms), grasp=grasp, pregrasp=pregrasp,
                       finger_yaw=float(kinematics.wrap_angle(placed.yaw + math.pi / 2)))
 
 

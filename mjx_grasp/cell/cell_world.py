@@ -24,10 +24,10 @@ from mjx_grasp.cell.stream import Stream
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig
 from mjx_grasp.pick_place.world import (
     BELT_JOINT,
+    NOSLIP_ITERATIONS,
     OBJECT_CONAFFINITY,
     OBJECT_CONDIM,
-    REPLAY_NOSLIP_ITERATIONS,
-    ReplayWorld,
+    PickPlaceWorld,
     _driven_belt,
 )
 
@@ -42,7 +42,7 @@ def object_name(i: int) -> str:
     return f"obj{i}"
 
 
-class CellWorld(ReplayWorld):
+class CellWorld(PickPlaceWorld):
     """The cell's model and data; ``view(i, task)`` is the replay-world face of object ``i``
     that one pick's episode and planner work with (same model and data)."""
 
@@ -55,7 +55,7 @@ class CellWorld(ReplayWorld):
         self.task = None
         spec = scene_lib.build_spec(scene, env)
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        spec.option.noslip_iterations = REPLAY_NOSLIP_ITERATIONS
+        spec.option.noslip_iterations = NOSLIP_ITERATIONS
         upstream = (scene.belt_y[0] - cell.feed_y) + self.belt_speed * stream.horizon + 1.0
         slab = _driven_belt(spec, scene, upstream=upstream, segment=BELT_SEGMENT)
         add_camera(spec, cell.camera)
@@ -100,7 +100,7 @@ class CellWorld(ReplayWorld):
         self.arm_geoms = np.flatnonzero(self.index.geom_arm >= 0)
         mujoco.mj_forward(m, d)
 
-    def view(self, i: int, task, arms: tuple[int, ...]) -> ReplayWorld:
+    def view(self, i: int, task, arms: tuple[int, ...]) -> PickPlaceWorld:
         """Object ``i`` as a pick's world: the replay world's queries pointed at it, its task
         the one planned from the camera, and arm contacts watched for ``arms`` only."""
         v = copy.copy(self)
@@ -109,7 +109,7 @@ class CellWorld(ReplayWorld):
         return v
 
     @contextlib.contextmanager
-    def probing(self, view: ReplayWorld, box) -> Iterator[ReplayWorld]:
+    def probing(self, view: PickPlaceWorld, box) -> Iterator[PickPlaceWorld]:
         """A pick's view whose object is the detected box ``box`` (a ``Placed`` whose mesh is
         the box), for the planner's sweeps: the probe body takes the box's size and contacts
         for the duration, and the real object is left out of the sweep (its true shape is not
