@@ -29,6 +29,7 @@ JOINT_ORIGINS: tuple[tuple[tuple[float, float, float], tuple[float, float, float
 # Datasheet: +-360 deg on every joint except the elbow (+-160 deg); 180 deg/s on every joint.
 # 2*pi is written as 6.28319, the six digits an MJCF file keeps, so the model and this agree.
 FULL_TURN_LIMIT = 6.28319
+WRIST3 = 5  # the joint index of wrist 3: it turns the gripper about the tool axis, not the arm
 JOINT_LIMITS = np.array([[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 2 + [[-2.79, 2.79]] + [[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 3)
 MAX_JOINT_SPEED = math.pi
 # The controller's joint acceleration in a point-to-point move (rad/s^2, up and down): what the
@@ -205,6 +206,13 @@ def unwrap_near(q: np.ndarray, q_ref: np.ndarray, joints: tuple[int, ...] = (0, 
     for j in joints:
         out[j] += 2 * math.pi * np.round((q_ref[j] - out[j]) / (2 * math.pi))
     return out
+
+
+def ik_near(p: np.ndarray, q_ref: np.ndarray, joints: tuple[int, ...] = (0, 3, 5)) -> tuple[np.ndarray, bool]:
+    """The tool-down IK of ``p`` (base frame), its full-turn ``joints`` unwrapped to lie nearest
+    ``q_ref`` (a continuous path from there); ``ok`` False where ``p`` is out of reach."""
+    q, ok = tool_down_ik(p)
+    return unwrap_near(q, q_ref, joints), bool(ok)
 
 
 def within_limits(q: np.ndarray) -> bool:

@@ -62,6 +62,12 @@ class ForeignObject:
         return float(self.mesh.volume * self.density)
 
 
+def posed(points: np.ndarray, rot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """``points`` (n, 3) of an object's frame in the world, for the object at rotation ``rot``
+    (3, 3) and position ``pos``."""
+    return points @ rot.T + pos
+
+
 def minimum_bounding_box(mesh: trimesh.Trimesh) -> MinimumBoundingBox:
     """trimesh's oriented (minimum-volume) bounding box, extents sorted descending."""
     transform, extents = trimesh.bounds.oriented_bounds(mesh)

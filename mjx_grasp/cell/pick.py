@@ -29,10 +29,9 @@ import threading
 
 import numpy as np
 
-from mjx_grasp import kinematics
 from mjx_grasp.config import SequenceConfig
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place.episode import Episode, EpisodeResult, FenceStop, Setpoints
+from mjx_grasp.pick_place.episode import Episode, EpisodeResult
 from mjx_grasp.pick_place.plan import (
     PHASES,
     Plan,
@@ -46,6 +45,7 @@ from mjx_grasp.pick_place.plan import (
     step_durations,
     transfer_turns,
 )
+from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits
 from mjx_grasp.pick_place.task import Placed
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 
@@ -176,9 +176,7 @@ class CellPick(Episode):
         within the margin waits for it, unless it moves this arm away from the other (two
         arms that came close, each waiting for the other, could otherwise never part). The
         other arm counts both where it is commanded and where its joints are (``_distance``)."""
-        for a in self.arms:
-            if not kinematics.within_limits(q_cmd[a]):
-                raise FenceStop(f"arm{a + 1} command leaves its joint limits")
+        check_joint_limits(q_cmd, self.arms)
         waited = 0.0
         margin = self.seq.fence_margin
         while True:

@@ -29,6 +29,7 @@ from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.plan import make_plan
+from mjx_grasp.pick_place.servo import servo_command
 from mjx_grasp.pick_place.task import PickPlaceTask, Placed, grasp_task, rod_separations
 from mjx_grasp.pick_place.world import FINGERS_OPEN
 from mjx_grasp.reach import in_reach_area as reach_area
@@ -504,8 +505,7 @@ class Cell:
                     p.n += 1
                     point, feed = p.move.at(p.n)
                     rows = list(p.arms)
-                    lead = p.world.servo_lead.reshape(N_AGENTS, 6)
-                    d.ctrl[arm_act[rows]] = point[rows] + lead[rows] * feed.reshape(N_AGENTS, 6)[rows] + p.integral[rows]
+                    d.ctrl[arm_act[rows]] = servo_command(point, feed, p.integral, p.world.servo_lead)[rows]
                 mujoco.mj_step(m, d)
                 step += 1
                 if step % CONTACT_CHECK == 0:

@@ -9,7 +9,7 @@ placement area and lets go, under a safety fence (``episode``). Poses whose plan
 redrawn (the count is reported).
 """
 
-from mjx_grasp.pick_place.episode import OUTCOMES, Episode, EpisodeLog, EpisodeResult, FenceStop, run_episode
+from mjx_grasp.pick_place.episode import OUTCOMES, Episode, EpisodeLog, EpisodeResult, run_episode
 from mjx_grasp.pick_place.plan import (
     PHASES,
     Plan,
@@ -20,12 +20,14 @@ from mjx_grasp.pick_place.plan import (
     sample_pick_place_task,
     wrist3_branches,
 )
+from mjx_grasp.pick_place.servo import FenceStop, Setpoints
 from mjx_grasp.pick_place.task import PickPlaceTask, Placed, grasp_height, grip_centre, propose_task
 from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PickPlaceWorld
 
 __all__ = [
     "FINGERS_CLOSED", "FINGERS_OPEN", "OUTCOMES", "PHASES",
-    "Episode", "EpisodeLog", "EpisodeResult", "FenceStop", "Placed", "Plan", "PickPlaceTask", "PickPlaceWorld", "Unreachable",
+    "Episode", "EpisodeLog", "EpisodeResult", "FenceStop", "Setpoints", "Placed", "Plan", "PickPlaceTask", "PickPlaceWorld",
+    "Unreachable",
     "grasp_height", "grip_centre", "lerp", "make_plan", "plan_is_clear", "propose_task", "run_episode",
     "sample_pick_place_task", "wrist3_branches",
 ]

@@ -35,16 +35,14 @@ from mjx_grasp.pick_place.plan import (
     release_fingers,
     sample_pick_place_task,
 )
+from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, integrate, servo_command
 from mjx_grasp.pick_place.task import PickPlaceTask, grasp_task, shift_task
 from mjx_grasp.pick_place.world import FINGERS_OPEN, PickPlaceWorld, site_pose
 
 OUTCOMES = ("success", "reach_timeout", "missed", "grip_failed", "dropped", "collision", "fence", "missed_placement",
             "not_at_rest", "no_window")
-INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
 IK_TRACK_STEP = 0.04  # s: a step of the IK reach's tracking on a moving belt (not blocking)
 REACHES = ("policy", "oracle", "ik")  # what drives the reach: the trained actors, the ceiling's controller, a scripted move
-WRIST3 = 5  # the joint index of wrist 3 (the flange's rotation about the tool axis)
-INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
 MEET_WAIT_STEP = 0.1  # s: the longest held step while the arms wait at the intercept
 RIDE_STEP = 0.2  # s: a gripping arm rides the belt this long between looks for a clear carry
 
@@ -104,60 +102,6 @@ class EpisodeResult:
                 "cycle_time_s": None if self.cycle_time is None else round(self.cycle_time, 2)}
 
 
-class Setpoints:
-    """The servo set-points of one commanded move, physics step by physics step.
-
-    A reach step (``duration`` None) follows the CR5's point-to-point profile and then may wait
-    to settle; a scripted step ramps linearly over its ``duration``. ``ride`` (2,) flags the
-    arms whose set-points ride a running belt (conveyor tracking), settling included. The
-    replay's episode and the conveyor cell's arms both run their moves through this."""
-
-    def __init__(self, q_from: np.ndarray, q_cmd: np.ndarray, env: EnvConfig, seq: SequenceConfig, dt: float,
-                 belt_speed: float, settle: bool, duration: float | None = None, ride: np.ndarray | None = None) -> None:
-        if duration is None:  # the env's step: a point-to-point move at the CR5's limits, then the wait to settle
-            seconds = float(reach_core.step_time(q_from, q_cmd, env, np))
-            move = float(np.abs(q_cmd - q_from)[:, :WRIST3].max())
-        else:  # a scripted step: one piece of a segment whose time law the plan made
-            seconds, move = duration, 0.0
-        self.ramp = max(1, round(seconds / dt))
-        delta = (q_cmd - q_from).ravel()
-        steps = np.arange(1, self.ramp + 1)
-        if move > 0.0:  # the set-point follows the move's velocity profile, at rest at both ends
-            self.fraction, rate = kinematics.move_profile(dt * steps, move)
-            self.velocity = delta[None] * rate[:, None]
-        else:  # a linear ramp at one speed, up to its last physics step
-            self.fraction = steps / self.ramp
-            self.velocity = np.where((steps < self.ramp)[:, None], delta[None] / (self.ramp * dt), 0.0)
-        self.q_from, self.q_cmd, self.dt, self.ride, self.settle = q_from, q_cmd, dt, ride, settle
-        self.tolerance = seq.settle_tolerance
-        self.substeps = seq.max_substeps if settle else self.ramp
-        self.belt = np.array([0.0, belt_speed, 0.0])
-        self.at_rest = np.zeros_like(self.velocity[0])  # the feed-forward once the ramp is over
-        self.goal = self.previous = q_from
-
-    def at(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """The set-point (2, 6) and its velocity (12,) at physics step ``n`` (from 1)."""
-        along, feed = (self.fraction[n - 1], self.velocity[n - 1]) if n <= self.ramp else (1.0, self.at_rest)
-        point = self.q_from + (self.q_cmd - self.q_from) * along
-        self.goal = self.q_cmd
-        if self.ride is not None:  # the set-point rides the belt: its speed is the feed-forward now
-            point = self.goal = reach_core.track_belt(point, self.belt * (n * self.dt), self.ride, np)
-            feed, self.previous = ((point - self.previous) / self.dt).ravel(), point
-        return point, feed
-
-    def settled(self, n: int, q: np.ndarray, rows: np.ndarray | None = None) -> bool:
-        """A settling move is done once the ramp is over and the joints (the ``rows`` arms'
-        of ``q`` (12,), all by default) are within the tolerance (checked every 5th step)."""
-        if not (self.settle and n >= self.ramp and n % 5 == 0):
-            return False
-        err = np.abs(q.reshape(-1, 6) - self.goal.reshape(-1, 6))
-        return bool(np.max(err if rows is None else err[rows]) < self.tolerance)
-
-
-class FenceStop(Exception):
-    """The safety check refused a command (joint limits or the arms too close)."""
-
-
 class Episode:
     """Runs one task in the replay world: the policy's reach, then the plan, under the fence."""
 
@@ -189,9 +133,7 @@ class Episode:
 
     # -- one control step -----------------------------------------------------------------
     def fence(self, q_cmd: np.ndarray) -> None:
-        for a in range(N_AGENTS):
-            if not kinematics.within_limits(q_cmd[a]):
-                raise FenceStop(f"arm{a + 1} command leaves its joint limits")
+        check_joint_limits(q_cmd, range(N_AGENTS))
         dist = self.world.arm_distance(q_cmd, self.seq.fence_margin)
         if dist < self.seq.fence_margin:
             raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
@@ -226,8 +168,7 @@ class Episode:
         err = self.q_cmd - d.qpos[w.index.arm_qpos]
         # a rate per second, so short scripted steps integrate no faster; at most half the
         # error per step keeps the discrete update from overshooting after a long settle
-        rate = min(INTEGRAL_STEP_MAX, self.seq.integral_rate * (d.time - t_start))
-        self.integral = np.clip(self.integral + rate * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
+        self.integral = integrate(self.integral, err, d.time - t_start, self.seq)
         # fingers may touch the object from the descent on (straddling it, holding it, letting go)
         hits = w.arm_collisions(d, fingers_on_object=PHASES.index(phase) >= PHASES.index("descend"))
         if hits:
@@ -249,7 +190,7 @@ class Episode:
         for n in range(1, move.substeps + 1):
             point, feed = move.at(n)
             # velocity feed-forward: a position servo with damping kv lags a ramp by kv/kp * velocity
-            d.ctrl[arm_act] = point.ravel() + w.servo_lead * feed + self.integral.ravel()
+            d.ctrl[arm_act] = servo_command(point, feed, self.integral, w.servo_lead).ravel()
             mujoco.mj_step(w.model, d)
             if move.settled(n, d.qpos[arm_qpos]):
                 break
@@ -293,7 +234,7 @@ class Episode:
                                          belt=belt * (not meeting), cfg=env)
         no_contact = np.zeros(N_AGENTS, bool)
         options = grasp_wrist3_options(w, self.q_cmd)
-        wrist_goal = self.q_cmd[:, WRIST3].copy()
+        wrist_goal = self.q_cmd[:, kinematics.WRIST3].copy()
         for a, angles in (options or {}).items():
             wrist_goal[a] = angles[0]
         tracking = w.belt_speed > 0 and env.belt_tracking  # the controller's conveyor tracking
@@ -308,7 +249,7 @@ class Episode:
                 if noise is not None:
                     noise[a] = self.rng.normal(0.0, self.noise, ACT_SIZE)
             q, pending = reach_core.disturbed_command(commanded, actions, noise, env, np)
-            q[:, WRIST3] = self._turn_wrist(q, wrist_goal)
+            q[:, kinematics.WRIST3] = self._turn_wrist(q, wrist_goal)
             self.control(q, self.finger_cmd, "reach", ride=has_target if tracking and not meeting else None)
             out_of_area = None
             if meeting and self._arrived():  # the object is here before the arms hold
@@ -409,9 +350,9 @@ class Episode:
         """Wrist 3's command for a reach step to ``q`` (2, 6): toward ``goal`` (2,), by no more
         than the step's largest other joint move or one shortest step at the speed limit, so
         turning it never lengthens a step."""
-        move = np.abs(q[:, :WRIST3] - self.q_cmd[:, :WRIST3]).max()
+        move = np.abs(q[:, :kinematics.WRIST3] - self.q_cmd[:, :kinematics.WRIST3]).max()
         limit = max(move, kinematics.MAX_JOINT_SPEED * self.world.env.min_step_time)  # as reach.step_time
-        return self.q_cmd[:, WRIST3] + np.clip(goal - self.q_cmd[:, WRIST3], -limit, limit)
+        return self.q_cmd[:, kinematics.WRIST3] + np.clip(goal - self.q_cmd[:, kinematics.WRIST3], -limit, limit)
 
     def _on_object(self, points: np.ndarray) -> np.ndarray:
         """``points`` (2, 3) given at the object's pose at the start, where they are now."""
@@ -457,7 +398,8 @@ class Episode:
             if not ok:
                 raise FenceStop(f"arm{a + 1}: the belt carried the grasp point out of reach")
             qa = kinematics.unwrap_near(qa, q_plan[a], joints=(0, 3))
-            qa[WRIST3] = kinematics.wrist3_for_yaw(qa[0], kinematics.finger_yaw(q_plan[a]), near=q_plan[a][WRIST3])
+            qa[kinematics.WRIST3] = kinematics.wrist3_for_yaw(qa[0], kinematics.finger_yaw(q_plan[a]),
+                                               near=q_plan[a][kinematics.WRIST3])
             q[a] = qa
         return q
 
