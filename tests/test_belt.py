@@ -320,8 +320,8 @@ def test_a_grip_without_a_clear_carry_rides_the_belt_and_looks_again():
         mp.setattr(episode_lib.Episode, "_carry_plan", blocked_twice)
         result = pick_place.run_episode(None, "gangue", np.random.default_rng(4), reach="ik", belt_speed=speed)
     assert result.outcome == "success", result.summary()
-    assert result.carry_search == pytest.approx(2 * episode_lib.RIDE_STEP)
-    assert misses[1] - misses[0] == pytest.approx(episode_lib.RIDE_STEP, abs=0.01)
+    assert result.carry_search == pytest.approx(2 * SequenceConfig().ride_step)
+    assert misses[1] - misses[0] == pytest.approx(SequenceConfig().ride_step, abs=0.01)
     log = result.log.arrays()
     grip = log["phase"] == pick_place.PHASES.index("grip")
     t, tcp = log["time"][grip], log["tcp"][grip]
@@ -334,7 +334,7 @@ def test_a_grip_without_a_clear_carry_rides_the_belt_and_looks_again():
         mp.setattr(episode_lib.Episode, "_carry_plan", lambda self: None)
         result = pick_place.run_episode(None, "gangue", np.random.default_rng(4), reach="ik", belt_speed=speed)
     assert result.outcome == "fence" and "no safe, clear carry" in result.detail
-    assert result.carry_search == pytest.approx(SequenceConfig().carry_search_time, abs=episode_lib.RIDE_STEP)
+    assert result.carry_search == pytest.approx(SequenceConfig().carry_search_time, abs=SequenceConfig().ride_step)
 
 
 def test_the_grasp_is_planned_again_for_a_lump_that_turned_on_the_belt():
@@ -368,7 +368,8 @@ def test_the_grasp_is_planned_again_for_a_lump_that_turned_on_the_belt():
 
 def test_an_approach_only_plan_ends_with_the_grip_and_sweeps():
     from mjx_grasp import pick_place
-    from mjx_grasp.pick_place.plan import make_plan, plan_is_clear
+    from mjx_grasp.pick_place.plan import make_plan
+    from mjx_grasp.pick_place.sweep import plan_is_clear
 
     task, full = pick_place.sample_pick_place_task(np.random.default_rng(2), "wood")
     world = pick_place.PickPlaceWorld(task)
@@ -381,7 +382,7 @@ def test_an_approach_only_plan_ends_with_the_grip_and_sweeps():
 
 def test_a_replay_task_starts_its_reach_and_approach_upstream_and_two_arms_lead_longer():
     from mjx_grasp import pick_place
-    from mjx_grasp.pick_place.episode import belt_start
+    from mjx_grasp.pick_place.belt import belt_start
 
     def start(speed: float, seq: SequenceConfig) -> tuple:
         out = belt_start(task, speed, SCENE, env, seq)
@@ -413,7 +414,7 @@ def test_a_replay_task_starts_its_reach_and_approach_upstream_and_two_arms_lead_
 
 def test_a_task_the_window_makes_late_is_drawn_only_if_its_pick_exists_where_it_will_be_gripped():
     from mjx_grasp import pick_place
-    from mjx_grasp.pick_place.plan import pickable_downstream
+    from mjx_grasp.pick_place.sampling import pickable_downstream
 
     seq, env = SequenceConfig(), EnvConfig()
     task, _ = pick_place.sample_pick_place_task(np.random.default_rng(6), "rod")

@@ -8,7 +8,6 @@ sequence without a trained policy; the policy-driven numbers are measured by
 import dataclasses
 import json
 import math
-import os
 
 import jax
 import numpy as np
@@ -22,7 +21,7 @@ from mjx_grasp.modes import Mode
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
 
 
-PLANS: dict[pick_place.PickPlaceWorld, pick_place.plan.Plan] = {}  # the plan each episode ran
+PLANS: dict[pick_place.PickPlaceWorld, pick_place.Plan] = {}  # the plan each episode ran
 
 
 def _episode(kind: str, seed: int, plan_hook=None) -> tuple[pick_place.EpisodeResult, pick_place.PickPlaceWorld]:
@@ -154,9 +153,8 @@ def _replace_lift(arm: int, target: np.ndarray, world: pick_place.PickPlaceWorld
     def hook(plan):
         lift = np.flatnonzero(plan.phase == pick_place.PHASES.index("lift"))
         start = plan.q[lift[0] - 1, arm]
-        q, ok = kinematics.tool_down_ik(target - world.bases[arm])
+        q, ok = kinematics.ik_near(target - world.bases[arm], start)
         assert ok
-        q = kinematics.unwrap_near(q, start)
         q[5] = start[5]
         plan.q[lift, arm] = pick_place.lerp(start, q, len(lift))
         return plan
@@ -212,26 +210,11 @@ def untrained_policy(tmp_path_factory):
     return export.write_policy(run / "best_policy.npz", actor, to_dict(cfg), {"score": 0.0})
 
 
-def _rendering_available() -> bool:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    try:
-        import mujoco
-
-        from mjx_grasp import scene
-
-        mujoco.Renderer(scene.load_model(), 32, 32).close()
-        return True
-    except Exception:
-        return False
-
-
-def test_replay_command_line_writes_results_plots_and_video(untrained_policy, tmp_path, capsys):
+def test_pick_place_command_line_writes_results_plots_and_video(untrained_policy, tmp_path, capsys, rendering):
     video = tmp_path / "replay.mp4"
     plots = tmp_path / "plots"
-    has_gl = _rendering_available()
-    if not has_gl and os.environ.get("MJX_GRASP_REQUIRE_GL"):
-        pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
-    base = ["replay", str(untrained_policy), "--object", "wood", "--episodes", "2", "--seed", "4", "--json"]
+    has_gl = rendering
+    base = ["pick-place", str(untrained_policy), "--object", "wood", "--episodes", "2", "--seed", "4", "--json"]
     media = ["--plots", str(plots)] + (["--video", str(video), "--video-size", "96", "64"] if has_gl else [])
     assert eval_cli.main(base + media) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
@@ -249,11 +232,7 @@ def test_replay_command_line_writes_results_plots_and_video(untrained_policy, tm
     assert again == summary
 
 
-def test_video_frames_show_the_arms_links_and_fingers(tmp_path):
-    if not _rendering_available():
-        if os.environ.get("MJX_GRASP_REQUIRE_GL"):
-            pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
-        pytest.skip("no offscreen rendering here")
+def test_video_frames_show_the_arms_links_and_fingers(tmp_path, needs_rendering):
     import mujoco
 
     from mjx_grasp import scene
@@ -347,7 +326,7 @@ def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
     speed, accel = math.pi, 8.0
     for length in (2.0, 0.1):  # long enough to cruise; too short (triangular)
         s = np.linspace(0.0, length, 4001)
-        t = pick_place.plan.time_law(s, speed, accel)
+        t = pick_place.time_law(s, speed, accel)
         cruise = length >= speed**2 / accel
         total = length / speed + speed / accel if cruise else 2 * math.sqrt(length / accel)
         assert t[0] == 0.0 and t[-1] == pytest.approx(total, rel=1e-9)
@@ -356,7 +335,7 @@ def test_the_time_law_is_the_trapezoid_and_keeps_its_limits():
         assert v.max() <= speed * (1 + 1e-6)
         mid = (t[1:] + t[:-1]) / 2
         assert np.abs(np.diff(v) / np.diff(mid)).max() <= accel * (1 + 1e-3)
-    assert pick_place.plan.time_law(np.zeros(3), speed, accel).tolist() == [0.0, 0.0, 0.0]
+    assert pick_place.time_law(np.zeros(3), speed, accel).tolist() == [0.0, 0.0, 0.0]
 
 
 @pytest.mark.parametrize("kind", ["gangue", "rod"])
@@ -366,11 +345,11 @@ def test_scripted_steps_keep_the_joint_carry_and_finger_limits(kind):
     joint_speed = np.abs(np.diff(q, axis=0)).max(axis=(1, 2)) / plan.duration
     assert joint_speed.max() <= SEQ.script_joint_speed * (1 + 1e-9)
     assert plan.duration.min() >= SEQ.script_min_step
-    carried = np.isin(plan.phase, [pick_place.PHASES.index(p) for p in pick_place.plan.CARRY_PHASES])
+    carried = np.isin(plan.phase, [pick_place.PHASES.index(p) for p in pick_place.CARRY_PHASES])
     tcp_speed = np.linalg.norm(np.diff(plan.tcp[:, list(task.arms)], axis=0), axis=-1).max(axis=1) / plan.duration[1:]
     assert tcp_speed[carried[1:]].max() <= SEQ.carry_speed * (1 + 1e-9)
     assert tcp_speed[carried[1:]].max() > 0.5 * SEQ.carry_speed  # the carry limit is what binds the transfer
-    f = np.concatenate([np.full((1, 2), pick_place.world.FINGERS_OPEN), plan.fingers])
+    f = np.concatenate([np.full((1, 2), pick_place.FINGERS_OPEN), plan.fingers])
     start = f[:-1].copy()  # where the fingers stand at each step's start: at the release, on the object
     start[np.flatnonzero(plan.phase == pick_place.PHASES.index("release"))[0], list(task.arms)] = \
         pick_place.plan.finger_openings(task, SEQ)[0]
@@ -403,9 +382,9 @@ def test_a_carry_planned_at_the_grip_is_tried_at_every_landing_and_turn_then_hig
     plan = PLANS[world]
     q_grip = plan.q[plan.attached_from - 1]
     grasp = np.array([world.tcp_of(a, q_grip[a]) for a in range(2)])
-    options = list(pick_place.plan.carry_options(world, grasp, SEQ))
-    turns = pick_place.plan.transfer_turns(world, grasp)
-    assert len(options) == 2 * len(pick_place.plan.LANDING_OFFSETS) * len(turns)
+    options = list(pick_place.carry_options(world, grasp, SEQ))
+    turns = pick_place.transfer_turns(world, grasp)
+    assert len(options) == 2 * len(SEQ.landing_offsets) * len(turns)
     assert options[0] == (SEQ.lift_height, 0.0, turns[0])  # the usual carry first
     assert {o[0] for o in options[len(options) // 2:]} == {SEQ.high_lift_height}  # the high lift last
     for lift in (SEQ.lift_height, SEQ.high_lift_height):
@@ -424,9 +403,8 @@ def test_a_rod_gripped_off_the_middle_crosses_as_near_its_side_as_both_arms_reac
     world = pick_place.PickPlaceWorld(task)
     q = world.home_q.copy()
     for a in (0, 1):
-        q_a, ok = kinematics.tool_down_ik(task.grasp[a] - world.bases[a])
+        q[a], ok = kinematics.ik_near(task.grasp[a] - world.bases[a], world.home_q[a])
         assert ok
-        q[a] = kinematics.unwrap_near(q_a, world.home_q[a])
     carry = pick_place.plan.make_carry_plan(world, q, SEQ)
     transfer = carry.tcp[carry.phase == pick_place.PHASES.index("transfer")]
     over_bases = np.argmin(np.abs(transfer[:, :, 0].mean(axis=1)))  # where the rod passes the bases' line
@@ -453,9 +431,9 @@ def test_a_one_arm_transfer_turns_the_shorter_way_unless_that_way_is_not_clear()
             assert shorter is None or not pick_place.plan_is_clear(world, shorter)
             assert swing * (1 if a == 1 else -1) > 0  # away from the other arm: arm 1 clockwise
         seen.add(task.transfer_turn)
-        if seen == set(pick_place.plan.TURNS):
+        if seen == set(pick_place.TURNS):
             break
-    assert seen == set(pick_place.plan.TURNS)
+    assert seen == set(pick_place.TURNS)
 
 
 def test_the_scripted_phases_take_their_planned_time_and_stay_near_the_speed_limit(wood_run):

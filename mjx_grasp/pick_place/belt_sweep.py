@@ -1,4 +1,4 @@
-"""Replay success and cycle time against belt speed (``eval.py belt``).
+"""Pick-and-place success and cycle time against belt speed (``eval.py belt``).
 
 Every (speed, object kind) cell is one ``replay_suite`` of its own episodes on the same seed,
 so a speed's figures do not depend on which other speeds were run. Cells run in worker
@@ -24,7 +24,7 @@ CSV_FIELDS = ("belt_speed", "kind", "episodes", "successes", "success_rate", "ci
 
 
 def _cell(policy_path: str, kind: str, speed: float, episodes: int, seed: int, belt_reach: str) -> dict[str, Any]:
-    """One kind at one speed: the replay suite's summary of it (run in a worker process)."""
+    """One kind at one speed: the pick-and-place suite's summary of it (run in a worker process)."""
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place.suite import replay_suite
     from mjx_grasp.rundir import load_trained
@@ -43,7 +43,7 @@ def _cell(policy_path: str, kind: str, speed: float, episodes: int, seed: int, b
 def belt_sweep(policy_path: pathlib.Path, speeds: list[float], episodes: int, seed: int,
                kinds: tuple[str, ...] = FOREIGN_KINDS, workers: int = 1, progress: bool = False,
                belt_reach: str = BELT_REACHES[0]) -> dict[str, Any]:
-    """Replay success per kind at each belt speed, ``episodes`` per cell, and the cycle times;
+    """Pick-and-place success per kind at each belt speed, ``episodes`` per cell, and the cycle times;
     ``belt_reach``: how the reach meets the object (``SequenceConfig.belt_reach``)."""
     jobs = [(str(policy_path), kind, float(v), episodes, seed, belt_reach) for v in speeds for kind in kinds]
     bar = None
@@ -117,7 +117,7 @@ def plot_sweep(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
         ax.errorbar(v, p, yerr=err, marker="o", capsize=3, label=kind.replace("_", " "))
     ax.axhline(50, color="grey", lw=0.8, ls=":")
     ax.set_xlabel("belt speed (m/s)")
-    ax.set_ylabel("replay success (%)")
+    ax.set_ylabel("pick-and-place success (%)")
     ax.set_ylim(-3, 103)
     ax.set_title(f"Pick success on a moving belt ({result['episodes_per_cell']} episodes per point)")
     ax.legend()

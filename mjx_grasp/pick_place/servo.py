@@ -1,6 +1,6 @@
 """The joint controller both the pick and place and the conveyor cell run: a move's set-points
 physics step by physics step, the servo law that turns them into actuator targets, its integral
-action, and the fence's joint-limit rule (docs/replay_physics.md).
+action, and the fence's joint-limit rule (docs/pick_place_physics.md).
 
 Set-point ramps carry velocity feed-forward (a position servo with damping kv lags a ramp by
 kv/kp times its velocity); the integral action lets the set-point drift to cancel steady errors
@@ -18,9 +18,6 @@ from mjx_grasp import kinematics
 from mjx_grasp import reach as reach_core
 from mjx_grasp.config import EnvConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
-
-INTEGRAL_LIMIT = 0.05  # rad of set-point correction at most
-INTEGRAL_STEP_MAX = 0.5  # of the joint error added to the correction in one control step
 
 
 class FenceStop(Exception):
@@ -43,10 +40,11 @@ def servo_command(point: np.ndarray, feed: np.ndarray, integral: np.ndarray, lea
 
 def integrate(integral: np.ndarray, err: np.ndarray, elapsed: float, seq: SequenceConfig) -> np.ndarray:
     """The integral correction after a move of ``elapsed`` s that ended ``err`` (rad) short: a
-    rate per second, so short scripted steps integrate no faster, and at most half the error
-    per step, which keeps the discrete update from overshooting after a long settle."""
-    rate = min(INTEGRAL_STEP_MAX, seq.integral_rate * elapsed)
-    return np.clip(integral + rate * err, -INTEGRAL_LIMIT, INTEGRAL_LIMIT)
+    rate per second (``seq.integral_rate``), so short scripted steps integrate no faster, and at
+    most ``seq.integral_step_max`` of the error per step, which keeps the discrete update from
+    overshooting after a long settle; the correction stays within ``seq.integral_limit``."""
+    rate = min(seq.integral_step_max, seq.integral_rate * elapsed)
+    return np.clip(integral + rate * err, -seq.integral_limit, seq.integral_limit)
 
 
 class Setpoints:
@@ -55,7 +53,7 @@ class Setpoints:
     A reach step (``duration`` None) follows the CR5's point-to-point profile and then may wait
     to settle; a scripted step ramps linearly over its ``duration``. ``ride`` (2,) flags the
     arms whose set-points ride a running belt (conveyor tracking), settling included. The
-    replay's episode and the conveyor cell's arms both run their moves through this."""
+    pick and place's episode and the conveyor cell's arms both run their moves through this."""
 
     def __init__(self, q_from: np.ndarray, q_cmd: np.ndarray, env: EnvConfig, seq: SequenceConfig, dt: float,
                  belt_speed: float, settle: bool, duration: float | None = None, ride: np.ndarray | None = None) -> None:

@@ -1,4 +1,4 @@
-"""The pick-and-place suite: many replay episodes, their summary (``eval.py replay``).
+"""The pick-and-place suite: many episodes, their summary (``eval.py pick-place``).
 
 The episodes are reproducible: episode ``i`` of seed ``s`` draws its object, pose, coal and
 action noise from ``numpy.random.default_rng([s, i])`` alone, so any episode can be rerun by
@@ -18,7 +18,7 @@ from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.evaluation import rate
 from mjx_grasp.objects import FOREIGN_KINDS
 from mjx_grasp.pick_place.episode import run_episode
-from mjx_grasp.pick_place.plan import PHASES
+from mjx_grasp.pick_place.script import PHASES
 
 
 def episode_kind(object_choice: str, seed: int, i: int) -> str:
@@ -46,7 +46,7 @@ def replay_suite(policy: Any, object_choice: str, episodes: int, seed: int, nois
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=episodes, desc="replay", unit="episode")
+        bar = tqdm(total=episodes, desc="pick-place", unit="episode")
     for i in range(episodes):
         kind = episode_kind(object_choice, seed, i)
         rng = np.random.default_rng([seed, i])

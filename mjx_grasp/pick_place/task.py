@@ -1,4 +1,4 @@
-"""Replay tasks: a foreign object lying on the belt among coal lumps, and its grasp points.
+"""Pick-and-place tasks: a foreign object lying on the belt among coal lumps, and its grasp points.
 
 The object's minimum bounding box decides one arm (block-like) or two (rod-like). One arm
 grips across the object's width at its centre of mass; two arms grip a rod at two points along
@@ -18,6 +18,8 @@ from mjx_grasp import kinematics, objects
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
+
+ROD_CENTRE_Y = 0.1  # m: a rod's centre is drawn at most this far off y = 0 (the planner's transfer relies on it)
 
 
 @dataclass
@@ -78,7 +80,7 @@ def grip_centre(placed: Placed) -> np.ndarray:
     """Where the fingers should close, in (x, y): midway across the object's width along the
     closing direction (d2), so both fingers touch at once and do not shove it sideways; along
     its length (d1) at the centre of mass."""
-    v = placed.obj.mesh.vertices @ placed.rot.T + placed.pos
+    v = objects.posed(placed.obj.mesh.vertices, placed.rot, placed.pos)
     across = np.array([-math.sin(placed.yaw), math.cos(placed.yaw)])
     along = np.array([math.cos(placed.yaw), math.sin(placed.yaw)])
     w = v[:, :2] @ across
@@ -155,7 +157,8 @@ def propose_task(rng: np.random.Generator, kind: str, scene: SceneConfig, env: E
         placed = lay_on_belt(obj, rng.uniform([x0, y0], [x1, y1]), float(rng.uniform(-math.pi, math.pi)), scene.belt_top)
         arms: tuple[int, ...] = (arm,)
     else:
-        centre = np.array([rng.uniform(scene.belt_x[0] + 0.1, scene.belt_x[1] - 0.1), rng.uniform(-0.1, 0.1)])
+        centre = np.array([rng.uniform(scene.belt_x[0] + 0.1, scene.belt_x[1] - 0.1),
+                           rng.uniform(-ROD_CENTRE_Y, ROD_CENTRE_Y)])
         yaw = math.pi / 2 + float(rng.uniform(-env.rod_max_angle, env.rod_max_angle))
         placed = lay_on_belt(obj, centre, yaw, scene.belt_top)
         arms = (0, 1)

@@ -1,8 +1,8 @@
-"""The replay world: the reaching scene plus a task's object and coal, with real contacts.
+"""The pick-and-place world: the reaching scene plus a task's object and coal, with real contacts.
 
 The object is a free convex mesh with its material's density; the coal lumps are static
 convex meshes. The contact and solver settings that make a grip hold are explained, with the
-measurements that chose them, in docs/replay_physics.md.
+measurements that chose them, in docs/pick_place_physics.md.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from mjx_grasp.pick_place.task import PickPlaceTask
 
 FINGERS_OPEN, FINGERS_CLOSED = 0.07, 0.0  # finger actuator targets
 # Elliptic friction cones plus MuJoCo's no-slip pass keep a held object from creeping out of
-# the soft contacts (docs/replay_physics.md).
+# the soft contacts (docs/pick_place_physics.md).
 NOSLIP_ITERATIONS = 5
 # Soft-finger contacts on the object: condim 4 adds torsional friction, so two finger pads
-# resist the object pivoting about the line between them (docs/replay_physics.md).
+# resist the object pivoting about the line between them (docs/pick_place_physics.md).
 OBJECT_CONDIM = 4
-# An object in the replay touches everything that can carry, hold or hit it.
+# An object in the pick-and-place world touches everything that can carry, hold or hit it.
 OBJECT_CONAFFINITY = (scene_lib.WORLD_BIT | scene_lib.OBJECT_BIT | scene_lib.CARRIER_BIT | scene_lib.COAL_BIT
                       | sum(scene_lib.FINGER_BITS) | sum(scene_lib.DISTAL_BITS) | sum(scene_lib.PROXIMAL_BITS))
 PLACEMENT_RIM_WALL = 2 * scene_lib.PLACEMENT_RIM_HALF_THICKNESS
@@ -33,7 +33,7 @@ BELT_DRIVE_GAIN = 2e4  # N s/m of the belt's velocity servo: a 0.2 t slab follow
 
 
 class PickPlaceWorld:
-    """The replay scene of one task: the reaching scene plus the object (a free convex mesh
+    """The pick-and-place scene of one task: the reaching scene plus the object (a free convex mesh
     with its material's density) and the coal lumps (static convex meshes).
 
     With ``belt_speed`` > 0 (m/s) the belt runs: its slab slides along +y on a joint that a
@@ -74,7 +74,7 @@ class PickPlaceWorld:
         mujoco.mj_forward(m, self.data)
 
     def _bind(self, model: mujoco.MjModel, object_name: str) -> None:
-        """Look up, once, what the episode needs of a compiled replay model: its data, a
+        """Look up, once, what the episode needs of a compiled pick-and-place model: its data, a
         scratch copy, the arms' ids and servo gains, and the focused object ``object_name``."""
         m = self.model = model
         self.data = mujoco.MjData(m)
@@ -123,6 +123,10 @@ class PickPlaceWorld:
         base = np.eye(4)
         base[:3, 3] = self.bases[arm]
         return kinematics.forward_kinematics(q, base)[1][:3, 3]
+
+    def tcp_points(self, q: np.ndarray) -> np.ndarray:
+        """Both arms' TCPs (2, 3) in the world at joint angles ``q`` (2, 6)."""
+        return np.array([self.tcp_of(a, q[a]) for a in range(N_AGENTS)])
 
     # -- contacts ------------------------------------------------------------------------
     def arm_collisions(self, d: mujoco.MjData, fingers_on_object: bool = True) -> list[str]:
@@ -190,7 +194,7 @@ class PickPlaceWorld:
         area's rim (footprint only)."""
         rot = d.xmat[self.object_body].reshape(3, 3)
         mesh = (obj if obj is not None else self.task.target.obj).mesh
-        return inside_placement_area(mesh.vertices @ rot.T + d.xpos[self.object_body], self.scene, margin)
+        return inside_placement_area(objects.posed(mesh.vertices, rot, d.xpos[self.object_body]), self.scene, margin)
 
 
 def _driven_belt(spec: mujoco.MjSpec, scene: SceneConfig, upstream: float = BELT_UPSTREAM,
