@@ -1,13 +1,14 @@
 """The conveyor cell's capacity: the most objects any dispatcher could remove, against arrivals.
 
     python bench/cell_capacity.py POLICY [--rates 1 2 4] [--seeds 101 102 ...] [--minutes 10]
-        [--belt-speed 0.1] [--busy 11/14 8/10 6/8 4/5]
+        [--belt-speed 0.1] [--busy 11/13 8/10 6/8 4/5]
 
 For each rate and stream seed, every arrival's pick windows are planned from its true box as it
 lands (``Cell.true_windows``: a perfect camera; the picks are not run), and the exact best
 schedule (``capacity.best_schedule``) is found for each pair of busy times (block / rod, seconds
-an arm is held from a pick's start until it is home; the cell's dispatcher assumes 11 / 14, and
-measured picks take 9-15 s). One JSON line per rate and seed, then one summary line per rate:
+an arm is held from a pick's start until it is home; the cell's dispatcher assumes
+``CellConfig.block_busy`` / ``rod_busy``, and docs/conveyor_cell.md has the measured pick
+times). One JSON line per rate and seed, then one summary line per rate:
 the bound's share of the arrivals over all seeds, at each busy pair. This says what a rate asks
 of the cell before any pick runs (docs/conveyor_cell.md, "Capacity").
 """
@@ -35,13 +36,13 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=list(range(101, 109)))
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--belt-speed", type=float, default=0.1)
-    p.add_argument("--busy", type=_busy, nargs="+", default=[(11.0, 14.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)])
+    p.add_argument("--busy", type=_busy, nargs="+", default=[(11.0, 13.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)],
+                   help="block/rod busy seconds; the first pair is CellConfig's block_busy / rod_busy")
     args = p.parse_args()
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from mjx_grasp.cell import capacity
-    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.cell import Cell, capacity
     from mjx_grasp.config import CellConfig
     from mjx_grasp.rundir import load_trained
 

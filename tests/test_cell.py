@@ -8,6 +8,7 @@ import pathlib
 
 import numpy as np
 import pytest
+from _rendering import require_rendering
 from scipy import stats
 
 import eval as eval_cli
@@ -22,21 +23,8 @@ from mjx_grasp.policy import load_policy
 from mjx_grasp.rundir import load_trained
 
 SCENE = SceneConfig()
-CONVEYOR_POLICY = pathlib.Path(__file__).resolve().parents[1] / "docs" / "belt_sweep" / "conveyor_s0.npz"
-
-
-def _need_rendering() -> None:
-    """The cell's camera renders with MuJoCo's offscreen renderer: skip without one (CI has it)."""
-    import mujoco
-
-    from mjx_grasp import scene
-
-    try:
-        mujoco.Renderer(scene.load_model(), 32, 32).close()
-    except Exception:
-        if os.environ.get("MJX_GRASP_REQUIRE_GL"):
-            pytest.fail("offscreen rendering unavailable (install libegl1 libgl1-mesa-dri)")
-        pytest.skip("no offscreen rendering here")
+CONVEYOR_POLICY = pathlib.Path(__file__).resolve().parent / "fixtures" / "conveyor_policy.npz"  # a trained conveyor policy
+STEP = CellConfig().window_step
 
 
 # ----------------------------------------------------------------------------- arrivals -----
@@ -90,7 +78,10 @@ def test_a_stream_lands_its_objects_on_the_belt_clear_of_each_other_and_of_the_c
 def test_cell_config_refuses_bad_values():
     for bad, message in [(dict(belt_speed=0.0), "belt_speed"), (dict(rate=-1.0), "rate"),
                          (dict(mix=(("coal", 1.0),)), "unknown kind"), (dict(mix=(("rod", 1.0), ("rod", 2.0))), "twice"),
-                         (dict(camera=CameraConfig(fps=0.0)), "fps")]:
+                         (dict(camera=CameraConfig(fps=0.0)), "fps"), (dict(dispatch_period=0.0), "dispatch_period"),
+                         (dict(plan_jobs=0), "plan_jobs"), (dict(return_steps=0), "return_steps"),
+                         (dict(fell_below=-0.01), "fell_below"),
+                         (dict(camera=CameraConfig(top_percentile=101.0)), "top_percentile")]:
         with pytest.raises(ConfigError, match=message):
             CellConfig(**bad).validate()
 
@@ -125,7 +116,7 @@ def test_back_projection_inverts_the_pinhole_camera():
 def still_scene():
     """Three objects lying still on a stopped stretch of the cell's belt, the arms at home
     (clear of the grippers, which hang over the belt at x = 0.65 m)."""
-    _need_rendering()
+    require_rendering()
     from mjx_grasp.cell.camera import Camera
     from mjx_grasp.cell.cell_world import CellWorld
 
@@ -167,7 +158,7 @@ def test_detections_match_the_true_boxes_and_classes(still_scene):
     assert sorted(found) == [0, 1, 2] and all(d.complete for d in found.values())
     for i, p in enumerate(placed):
         d = found[i]
-        centre, yaw, extents = true_box(p.obj, p.pos, p.rot, SCENE.belt_top)
+        centre, yaw, extents = true_box(p.obj, p.pos, p.rot, SCENE.belt_top, camera.cfg.top_percentile)
         assert np.linalg.norm(d.centre[:2] - centre[:2]) < 6e-3  # a few pixels of 4 mm
         assert abs(2 * (d.centre[2] - SCENE.belt_top) - 2 * (centre[2] - SCENE.belt_top)) < 6e-3
         assert d.mode == p.obj.grasp
@@ -201,7 +192,7 @@ def test_an_object_under_an_arm_is_not_a_complete_view(still_scene):
 
 def test_box_of_points_stands_on_the_belt():
     pts = np.array([[0, 0, -0.12], [0.2, 0, -0.12], [0.2, 0.05, -0.12], [0, 0.05, -0.12]], float)
-    centre, yaw, extents = box_of_points(pts, -0.22)
+    centre, yaw, extents = box_of_points(pts, -0.22, CameraConfig().top_percentile)
     np.testing.assert_allclose(centre, [0.1, 0.025, -0.17], atol=1e-12)
     np.testing.assert_allclose(extents, [0.2, 0.1, 0.05], atol=1e-12)
     assert yaw == pytest.approx(0.0)
@@ -275,7 +266,7 @@ def test_free_arms_get_the_most_urgent_blocks_each():
 
 def test_clashing_blocks_are_not_worked_by_both_arms_at_once():
     """Two blocks side by side, one in each arm's window: if their arms would meet, the second
-    starts only once the first's belt phase (its start to BELT_CLEAR after its grip) is over;
+    starts only once the first's belt phase (its start to belt_clear after its grip) is over;
     blocks that do not clash go at once, and a clash with a pick already under way counts too."""
     queue = [_c(1, (0,), 0.0, 12.0), _c(2, (1,), 0.0, 20.0)]
     both = sorted(dispatch.choose(queue, (0, 1), now=1.0, cell=CELL))
@@ -286,7 +277,7 @@ def test_clashing_blocks_are_not_worked_by_both_arms_at_once():
 
     assert dispatch.choose(queue, (0, 1), now=1.0, cell=CELL, clash=clash) == [(1, (0,))]
     taken = dispatch.schedule([1, 2], {1: [queue[0]], 2: [queue[1]]}, {0: 1.0, 1: 1.0}, CELL, clash=clash)
-    assert taken == [(1, (0,), 1.0), (2, (1,), 1.0 + CELL.reach_lead + dispatch.BELT_CLEAR)]
+    assert taken == [(1, (0,), 1.0), (2, (1,), 1.0 + CELL.reach_lead + CELL.belt_clear)]
     # arm 1 already on block 1 since t = 0.5: block 2 waits for it, an unrelated block does not
     running = ((1, (0,), 0.5),)
     assert dispatch.choose([queue[1]], (1,), now=1.0, cell=CELL, busy_until={0: 12.0}, running=running,
@@ -354,7 +345,7 @@ def test_a_window_is_when_the_belt_carries_the_point_through_the_arms_area():
 
     v = 0.1
     point = np.array([[0.65, -1.0, SCENE.belt_top + 0.15], [0.0, 0.0, 0.0]])
-    win = dispatch.window(point, (0,), at=2.0, speed=v, scene=SCENE)
+    win = dispatch.window(point, (0,), at=2.0, speed=v, scene=SCENE, step=STEP)
     # independent check on a fine grid of times: inside exactly within [opens, closes]
     for t in np.arange(2.0, 25.0, 0.05):
         moved = point + np.array([0.0, v * (t - 2.0), 0.0])
@@ -372,8 +363,8 @@ def test_an_intercept_may_set_off_a_reach_before_its_points_come_into_reach():
     v, reach_s, approach = 0.1, 2.6, 1.4
     pregrasp = np.array([[0.65, -1.0, SCENE.belt_top + 0.15], [0.0, 0.0, 0.0]])
     grasp = pregrasp - np.array([0.0, 0.0, 0.12])
-    each = [dispatch.window(p, (0,), at=2.0, speed=v, scene=SCENE) for p in (pregrasp, grasp)]
-    win = dispatch.meeting_window((pregrasp, grasp), (0,), 2.0, v, SCENE, reach_s, approach)
+    each = [dispatch.window(p, (0,), at=2.0, speed=v, scene=SCENE, step=STEP) for p in (pregrasp, grasp)]
+    win = dispatch.meeting_window((pregrasp, grasp), (0,), 2.0, v, SCENE, STEP, reach_s, approach)
     # the arms meet it once both points are in reach, and grip it before either leaves
     assert win.meets == max(w.opens for w in each) and win.closes == min(w.closes for w in each)
     assert win.opens == pytest.approx(win.meets - reach_s)  # a reach before the meeting, not before
@@ -387,7 +378,7 @@ def test_an_intercept_may_set_off_a_reach_before_its_points_come_into_reach():
     assert win.startable(win.closes - lead, lead) and not win.startable(win.closes - lead + 0.05, lead)
     # points never in reach together for an approach: no window
     far = grasp + np.array([0.6, 0.0, 0.0])  # off the belt's far side
-    assert dispatch.meeting_window((pregrasp, far), (0,), 2.0, v, SCENE, reach_s, approach) is None
+    assert dispatch.meeting_window((pregrasp, far), (0,), 2.0, v, SCENE, STEP, reach_s, approach) is None
 
 
 # ------------------------------------------------------------------------------ the cell -----
@@ -400,9 +391,9 @@ def conveyor_policy():
 def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
     """Two blocks and a rod, far enough apart for the arms, come past: all three are removed,
     the rod by both arms, with no arm-arm contact."""
-    _need_rendering()
+    require_rendering()
+    from mjx_grasp.cell import Cell
     from mjx_grasp.cell.report import summarize
-    from mjx_grasp.cell.run import Cell
 
     policy, trained = conveyor_policy
     rng = np.random.default_rng(11)
@@ -441,12 +432,12 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
 
 @pytest.mark.long
 def test_the_conveyor_sweep_runs_its_rates_in_worker_processes(tmp_path):
-    """Two workers, as users run it: forked from a parent that had rendered (its rendering
-    check) and imported JAX, the workers hung without running a step; they start fresh now."""
+    """Two workers, as users run it: each a fresh process (a worker forked from a parent that
+    has rendered and imported JAX hangs without running a step)."""
     import subprocess
     import sys
 
-    _need_rendering()
+    require_rendering()
     root = pathlib.Path(__file__).resolve().parents[1]
     out = tmp_path / "sweep"
     done = subprocess.run([sys.executable, str(root / "eval.py"), "conveyor-sweep", str(CONVEYOR_POLICY), "--rates", "2",
@@ -485,7 +476,7 @@ def test_the_conveyor_command_refuses_a_stopped_belt_policy_and_bad_input(tmp_pa
 
 @pytest.mark.long
 def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsys):
-    _need_rendering()
+    require_rendering()
     plots, video = tmp_path / "plots", tmp_path / "cell.mp4"
     args = ["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.4", "--rate", "6", "--seed", "9", "--json",
             "--mix", "gangue", "wood=2", "--plots", str(plots), "--video", str(video)]
@@ -508,9 +499,9 @@ def _tool_down(w, arm: int, y: float) -> np.ndarray:
     from mjx_grasp import kinematics
 
     point = np.array([0.6, y, SCENE.belt_top + 0.2]) - np.array(SCENE.arm_bases[arm])
-    q, ok = kinematics.tool_down_ik(point)
+    q, ok = kinematics.ik_near(point, w.home_q[arm])
     assert ok
-    return kinematics.unwrap_near(q, w.home_q[arm])
+    return q
 
 
 def _arms_closing_in(w, within: float) -> tuple[np.ndarray, float]:
@@ -528,9 +519,9 @@ def _arms_closing_in(w, within: float) -> tuple[np.ndarray, float]:
 def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_policy):
     """Two arms within the fence's margin: a command that widens their distance passes at once
     (else two waiting arms would never part); one that narrows it waits for the other arm."""
-    _need_rendering()
+    require_rendering()
+    from mjx_grasp.cell import Cell
     from mjx_grasp.cell.pick import CellPick
-    from mjx_grasp.cell.run import Cell
     from mjx_grasp.config import SequenceConfig
 
     policy, trained = conveyor_policy
@@ -541,7 +532,7 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
     dist = w.arm_distance(q, seq.fence_margin)
     assert 0.0 < dist < seq.fence_margin
     pick = CellPick(cell, w.view(0, None, (1,)), 0, (1,), 0.0, policy, seq, np.random.default_rng(0))
-    cell.commands[:] = q
+    cell.set_joints((0, 1), q)
     pick.q_cmd = q.copy()
 
     class Waited(Exception):
@@ -562,27 +553,28 @@ def test_the_fence_lets_an_arm_move_away_from_the_other_but_not_closer(conveyor_
 
 def test_the_way_home_is_judged_at_waypoints_close_enough_for_the_fence():
     """The fence and the sweep judge waypoints: a joint move home comes in steps of at most
-    RETURN_STEP_RAD (20 coarse waypoints over a half turn let two arms pass through each other
-    between checks: 13 arm-arm contacts at 12 a minute), and short moves keep RETURN_STEPS."""
+    return_step_rad (coarser waypoints over a half turn let two arms pass through each other
+    between checks), and short moves keep return_steps."""
     from mjx_grasp.cell import pick
 
+    cfg = CellConfig()
     q0, q1 = np.zeros((2, 6)), np.zeros((2, 6))
     q1[0, 0], q1[1, 2] = math.pi, -0.3
-    path = pick._joint_move(q0, q1)
+    path = pick._joint_move(q0, q1, cfg)
     assert np.allclose(path[-1], q1) and not np.allclose(path[0], q0)
     steps = np.abs(np.diff(np.concatenate([q0[None], path]), axis=0)).max(axis=(1, 2))
-    assert steps.max() <= pick.RETURN_STEP_RAD + 1e-12 and len(path) > pick.RETURN_STEPS
-    assert len(pick._joint_move(q0, q1 * 0.01)) == pick.RETURN_STEPS
+    assert steps.max() <= cfg.return_step_rad + 1e-12 and len(path) > cfg.return_steps
+    assert len(pick._joint_move(q0, q1 * 0.01, cfg)) == cfg.return_steps
 
 
 def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commanded(conveyor_policy):
     """A servo lags its command: the other arm commanded far away but still physically close
-    keeps this arm's command waiting (judging the command alone let the arms touch)."""
-    _need_rendering()
+    keeps this arm's command waiting (judged by the other's command alone, the arms could touch)."""
+    require_rendering()
     import mujoco
 
+    from mjx_grasp.cell import Cell
     from mjx_grasp.cell.pick import CellPick
-    from mjx_grasp.cell.run import Cell
     from mjx_grasp.config import SequenceConfig
 
     policy, trained = conveyor_policy
@@ -597,7 +589,7 @@ def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commande
     far = w.home_q.copy()
     far[1] = target[1]
     assert w.arm_distance(far, seq.fence_margin) >= seq.fence_margin  # arm 1 at home: no conflict
-    cell.commands[:] = w.home_q  # arm 1 commanded home ...
+    cell.set_joints((0, 1), w.home_q)  # arm 1 commanded home ...
     w.data.qpos[w.index.arm_qpos[0]] = near[0]  # ... but its joints not there yet
     mujoco.mj_kinematics(w.model, w.data)
     pick = CellPick(cell, w.view(0, None, (1,)), 0, (1,), 0.0, policy, seq, np.random.default_rng(0))
@@ -619,21 +611,21 @@ def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commande
 def test_an_arm_that_could_not_get_home_is_brought_back_into_service(conveyor_policy):
     """An arm left out of service (its way home was stopped by the fence) is sent home again
     once the other arm is idle, and the run's log says when it was out and when it came back."""
-    _need_rendering()
+    require_rendering()
     import mujoco
 
     from mjx_grasp import kinematics
+    from mjx_grasp.cell import Cell
     from mjx_grasp.cell.pick import Homing
     from mjx_grasp.cell.report import summarize
-    from mjx_grasp.cell.run import Cell
 
     policy, trained = conveyor_policy
     cell = Cell(policy, CellConfig(rate=30.0, minutes=0.1), seed=2, env=trained.env)
     w = cell.world
-    q, ok = kinematics.tool_down_ik(np.array([0.6, -0.3, SCENE.belt_top + 0.05]) - np.array(SCENE.arm_bases[0]))
+    stopped, ok = kinematics.ik_near(np.array([0.6, -0.3, SCENE.belt_top + 0.05]) - np.array(SCENE.arm_bases[0]),
+                                     w.home_q[0])
     assert ok
-    stopped = kinematics.unwrap_near(q, w.home_q[0])
-    cell.commands[0] = stopped
+    cell.set_joints((0,), stopped[None])
     w.data.qpos[w.index.arm_qpos[0]] = stopped
     mujoco.mj_forward(w.model, w.data)
     cell.out_of_service[0] = "return home: test"
@@ -656,10 +648,10 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     """Both arms stopped on their ways home inside the fence's margin of each other (each was
     waiting for the other): with neither at work the cell sends both home in one move, which
     the fence lets through because it parts them; a two-arm pick's own fence would stop it."""
-    _need_rendering()
+    require_rendering()
     import mujoco
 
-    from mjx_grasp.cell.run import Cell
+    from mjx_grasp.cell import Cell
     from mjx_grasp.config import SequenceConfig
 
     policy, trained = conveyor_policy
@@ -668,7 +660,7 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     w = cell.world
     q, _ = _arms_closing_in(w, 0.01)  # 1 cm apart, deep inside the margin
     assert 0.0 < w.arm_distance(q, seq.fence_margin) < 0.01
-    cell.commands[:] = q
+    cell.set_joints((0, 1), q)
     w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
     mujoco.mj_forward(w.model, w.data)
     for a in range(2):
@@ -685,7 +677,7 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
 def test_eval_renders_headless_when_mujoco_gl_is_not_set(tmp_path):
     """eval.py picks Mesa's EGL itself for the commands that render (mujoco reads MUJOCO_GL when
     it is first imported, which the command line's error types do before any command runs)."""
-    _need_rendering()
+    require_rendering()
     import subprocess
     import sys
 

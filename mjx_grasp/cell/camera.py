@@ -6,11 +6,12 @@ deployed cell would run: it says which pixels belong to which foreign object (co
 arms are background). Everything else comes from the depth pixels: each object's pixels are
 back-projected through the camera's intrinsics and pose to world points, and its footprint is
 the minimum-area rectangle of those points in the belt plane; the box's height is the highest
-points' height above the belt. Centre, yaw and the sorted box extents follow, and the block /
+points' height above the belt (``CameraConfig.top_percentile``). Centre, yaw and the sorted box extents follow, and the block /
 rod class and the arm count come from ``objects.classify`` with today's thresholds.
 
 A view is *complete* when no part of the object touches the image border or an arm's pixels
-(the arms pass between the camera and the belt); only complete views are used to plan a pick.
+(the arms pass between the camera and the belt; ``CameraConfig.occlusion_pixels``); only
+complete views are used to plan a pick.
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ from mjx_grasp.config import CameraConfig, SceneConfig
 from mjx_grasp.modes import Mode
 
 CAMERA = "overhead"
-TOP_PERCENTILE = 95  # the box's top: this percentile of the points' heights (robust to depth noise)
-OCCLUSION_PIXELS = 2  # an object's pixels this close to an arm's pixels make the view incomplete
 
 
 def add_camera(spec: mujoco.MjSpec, cfg: CameraConfig) -> None:
@@ -108,20 +107,21 @@ def min_area_rectangle(xy: np.ndarray) -> tuple[np.ndarray, float, float, float]
     return centre, max(la, lb), min(la, lb), yaw
 
 
-def box_of_points(points: np.ndarray, belt_top: float) -> tuple[np.ndarray, float, np.ndarray]:
+def box_of_points(points: np.ndarray, belt_top: float, top_percentile: float) -> tuple[np.ndarray, float, np.ndarray]:
     """Centre (3,), yaw and sorted extents (3,) of the box standing on the belt around world
-    points (n, 3): the footprint's minimum-area rectangle and the height of the top."""
+    points (n, 3): the footprint's minimum-area rectangle and the height of the top (the
+    ``top_percentile`` percentile of the points' heights)."""
     centre, long_side, short_side, yaw = min_area_rectangle(points[:, :2])
-    height = max(float(np.percentile(points[:, 2], TOP_PERCENTILE)) - belt_top, 1e-3)
+    height = max(float(np.percentile(points[:, 2], top_percentile)) - belt_top, 1e-3)
     extents = np.sort([long_side, short_side, height])[::-1]
     return np.array([centre[0], centre[1], belt_top + height / 2]), yaw, extents
 
 
-def true_box(obj: objects.ForeignObject, pos: np.ndarray, rot: np.ndarray, belt_top: float
+def true_box(obj: objects.ForeignObject, pos: np.ndarray, rot: np.ndarray, belt_top: float, top_percentile: float
              ) -> tuple[np.ndarray, float, np.ndarray]:
     """The same box from the object's true hull at its true pose (the ground truth the
     detections are scored against)."""
-    return box_of_points(obj.mesh.vertices @ rot.T + pos, belt_top)
+    return box_of_points(objects.posed(obj.mesh.vertices, rot, pos), belt_top, top_percentile)
 
 
 class Camera:
@@ -163,7 +163,7 @@ class Camera:
         arm_mask = np.isin(ids, self.arm_geoms)
         if arm_mask.any():  # grown by a few pixels: an object next to an arm may be partly under it
             grown = arm_mask.copy()
-            for _ in range(OCCLUSION_PIXELS):
+            for _ in range(self.cfg.occlusion_pixels):
                 grown[1:] |= grown[:-1]
                 grown[:-1] |= grown[1:]
                 grown[:, 1:] |= grown[:, :-1]
@@ -179,7 +179,7 @@ class Camera:
             border = rows.min() == 0 or cols.min() == 0 or rows.max() == self.cfg.height - 1 or cols.max() == self.cfg.width - 1
             occluded = bool(arm_mask[rows, cols].any())
             points = back_project(rows, cols, depth[rows, cols], cam_pos, cam_mat, self.cfg)
-            centre, yaw, extents = box_of_points(points, self.scene.belt_top)
+            centre, yaw, extents = box_of_points(points, self.scene.belt_top, self.cfg.top_percentile)
             out.append(Detection(geom=int(g), time=float(data.time), centre=centre, yaw=yaw, extents=extents,
                                  pixels=len(rows), complete=not (border or occluded)))
         return out

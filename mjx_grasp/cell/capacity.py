@@ -15,7 +15,7 @@ startable (its latest start not passed), started as early as its window, its arm
 previous pick allow. Every schedule that starts each pick as early as it can is one of these
 (sorted by start), and no other does better, so the search is exact; memoised over (last
 start, when each arm is free, the jobs done that could still start), and given up (bound None)
-past ``MAX_STATES`` states, which only a belt far beyond the arms' capacity reaches.
+past ``CellConfig.capacity_states`` states, which only a belt far beyond the arms' capacity reaches.
 """
 
 from __future__ import annotations
@@ -25,8 +25,6 @@ from dataclasses import dataclass
 from mjx_grasp.cell import dispatch
 from mjx_grasp.config import CellConfig
 from mjx_grasp.observation import N_AGENTS
-
-MAX_STATES = 200_000  # the search's budget: beyond it the bound is None
 
 
 @dataclass(frozen=True)
@@ -38,7 +36,7 @@ class Bound:
 
 
 class _Budget(Exception):
-    """The search went past MAX_STATES."""
+    """The search went past its budget of states."""
 
 
 def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig) -> Bound:
@@ -58,7 +56,7 @@ def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig
         key = (last, ready, done)
         if key in memo:
             return memo[key]
-        if len(memo) >= MAX_STATES:
+        if len(memo) >= cell.capacity_states:
             raise _Budget
         best = 0
         for k, job in enumerate(jobs):

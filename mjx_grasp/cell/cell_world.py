@@ -1,4 +1,4 @@
-"""The conveyor cell's MuJoCo world: the replay scene with a long driven belt, the overhead
+"""The conveyor cell's MuJoCo world: the pick-and-place scene with a long driven belt, the overhead
 camera, every foreign object of the stream, and the coal along the belt.
 
 All of the stream's objects are in the model from the start, as free bodies waiting off the
@@ -43,7 +43,7 @@ def object_name(i: int) -> str:
 
 
 class CellWorld(PickPlaceWorld):
-    """The cell's model and data; ``view(i, task)`` is the replay-world face of object ``i``
+    """The cell's model and data; ``view(i, task)`` is the pick-and-place-world face of object ``i``
     that one pick's episode and planner work with (same model and data)."""
 
     def __init__(self, stream: Stream, cell: CellConfig, scene: SceneConfig = SceneConfig(),
@@ -101,7 +101,7 @@ class CellWorld(PickPlaceWorld):
         mujoco.mj_forward(m, d)
 
     def view(self, i: int, task, arms: tuple[int, ...]) -> PickPlaceWorld:
-        """Object ``i`` as a pick's world: the replay world's queries pointed at it, its task
+        """Object ``i`` as a pick's world: the pick-and-place world's queries pointed at it, its task
         the one planned from the camera, and arm contacts watched for ``arms`` only."""
         v = copy.copy(self)
         v.focus(object_name(i))

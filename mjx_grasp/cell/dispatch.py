@@ -8,11 +8,11 @@ its grip, ``lead`` seconds after the start (a block's ``reach_lead``, a rod's
 position and the belt's speed.
 
 The rule: **plan the queue, start what the best plan starts now.** Every dispatch looks
-ahead over the waiting jobs: for each order of the (at most ``PLAN_JOBS``) most urgent ones it
-builds the schedule a list scheduler would (each job in turn starts as early as its window
-and its arms allow: a block on whichever arm can start it first, a rod when both are free;
-an arm is then busy for ``CellConfig.block_busy`` or ``rod_busy`` seconds, start to home; a
-job that cannot start inside its window is dropped), and keeps the schedule that takes the
+ahead over the waiting jobs: for each order of the (at most ``CellConfig.plan_jobs``) most
+urgent ones it builds the schedule a list scheduler would (each job in turn starts as early as
+its window and its arms allow: a block on whichever arm can start it first, a rod when both
+are free; an arm is then busy for ``CellConfig.block_busy`` or ``rod_busy`` seconds, start to
+home; a job that cannot start inside its window is dropped), and keeps the schedule that takes the
 most objects; among those, the first in earliest-deadline order. The jobs that schedule
 starts now, on the free arms, are started. What this gets right that a greedy rule does not:
 
@@ -23,8 +23,8 @@ starts now, on the free arms, are started. What this gets right that a greedy ru
 - **a block goes to the arm that leaves the other free** for what is coming: the upstream
   arm is not given a block the downstream arm can still take after a rod; of two arms free to
   start it at once, it goes to the one whose window it has longer left (it lies deeper in that
-  arm's area: taken at the far end of arm 1's, its lift passed within the fence's margin of
-  arm 2 at home, and the pick was given up).
+  arm's area: taken at the far end of one arm's area, its lift may pass within the fence's
+  margin of the other arm at home).
 
 Arms do not return to a fixed order: a block upstream can go to arm 1 and the next to arm 2 or
 arm 1 again, whichever the plan has free while the block is in its area.
@@ -32,10 +32,10 @@ arm 1 again, whichever the plan has free while the block is in its area.
 **Arms keep out of each other's way.** Two blocks that lie close together on the belt (side by
 side across it, or one just behind the other) cannot be worked at once by the two arms: at the
 meeting and the grip their arms would come within the fence's margin, each would wait for the
-other, and both picks would be given up (at 8 objects a minute this was the cell's one source
-of arm-arm contacts). The cell says which pairs clash (``clash``, from the arms' poses at both
-objects); the plan then starts a block only once the belt phase of a clashing pick on the
-other arm is over (its start to ``BELT_CLEAR`` after its grip).
+other, and both picks would be given up (docs/conveyor_cell.md). The cell says which pairs
+clash (``clash``, from the arms' poses at both objects: ``windows.WindowPlanner.clash``); the
+plan then starts a block only once the belt phase of a clashing pick on the other arm is over
+(its start to ``CellConfig.belt_clear`` after its grip).
 """
 
 from __future__ import annotations
@@ -49,9 +49,6 @@ import numpy as np
 from mjx_grasp import reach as reach_core
 from mjx_grasp.config import CellConfig, SceneConfig
 from mjx_grasp.observation import N_AGENTS
-
-WINDOW_STEP = 0.01  # m of belt between the positions a window is judged at
-BELT_CLEAR = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
 
 # (object, arm, object, arm) -> whether those two single-arm picks may not be under way at once
 Clash = Callable[[int, int, int, int], bool]
@@ -79,14 +76,15 @@ class Window:
         return self.opens <= now <= self.closes - lead
 
 
-def window(points: np.ndarray, arms: tuple[int, ...], at: float, speed: float, scene: SceneConfig,
+def window(points: np.ndarray, arms: tuple[int, ...], at: float, speed: float, scene: SceneConfig, step: float,
            horizon: float = 30.0) -> Window | None:
     """The window of pre-grasp points (2, 3) known at time ``at`` on a belt at ``speed`` m/s
     (along +y): the first interval, from ``at`` on, in which every point of ``arms`` lies in its
-    arm's reachable area (``reach.in_reach_area``); None if there is none within ``horizon`` s."""
+    arm's reachable area (``reach.in_reach_area``), judged every ``step`` m of belt
+    (``CellConfig.window_step``); None if there is none within ``horizon`` s."""
     has = np.isin(np.arange(N_AGENTS), arms)
-    n = int(horizon * speed / WINDOW_STEP) + 1
-    shifts = WINDOW_STEP * np.arange(n)
+    n = int(horizon * speed / step) + 1
+    shifts = step * np.arange(n)
     moved = points[None] + shifts[:, None, None] * np.array([0.0, 1.0, 0.0])
     run = first_run(np.all(reach_core.in_reach_area(moved, scene, np) | ~has, axis=-1))
     if run is None:
@@ -95,12 +93,12 @@ def window(points: np.ndarray, arms: tuple[int, ...], at: float, speed: float, s
 
 
 def meeting_window(points: tuple[np.ndarray, ...], arms: tuple[int, ...], at: float, speed: float,
-                   scene: SceneConfig, reach: float, approach: float) -> Window | None:
+                   scene: SceneConfig, step: float, reach: float, approach: float) -> Window | None:
     """An intercept's window for the point sets ``points`` (each (2, 3), known at ``at``): the
     arms meet the object once every set is in reach and grip it ``approach`` s later, before
     any set leaves; a pick may set off ``reach`` s before the earliest meeting. None if the
     sets are never in reach together for the approach."""
-    windows = [window(p, arms, at, speed, scene) for p in points]
+    windows = [window(p, arms, at, speed, scene, step) for p in points]
     if any(w is None for w in windows):
         return None
     meets, closes = max(w.opens for w in windows), min(w.closes for w in windows)
@@ -137,9 +135,6 @@ def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
     return cell.rod_reach_lead if len(arms) == 2 else cell.reach_lead
 
 
-PLAN_JOBS = 5  # the most urgent waiting jobs whose orders the plan tries (5! = 120 schedules)
-
-
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,
            busy_until: dict[int, float] | None = None, running: tuple[tuple[int, tuple[int, ...], float], ...] = (),
            clash: Clash | None = None) -> list[tuple[int, tuple[int, ...]]]:
@@ -161,7 +156,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
         return max(c.window.closes - lead(c.arms, cell) for c in options[key])
 
     keys = sorted(options, key=deadline)
-    head, tail = keys[:PLAN_JOBS], keys[PLAN_JOBS:]
+    head, tail = keys[:cell.plan_jobs], keys[cell.plan_jobs:]
     best: tuple[int, list[tuple[int, tuple[int, ...], float]]] | None = None
     for order in itertools.permutations(head):
         taken = schedule([*order, *tail], options, ready, cell, running, clash)
@@ -205,8 +200,8 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
 def _after_clashes(c: Candidate, start: float, others: list[tuple[int, tuple[int, ...], float]], cell: CellConfig,
                    clash: Clash) -> float:
     """The earliest start from ``start`` at which block ``c``'s belt phase (its start until
-    ``BELT_CLEAR`` after its grip) overlaps no clashing block's on the other arm."""
-    phase = lead(c.arms, cell) + BELT_CLEAR
+    ``cell.belt_clear`` after its grip) overlaps no clashing block's on the other arm."""
+    phase = lead(c.arms, cell) + cell.belt_clear
     spans = sorted(s for key, arms, s in others
                    if len(arms) == 1 and arms != c.arms and clash(c.key, c.arms[0], key, arms[0]))
     for s in spans:

@@ -1,39 +1,51 @@
-"""One pick in the conveyor cell: the replay's episode (``pick_place.Episode``: the policy's
+"""One pick in the conveyor cell: the pick and place's episode (``pick_place.Episode``: the policy's
 reach, the scripted approach, grip, carry and place, the fence) run on a moving stream with
 the other arm busy with picks of its own.
 
-The episode's logic is the replay's, unchanged; what differs is where it looks and how its
+The episode's logic is the pick and place's, unchanged; what differs is where it looks and how its
 moves reach the servos:
 
 - **From the camera.** The task (grasp and pre-grasp points) is planned from the detected box,
   and until the grip the object is believed to be where the belt has carried that detection
   (the belt's speed is known: its drive's encoder); planning and motion never read the true
-  pose (the episode's judges of a drop and of the placement do, as in the replay). After the
+  pose (the episode's judges of a drop and of the placement do, as in the pick and place). After the
   grip, the carry's landing is checked with the detected box carried by the gripper.
 - **Shared time.** The episode runs as a coroutine of the cell's loop (a thread that runs only
   while the loop waits for it): each commanded move is handed to the loop, which steps the
   physics for both arms' moves at once (``Setpoints``) and hands control back when this move
   is done. Its own arms' commands are its; the other arm's rows follow that arm.
 - **The fence waits.** A single-arm command that would bring the arms within the fence's margin
-  waits for the other arm (in steps of ``WAIT_STEP``) for up to ``CellConfig.fence_wait``
-  seconds before the pick is given up; a two-arm pick's own fence stop is immediate, as in the
-  replay.
+  waits for the other arm (in steps of ``CellConfig.wait_step``) for up to
+  ``CellConfig.fence_wait`` seconds before the pick is given up; a two-arm pick's own fence
+  stop is immediate, as in the replay.
 - **Back home.** After its episode the arm returns to the home pose (the reach's start), raised
   first if it is low, at the CR5's limits (two arms that carried a rod: back along the carry
   only as far as a clear joint move home needs, ``CellPick._go_home``).
+
+**One interface each way.** The loop drives a pick by ``start``, ``servo_targets`` (its arms'
+actuator targets for the next physics step), ``move_over``, ``resume`` and ``cancel``; the pick
+sees the cell only through ``PickHost``.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
+from contextlib import AbstractContextManager
+from typing import Protocol
 
 import numpy as np
 
-from mjx_grasp.config import SequenceConfig
+from mjx_grasp import objects
+from mjx_grasp.config import CellConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place.episode import Episode, EpisodeResult
-from mjx_grasp.pick_place.plan import (
+from mjx_grasp.pick_place import (
+    FINGERS_OPEN,
     PHASES,
+    Episode,
+    EpisodeResult,
+    PickPlaceWorld,
+    Placed,
     Plan,
     Unreachable,
     carry_options,
@@ -45,25 +57,33 @@ from mjx_grasp.pick_place.plan import (
     step_durations,
     transfer_turns,
 )
-from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits
-from mjx_grasp.pick_place.task import Placed
-from mjx_grasp.pick_place.world import FINGERS_OPEN
+from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, servo_command
 
-WAIT_STEP = 0.02  # s: a waiting arm asks the fence again this often
 PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
-RETURN_RAISE = 0.1  # m the TCP rises before the joint move home, if it is below RETURN_SAFE_HEIGHT
-RETURN_SAFE_HEIGHT = 0.15  # m above the belt top
-RETURN_STEPS = 20  # waypoints of each stretch of the way home, at least
-# ... and at most this far apart (rad, the largest joint's move): the fence and the sweep judge
-# the waypoints, and an arm's links 1 m out move 2 cm between two (the fence's margin is 3 cm)
-RETURN_STEP_RAD = 0.02
-SHORTCUT_STRIDE = 5  # waypoints of the transfer backwards between the places a straight way home is tried from
+ALL_ARMS = tuple(range(N_AGENTS))
 
 
-def _joint_move(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-    """Joint targets (K, 2, 6) from ``q_from`` (exclusive) to ``q_to``: ``RETURN_STEPS`` of
-    them, or more, so that no joint moves more than ``RETURN_STEP_RAD`` between two."""
-    steps = max(RETURN_STEPS, int(np.ceil(np.abs(q_to - q_from).max() / RETURN_STEP_RAD)))
+class PickHost(Protocol):
+    """What a pick sees of the cell it runs in (``cell.Cell`` is one): every arm's commanded
+    joints (2, 6) and fingers (2,) between moves, by arm (a pick sets its own arms' and reads
+    the other's; the getters return copies); the cell's tunables; the planner's probe (the
+    pick's world with the detected box as its object); and an object's true shape, for the
+    scoring only."""
+
+    cfg: CellConfig
+
+    def joints_of(self, arms: Sequence[int]) -> np.ndarray: ...
+    def set_joints(self, arms: Sequence[int], q: np.ndarray) -> None: ...
+    def fingers_of(self, arms: Sequence[int]) -> np.ndarray: ...
+    def set_fingers(self, arms: Sequence[int], fingers: np.ndarray) -> None: ...
+    def probing(self, view: PickPlaceWorld, box: Placed) -> AbstractContextManager[PickPlaceWorld]: ...
+    def true_object(self, index: int) -> objects.ForeignObject: ...
+
+
+def _joint_move(q_from: np.ndarray, q_to: np.ndarray, cfg: CellConfig) -> np.ndarray:
+    """Joint targets (K, 2, 6) from ``q_from`` (exclusive) to ``q_to``: ``cfg.return_steps`` of
+    them, or more, so that no joint moves more than ``cfg.return_step_rad`` between two."""
+    steps = max(cfg.return_steps, int(np.ceil(np.abs(q_to - q_from).max() / cfg.return_step_rad)))
     return lerp(q_from, q_to, steps)
 
 
@@ -72,24 +92,25 @@ class Cancelled(BaseException):
 
 
 class CellPick(Episode):
-    """The replay's episode as one arm's (or both arms') pick in the cell; see the module."""
+    """The pick and place's episode as one arm's (or both arms') pick in the cell; see the module."""
 
     # whether a move of both arms that widens their distance may pass the fence inside its
-    # margin (a two-arm pick's fence stop is immediate, as in the replay)
+    # margin (a two-arm pick's fence stop is immediate, as in the pick and place)
     parts_arms = False
 
-    def __init__(self, cell, world, index: int, arms: tuple[int, ...], planned_at: float, policy,
-                 seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
+    def __init__(self, cell: PickHost, world: PickPlaceWorld, index: int, arms: tuple[int, ...], planned_at: float,
+                 policy, seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
                  meet_at: float | None = None) -> None:
         super().__init__(world, policy, seq, noise, rng)
         self.meet_at = meet_at  # s: with an intercept, when the arms meet the object (``dispatch.Window``)
         self.cell, self.index, self.arms, self.reach_mode = cell, index, tuple(arms), reach
+        self.cfg = cell.cfg
         self.others = [a for a in range(N_AGENTS) if a not in self.arms]
-        self.q_cmd = cell.commands.copy()
-        self.finger_cmd = cell.fingers.copy()
+        self.q_cmd = cell.joints_of(ALL_ARMS)
+        self.finger_cmd = cell.fingers_of(ALL_ARMS)
         self.planned_at = planned_at  # the task's points are where the belt had the object then
-        self.move: Setpoints | None = None
-        self.n = 0
+        self._setpoints: Setpoints | None = None  # the move handed to the loop, and its physics steps so far
+        self._steps = 0
         self.result: EpisodeResult | None = None
         self.error: BaseException | None = None
         self.return_time = 0.0
@@ -107,6 +128,20 @@ class CellPick(Episode):
         """Run the pick until its first move is handed over (or it ends)."""
         self._thread.start()
         self._to_cell.acquire()
+
+    def servo_targets(self) -> np.ndarray:
+        """The actuator targets (len(arms), 6) of this pick's arms for the next physics step of
+        its current move (the pick and place's servo law, ``servo_command``)."""
+        self._steps += 1
+        point, feed = self._setpoints.at(self._steps)
+        return servo_command(point, feed, self.integral, self.world.servo_lead)[list(self.arms)]
+
+    def move_over(self) -> bool:
+        """Whether the current move is done after the physics step just taken: its joints
+        settled, or its steps used up."""
+        w = self.world
+        move, n = self._setpoints, self._steps
+        return move.settled(n, w.data.qpos[w.index.arm_qpos.ravel()], list(self.arms)) or n >= move.substeps
 
     def resume(self) -> None:
         """The current move is done: run the pick until it hands over the next (or ends)."""
@@ -135,7 +170,7 @@ class CellPick(Episode):
         except BaseException as e:  # noqa: BLE001 - handed to the cell's loop, which raises it
             self.error = e
         self.finished = float(self.world.data.time)
-        self.move = None
+        self._setpoints = None
         self._to_cell.release()
 
     def _episode(self) -> None:
@@ -151,15 +186,15 @@ class CellPick(Episode):
         w, d = self.world, self.world.data
         for a in self.arms:
             d.ctrl[w.index.finger_act[a]] = self.finger_cmd[a]
-        self.cell.commands[list(self.arms)] = move.q_cmd[list(self.arms)]
-        self.cell.fingers[list(self.arms)] = self.finger_cmd[list(self.arms)]
-        self.move, self.n = move, 0
+        self.cell.set_joints(self.arms, move.q_cmd[list(self.arms)])
+        self.cell.set_fingers(self.arms, self.finger_cmd[list(self.arms)])
+        self._setpoints, self._steps = move, 0
         self._to_cell.release()
         self._to_pick.acquire()
         if self.cancelled:
             raise Cancelled
         goal = move.goal
-        self.cell.commands[list(self.arms)] = goal[list(self.arms)]
+        self.cell.set_joints(self.arms, goal[list(self.arms)])
         return goal
 
     # -- the episode's hooks ----------------------------------------------------------------
@@ -167,12 +202,12 @@ class CellPick(Episode):
                 settle: bool | None = None, ride: np.ndarray | None = None) -> None:
         """The episode's control step with the other arm's rows taken from that arm."""
         q_cmd, fingers = q_cmd.copy(), np.asarray(fingers, float).copy()
-        q_cmd[self.others] = self.q_cmd[self.others] = self.cell.commands[self.others]
-        fingers[self.others] = self.cell.fingers[self.others]
+        q_cmd[self.others] = self.q_cmd[self.others] = self.cell.joints_of(self.others)
+        fingers[self.others] = self.cell.fingers_of(self.others)
         super().control(q_cmd, fingers, phase, duration, settle, ride)
 
     def fence(self, q_cmd: np.ndarray) -> None:
-        """The replay's fence, shared with the other arm: a command that would bring the arms
+        """The pick and place's fence, shared with the other arm: a command that would bring the arms
         within the margin waits for it, unless it moves this arm away from the other (two
         arms that came close, each waiting for the other, could otherwise never part). The
         other arm counts both where it is commanded and where its joints are (``_distance``)."""
@@ -185,19 +220,19 @@ class CellPick(Episode):
                 return
             if (len(self.arms) < N_AGENTS or self.parts_arms) and dist > self._distance(self.q_cmd) + PARTING:
                 return
-            if len(self.arms) == N_AGENTS or waited >= self.cell.cfg.fence_wait:
+            if len(self.arms) == N_AGENTS or waited >= self.cfg.fence_wait:
                 raise FenceStop(f"arms would come within {dist * 1000:.0f} mm of each other")
-            self._hold(WAIT_STEP)
-            waited += WAIT_STEP
-            self.wait_time += WAIT_STEP
+            self._hold(self.cfg.wait_step)
+            waited += self.cfg.wait_step
+            self.wait_time += self.cfg.wait_step
 
     def _distance(self, q_cmd: np.ndarray) -> float:
         """Least distance (capped at the fence's margin) between this pick's arms at ``q_cmd``
         and the other arm, both where it is commanded and where its joints are: a servo lags its
-        command (most on the way home, at the CR5's limits), and judging the command alone let
-        an arm move into the place the other was still leaving (2 arm-arm contacts at 8 / min)."""
+        command (most on the way home, at the CR5's limits): judged by its command alone, an arm
+        could move into the place the other is still leaving."""
         margin = self.seq.fence_margin
-        q = self.cell.commands.copy()
+        q = self.cell.joints_of(ALL_ARMS)
         q[list(self.arms)] = q_cmd[list(self.arms)]
         dist = self.world.arm_distance(q, margin)
         if self.others and dist >= margin:
@@ -234,17 +269,17 @@ class CellPick(Episode):
         """The plan swept with the detected box in the grippers: no arm touches anything else
         (a neighbour on the belt, coal, the other arm), the box touches nothing on the way,
         and it lands inside the placement area."""
-        with self.cell.world.probing(self.world, self._believed()) as probe:
+        with self.cell.probing(self.world, self._believed()) as probe:
             return plan_is_clear(probe, plan, fence_margin=self.seq.fence_margin)
 
     def _first_plan(self):
-        """As the replay's, with the landing kept inside the placement area for the detected
+        """As the pick and place's, with the landing kept inside the placement area for the detected
         box (an object may lie anywhere across the belt), and swept with it. The carry is
         planned again at the grip, where the belt will have taken the object, so where no
         whole sequence from here is clear the approach alone will do (swept; the carry's own
         sweep then comes at the grip)."""
         box = self._believed()
-        footprint = box.obj.mesh.vertices @ box.rot.T + box.pos
+        footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         for turn in transfer_turns(self.world, self.world.task.grasp):
             plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint)
             if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
@@ -257,11 +292,11 @@ class CellPick(Episode):
         return plan
 
     def _carry_plan(self):
-        """As the replay's, from the camera's box: the landing keeps the detected box inside the
+        """As the pick and place's, from the camera's box: the landing keeps the detected box inside the
         placement area, and the sweep carries the box (the object's true shape is not the
         controller's to know)."""
         box = self._believed()
-        footprint = box.obj.mesh.vertices @ box.rot.T + box.pos
+        footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
         for lift, offset, turn in carry_options(self.world, grasp, self.seq):
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
@@ -273,7 +308,7 @@ class CellPick(Episode):
 
     def judge_placement(self, obj=None) -> tuple[str, str]:
         """Judged on the object's true hull (the scoring, not the controller)."""
-        return super().judge_placement(self.cell.stream.arrivals[self.index].placed.obj)
+        return super().judge_placement(self.cell.true_object(self.index))
 
     # -- after the episode ------------------------------------------------------------------
     def _go_home(self) -> None:
@@ -297,9 +332,9 @@ class CellPick(Episode):
             # the arms go straight home, all in one move
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
-            back = np.concatenate([_joint_move(self.q_cmd, back[0]), back[1:]])
-            for k in range(0, len(back), SHORTCUT_STRIDE):
-                home = _joint_move(back[k], w.home_q)
+            back = np.concatenate([_joint_move(self.q_cmd, back[0], self.cfg), back[1:]])
+            for k in range(0, len(back), self.cfg.shortcut_stride):
+                home = _joint_move(back[k], w.home_q, self.cfg)
                 if self._swept_clear(home):
                     self._run_path(np.concatenate([back[: k + 1], home]), fingers)
                     self.return_time = float(w.data.time) - t0
@@ -322,13 +357,13 @@ class CellPick(Episode):
         parts = []
         for a in order:
             p = w.tcp_of(a, q[a])
-            raised = self._raised(a, q) if p[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT else None
+            raised = self._raised(a, q) if p[2] < w.scene.belt_top + self.cfg.return_safe_height else None
             if raised is not None:  # else straight to the joint move
                 parts.append(raised)
                 q = raised[-1].copy()
             home = q.copy()
             home[a] = w.home_q[a]
-            parts.append(_joint_move(q, home))
+            parts.append(_joint_move(q, home, self.cfg))
             q = home
         return parts
 
@@ -338,16 +373,16 @@ class CellPick(Episode):
         w = self.world
         q = self.q_cmd.copy()
         parts = []
-        raised = [self._raised(a, q) if w.tcp_of(a, q[a])[2] < w.scene.belt_top + RETURN_SAFE_HEIGHT else None
+        raised = [self._raised(a, q) if w.tcp_of(a, q[a])[2] < w.scene.belt_top + self.cfg.return_safe_height else None
                   for a in range(N_AGENTS)]
         if any(r is not None for r in raised):
-            path = q[None].repeat(RETURN_STEPS, 0)
+            path = q[None].repeat(self.cfg.return_steps, 0)
             for a, r in enumerate(raised):
                 if r is not None:
                     path[:, a] = r[:, a]
             parts.append(path)
             q = path[-1].copy()
-        parts.append(_joint_move(q, w.home_q.copy()))
+        parts.append(_joint_move(q, w.home_q.copy(), self.cfg))
         return parts
 
     def _swept_clear(self, path: np.ndarray) -> bool:
@@ -360,13 +395,13 @@ class CellPick(Episode):
         return plan_is_clear(self.world, sweep, attach=False, fence_margin=self.seq.fence_margin)
 
     def _raised(self, a: int, q: np.ndarray) -> np.ndarray | None:
-        """Arm ``a``'s TCP straight up ``RETURN_RAISE`` from joint angles ``q`` (2, 6), as joint
-        targets (K, 2, 6); None if that path is out of reach."""
-        w = self.world
+        """Arm ``a``'s TCP straight up ``cfg.return_raise`` from joint angles ``q`` (2, 6), as
+        joint targets (K, 2, 6); None if that path is out of reach."""
+        w, steps = self.world, self.cfg.return_steps
         p = w.tcp_of(a, q[a])
-        path = q[None].repeat(RETURN_STEPS, 0)
+        path = q[None].repeat(steps, 0)
         try:
-            path[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, RETURN_RAISE]), RETURN_STEPS), w.bases[a], q[a])
+            path[:, a] = ik_path(lerp(p, p + np.array([0.0, 0.0, self.cfg.return_raise]), steps), w.bases[a], q[a])
         except Unreachable:
             return None
         return path
@@ -376,10 +411,10 @@ class CellPick(Episode):
         where it is commanded now), or, for a move that may part them (``parts_arms``), at
         least no nearer than the waypoint before while inside it: what the fence will let pass."""
         margin = self.seq.fence_margin
-        before = self.world.arm_distance(self.cell.commands, margin) if self.parts_arms else 0.0
+        before = self.world.arm_distance(self.cell.joints_of(ALL_ARMS), margin) if self.parts_arms else 0.0
         for q in path:
             q = q.copy()
-            q[self.others] = self.cell.commands[self.others]
+            q[self.others] = self.cell.joints_of(self.others)
             dist = self.world.arm_distance(q, margin)
             if dist < margin and not (self.parts_arms and dist > before + PARTING):
                 return False
@@ -392,7 +427,7 @@ class CellPick(Episode):
         seconds = step_durations(path, np.repeat(fingers[None], len(path), 0), self.q_cmd, fingers, self.seq)
         for q_k, dt_k in zip(path, seconds):
             q_k = q_k.copy()
-            q_k[self.others] = self.cell.commands[self.others]
+            q_k[self.others] = self.cell.joints_of(self.others)
             self.fence(q_k)
             move = Setpoints(self.q_cmd, q_k, w.env, self.seq, w.model.opt.timestep, w.belt_speed, False, float(dt_k))
             self.q_cmd = q_k
@@ -407,8 +442,8 @@ class Homing(CellPick):
 
     parts_arms = True  # two arms stuck close together go home by moves that part them
 
-    def __init__(self, cell, world, arms: tuple[int, ...]) -> None:
-        super().__init__(cell, world, -1, arms, float(world.data.time), None, cell.seq, np.random.default_rng(0))
+    def __init__(self, cell: PickHost, world: PickPlaceWorld, arms: tuple[int, ...], seq: SequenceConfig) -> None:
+        super().__init__(cell, world, -1, arms, float(world.data.time), None, seq, np.random.default_rng(0))
 
     def _episode(self) -> None:
         """No pick: straight to the way home."""

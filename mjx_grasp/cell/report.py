@@ -16,7 +16,7 @@ from mjx_grasp.files import atomic_path
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place.plan import PHASES
 
-# the timeline's activities, from the replay's phases; "return" is the move home after a pick
+# the timeline's activities, from the pick and place's phases; "return" is the move home after a pick
 ACTIVITY = {"reach": "reach", "align": "grasp", "descend": "grasp", "grip": "grasp", "lift": "transfer",
             "transfer": "transfer", "place": "place", "release": "place", "retreat": "place", "settle": "place"}
 ACTIVITIES = ("reach", "grasp", "transfer", "place", "return")
@@ -223,7 +223,7 @@ class CellVideo:
             self._renderers = [mujoco.Renderer(model, hh, ww) for hh, ww in sizes]
             self._cams = [model.cam(CAMERA).id, "overview"]
             self._option = mujoco.MjvOption()
-            self._option.geomgroup[:4] = 1  # the arms' collision shapes, as the replay's videos show them
+            self._option.geomgroup[:4] = 1  # the arms' collision shapes, as the pick and place's videos show them
             tmp = self._stack.enter_context(atomic_path(self.path))
             self._writer = open_video_writer(tmp, self.fps)
         images = []

@@ -5,7 +5,7 @@ kind drawn from the mix and a fresh trimesh object. An object comes onto the bel
 ``feed_y`` (upstream of both arms, in the camera's view) lying on its largest face; slender
 ones lie roughly along the belt, as they must on a belt narrower than they are long. A feeder
 cannot drop an object onto another: an arrival whose footprint would overlap the last ones'
-waits until the belt has carried them clear.
+waits until the belt has carried them clear (``CellConfig.feed_tries``, ``feed_wait``).
 
 Coal lies on the belt slab from the start, in the slab's own frame, at ``coal_per_metre``,
 clear of where each foreign object will land (``coal_clearance``), so what reaches the arms is
@@ -23,11 +23,6 @@ from mjx_grasp import objects
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.pick_place.task import Placed, lay_on_belt
-
-FEED_TRIES = 20  # poses drawn for an arrival before it waits for the belt to clear
-FEED_WAIT = 0.5  # s an arrival waits each time no pose was clear
-COAL_MESHES = 12  # distinct lump meshes, reused along the belt
-EDGE_MARGIN = 0.01  # m: a footprint stays this far inside the belt's edges
 
 
 @dataclass
@@ -87,8 +82,8 @@ def _overlaps(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]
     return bool(np.all(a[0] <= b[1] + gap) and np.all(a[1] >= b[0] - gap))
 
 
-def _pose(rng: np.random.Generator, obj: objects.ForeignObject, y: float, scene: SceneConfig, env: EnvConfig
-          ) -> Placed | None:
+def _pose(rng: np.random.Generator, obj: objects.ForeignObject, y: float, scene: SceneConfig, env: EnvConfig,
+          edge_margin: float) -> Placed | None:
     """A random rest pose with its centre on the line ``y``, on the belt; None if it does not fit."""
     if obj.grasp == Mode.DUAL:  # slender: along the belt, within the rod angle the dual grasp takes
         yaw = math.pi / 2 + float(rng.uniform(-env.rod_max_angle, env.rod_max_angle))
@@ -97,7 +92,7 @@ def _pose(rng: np.random.Generator, obj: objects.ForeignObject, y: float, scene:
     x = float(rng.uniform(*scene.belt_x))
     placed = lay_on_belt(obj, np.array([x, y]), yaw, scene.belt_top)
     lo, hi = placed.aabb()
-    if lo[0] < scene.belt_x[0] + EDGE_MARGIN or hi[0] > scene.belt_x[1] - EDGE_MARGIN:
+    if lo[0] < scene.belt_x[0] + edge_margin or hi[0] > scene.belt_x[1] - edge_margin:
         return None
     return placed
 
@@ -115,21 +110,21 @@ def draw_stream(rng: np.random.Generator, cell: CellConfig, scene: SceneConfig =
         while True:  # a pose clear of the objects already on the belt near the feed, or wait
             recent = [_footprint(slab_pose(a, v)) for a in arrivals[-4:]]  # where they lie on the slab
             placed = None
-            for _ in range(FEED_TRIES):
+            for _ in range(cell.feed_tries):
                 # drawn in the slab's frame: the feed line is at feed_y - v t there
-                p = _pose(rng, obj, cell.feed_y - v * t, scene, env)
+                p = _pose(rng, obj, cell.feed_y - v * t, scene, env, cell.edge_margin)
                 if p is not None and not any(_overlaps(_footprint(p), r, cell.coal_clearance / 2) for r in recent):
                     placed = p
                     break
             if placed is not None:
                 break
-            t += FEED_WAIT
+            t += cell.feed_wait
         world_pose = Placed(obj=placed.obj, pos=placed.pos + np.array([0.0, v * t, 0.0]), rot=placed.rot,
                             yaw=placed.yaw)
         arrivals.append(Arrival(index=len(arrivals), time=t, placed=world_pose))
     last = max([a.time for a in arrivals], default=0.0)
     horizon = max(60.0 * cell.minutes, last) + (cell.exit_y - cell.feed_y) / v + 1.0
-    coal_meshes = [objects.make_coal(rng) for _ in range(COAL_MESHES)]
+    coal_meshes = [objects.make_coal(rng) for _ in range(cell.coal_meshes)]
     coal = _draw_coal(rng, arrivals, coal_meshes, cell, scene, horizon)
     return Stream(arrivals=arrivals, coal_meshes=coal_meshes, coal=coal, horizon=horizon)
 
@@ -157,7 +152,7 @@ def _draw_coal(rng: np.random.Generator, arrivals: list[Arrival], meshes: list[o
             lump = lay_on_belt(meshes[k], np.array([rng.uniform(*scene.belt_x), y]), float(rng.uniform(-math.pi, math.pi)),
                                scene.belt_top)
             box = _footprint(lump)
-            if box[0][0] < scene.belt_x[0] + EDGE_MARGIN or box[1][0] > scene.belt_x[1] - EDGE_MARGIN:
+            if box[0][0] < scene.belt_x[0] + cell.edge_margin or box[1][0] > scene.belt_x[1] - cell.edge_margin:
                 continue
             if any(_overlaps(box, b, cell.coal_clearance) for b in keep_out if abs(b[0][1] - y) < 2.0):
                 continue

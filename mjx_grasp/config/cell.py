@@ -19,6 +19,8 @@ class CameraConfig:
     fps: float = 5.0  # frames per simulated second
     depth_noise: float = 0.002  # m: sigma of each depth pixel's error (an industrial depth camera at 2 m)
     min_pixels: int = 40  # an object with fewer pixels in a frame is not seen in it
+    top_percentile: float = 95.0  # the box's top: this percentile of its points' heights (robust to depth noise)
+    occlusion_pixels: int = 2  # an object's pixels this close to an arm's pixels make the view incomplete
 
     def validate(self) -> None:
         check(0 < self.fovy < 120, f"camera.fovy must be in (0, 120) degrees, got {self.fovy}")
@@ -26,6 +28,8 @@ class CameraConfig:
         check(self.fps > 0, f"camera.fps must be > 0, got {self.fps}")
         check(self.depth_noise >= 0, f"camera.depth_noise must be >= 0, got {self.depth_noise}")
         check(self.min_pixels >= 3, f"camera.min_pixels must be >= 3, got {self.min_pixels}")
+        check(0 <= self.top_percentile <= 100, f"camera.top_percentile must be in [0, 100], got {self.top_percentile}")
+        check(self.occlusion_pixels >= 0, f"camera.occlusion_pixels must be >= 0, got {self.occlusion_pixels}")
 
 
 @dataclass(frozen=True)
@@ -42,17 +46,44 @@ class CellConfig:
     coal_per_metre: float = 3.0  # lumps per metre of belt
     coal_clearance: float = 0.1  # m: coal lies at least this far from a foreign object's footprint
     fence_wait: float = 3.0  # s an arm waits for the virtual fence before its pick is given up
-    # the dispatcher's estimates (s), from the replay's measured cycles (docs/conveyor.md)
-    # s an arm is taken by a pick, from its start until it is home again (the cell, 0.1 m/s,
-    # 4 a minute, seed 6262, session 14: blocks median 9.9 s, 90 % within 12.5 s; rods 12.8 s,
-    # 13.5 s, since their way home leaves the carry's path as soon as it can)
+    # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
+    # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
     rod_busy: float = 13.0
-    reach_lead: float = 4.0  # s from a block's pick start to its grip (replay: reach 2.8, approach 0.95)
+    reach_lead: float = 4.0  # s from a block's pick start to its grip (the reach, then the approach)
     # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
-    # and grip (replay, 0.1 m/s, seed 2027: 4.0 + 1.4 s); a rod's window is the band of belt where
-    # its whole sequence exists, so the grip must fall in it
+    # and grip; a rod's window is the band of belt where its whole sequence exists, so the grip must fall in it
     rod_reach_lead: float = 5.5
+    belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
+    plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
+    # the loop
+    dispatch_period: float = 0.1  # s between the dispatcher's decisions
+    retire_period: float = 0.1  # s between checks for objects that left the belt
+    contact_check: int = 5  # physics steps between arm-arm contact checks
+    fell_below: float = 0.05  # m below the belt top: an object this low has fallen off
+    home_retry: float = 1.0  # s between tries to bring home an arm that could not get there after a pick
+    # pick windows and the clash rule
+    window_step: float = 0.01  # m of belt between the positions a window is judged at
+    rod_band_step: float = 0.05  # m of belt between the positions a rod's carry is tried at
+    # m: two blocks clash when their arms, posed at the blocks' pre-grasp or grasp points, come
+    # this close (the fence's margin and room for the align's wrist turn)
+    clash_clearance: float = 0.06
+    clash_step: float = 0.1  # m of belt between the common positions two blocks are judged at
+    capacity_states: int = 200_000  # the capacity search's budget of states: beyond it the bound is None
+    # a pick's fence and its way home
+    wait_step: float = 0.02  # s: an arm waiting for the fence asks it again this often
+    return_raise: float = 0.1  # m the TCP rises before the joint move home, if it is below return_safe_height
+    return_safe_height: float = 0.15  # m above the belt top
+    return_steps: int = 20  # waypoints of each stretch of the way home, at least
+    # ... and at most this far apart (rad, the largest joint's move): the fence and the sweep judge
+    # the waypoints, and an arm's links 1 m out move 2 cm between two (the fence's margin is 3 cm)
+    return_step_rad: float = 0.02
+    shortcut_stride: int = 5  # waypoints of a rod's transfer, backwards, between the places a straight way home is tried from
+    # the feeder and the coal
+    feed_tries: int = 20  # poses drawn for an arrival before it waits for the belt to clear
+    feed_wait: float = 0.5  # s an arrival waits each time no pose was clear
+    coal_meshes: int = 12  # distinct lump meshes, reused along the belt
+    edge_margin: float = 0.01  # m: a footprint stays this far inside the belt's edges
     camera: CameraConfig = CameraConfig()
 
     def validate(self) -> None:
@@ -70,7 +101,14 @@ class CellConfig:
         check(sum(w for _, w in self.mix) > 0, "cell.mix: the weights must not all be 0")
         check(self.feed_y < self.exit_y, f"cell.feed_y ({self.feed_y}) must lie upstream of cell.exit_y ({self.exit_y})")
         check(self.coal_per_metre >= 0, f"cell.coal_per_metre must be >= 0, got {self.coal_per_metre}")
-        for name in ("coal_clearance", "fence_wait", "block_busy", "rod_busy", "reach_lead", "rod_reach_lead"):
+        for name in ("coal_clearance", "fence_wait", "block_busy", "rod_busy", "reach_lead", "rod_reach_lead", "belt_clear",
+                     "fell_below", "clash_clearance", "return_raise", "return_safe_height", "edge_margin"):
             check(getattr(self, name) >= 0, f"cell.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("dispatch_period", "retire_period", "home_retry", "window_step", "rod_band_step", "clash_step",
+                     "wait_step", "return_step_rad", "feed_wait"):
+            check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("contact_check", "capacity_states", "return_steps", "shortcut_stride", "feed_tries", "coal_meshes"):
+            check(getattr(self, name) >= 1, f"cell.{name} must be >= 1, got {getattr(self, name)}")
+        check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")
         self.camera.validate()
 
