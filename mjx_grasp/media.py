@@ -7,6 +7,7 @@ a CPU machine: Debian packages ``libegl1 libgl1-mesa-dri``) or ``MUJOCO_GL=osmes
 
 from __future__ import annotations
 
+import csv
 import pathlib
 from typing import Any
 
@@ -185,8 +186,6 @@ class VideoRecorder:
 
 def plot_learning_curve(metrics_csv: pathlib.Path, out: pathlib.Path) -> pathlib.Path | None:
     """A run's learning curve: evaluation success per mode and per-arm training return."""
-    import csv
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -216,3 +215,85 @@ def plot_learning_curve(metrics_csv: pathlib.Path, out: pathlib.Path) -> pathlib
     save_figure(fig, out)
     plt.close(fig)
     return out
+
+
+# ------------------------------------------------------------- the suites' plots -----
+def _read_returns(run_dir: str) -> dict[str, np.ndarray]:
+    """Env steps and per-arm mean episode return of the iterations in which episodes ended
+    (the others log no return)."""
+    with open(pathlib.Path(run_dir) / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["episodes"] not in ("", None) and float(r["episodes"]) > 0]
+    return {k: np.array([float(r[k]) for r in rows]) for k in ("env_steps", "return_arm1", "return_arm2")}
+
+
+def _smooth(y: np.ndarray, k: int = 5) -> np.ndarray:
+    """Trailing mean over the last ``k`` points."""
+    c = np.cumsum(np.r_[0.0, y])
+    n = np.minimum(np.arange(1, len(y) + 1), k)
+    return (c[1:] - c[np.arange(1, len(y) + 1) - n]) / n
+
+
+def plot_reward_curves(runs: list[dict], path: pathlib.Path) -> pathlib.Path:
+    """Mean episode return per arm against env steps, mean over seeds with a min-max band
+    (the paper's Fig. 5 / 11). Each seed's curve is smoothed and put on a common grid of env
+    steps, since episodes end at different iterations in different runs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True)
+    names = list(dict.fromkeys(r["variant"] for r in runs))
+    for c, name in enumerate(names):
+        curves = [m for m in (_read_returns(r["run_dir"]) for r in runs if r["variant"] == name) if len(m["env_steps"])]
+        if not curves:
+            continue
+        grid = np.linspace(max(m["env_steps"][0] for m in curves), min(m["env_steps"][-1] for m in curves), 200)
+        for ax, arm in zip(axes, ("return_arm1", "return_arm2")):
+            ys = np.stack([np.interp(grid, m["env_steps"], _smooth(m[arm])) for m in curves])
+            ax.plot(grid, ys.mean(0), color=f"C{c}", label=f"{name} ({len(curves)} seeds)")
+            if len(curves) > 1:
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=f"C{c}", alpha=0.2, lw=0)
+    for ax, title in zip(axes, ("arm 1", "arm 2")):
+        ax.set_title(f"{title}: mean episode return")
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("return")
+    axes[0].legend()
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_success_steps(agg: dict, path: pathlib.Path) -> pathlib.Path:
+    """Test success and completion steps per variant and mode, with 95 % intervals over seeds
+    (the paper's Fig. 6 / 7)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(agg["variants"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    width = 0.38
+    for ax, metric, label in ((axes[0], "success_pct", "test success (%)"), (axes[1], "steps", "completion steps")):
+        for j, mode in enumerate(("single", "dual")):
+            means, errs = [], [[], []]
+            for name in names:
+                s = agg["variants"][name][f"{mode}_{metric}"]
+                m = s["mean"] if s["mean"] is not None else np.nan
+                means.append(m)
+                lo, hi = (s["ci95"] if s["ci95"] else (m, m))
+                errs[0].append(max(0.0, m - lo) if np.isfinite(m) else 0)
+                errs[1].append(max(0.0, hi - m) if np.isfinite(m) else 0)
+            pos = np.arange(len(names)) + (j - 0.5) * width
+            ax.bar(pos, means, width, yerr=errs, capsize=3, label=f"{mode}-arm", color=f"C{j}")
+        ax.set_xticks(np.arange(len(names)), names)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+    return path

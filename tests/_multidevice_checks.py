@@ -48,6 +48,8 @@ def test_a_sharded_update_equals_the_full_batch_update():
     for _ in range(2):  # the second update also steps the actors and the targets (delay 2)
         s1, td1, l1 = full(s1, batch, weights)
         s2, td2, l2 = sharded(s2, batch, weights)
+    # the same sums over 64 samples in another order (each half, then across the devices): float32
+    # rounds a sum of n terms by about n * eps of their magnitudes, 64 * 1.2e-7 = 8e-6, under 1e-5
     for a, b in zip(jax.tree_util.tree_leaves(to_host(s1)), jax.tree_util.tree_leaves(to_host(s2))):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(td1, td2, rtol=1e-5, atol=1e-6)
@@ -87,28 +89,34 @@ def test_two_devices_keep_identical_parameters_and_resume_exactly(two_device_tra
     assert _device_copies_equal(ts.agent)
 
 
-def test_two_devices_learn_like_one(two_device_trainer):
-    """Same total envs, replay and minibatch on 1 and 2 devices. The runs cannot be equal step
-    for step (each device draws its own exploration noise and replay samples), so the test asks
-    that the 2-device run's critic loss lie within the spread of three 1-device runs with other
-    random streams (widened by that spread): statistically the same learning."""
-    two = two_device_trainer
-    one = Trainer(dataclasses.replace(two.cfg, num_devices=1))
+def test_two_devices_learn_like_one():
+    """Set up so that both runs see the same data, 2 devices compute what 1 does: no exploration
+    noise or warm-up (the actions are the actor's), no target smoothing noise, and a replay of
+    exactly one iteration's transitions with one full-batch update per iteration (prioritized
+    sampling of a whole buffer of equal priorities draws every slot once, on 1 device and on each
+    of 2: the new transitions all enter at the maximum priority). Each env keeps its own random
+    stream, so the rollouts are the same too; the runs differ only in how the batch is summed."""
+    base = quick_config()
+    n = base.num_envs * base.steps_per_iter
+    cfg = dataclasses.replace(base, num_devices=2, warmup_env_steps=0, explore_noise=(0.0, 0.0), updates_per_iter=1,
+                              replay_capacity=n, total_env_steps=4 * n,
+                              agent=dataclasses.replace(base.agent, batch_size=n, policy_noise=0.0))
 
-    def losses(trainer, seed):
-        ts = trainer.init()
-        k_agent, k_rng = jax.random.split(jax.random.PRNGKey(100 + seed))
-        rng = jax.random.split(k_rng, trainer.n_dev) if trainer.n_dev > 1 else k_rng
-        ts = trainer.put(to_host(ts.replace(agent=trainer.agent.init(k_agent), rng=rng)))
-        out = []
+    def losses(trainer):
+        ts, out = trainer.init(), []
         for _ in range(trainer.cfg.iterations):
             ts, stats = trainer.iterate(ts)
             stats = to_host(stats)
-            if stats["learned"]:
-                out.append(float(stats["critic_loss"]))
-        return float(np.mean(out[-6:]))
+            assert stats["learned"]
+            out.append((float(stats["critic_loss"]), float(stats["actor_loss"])))
+        return np.array(out)
 
-    singles = [losses(one, s) for s in range(3)]
-    spread = max(singles) - min(singles)
-    got = losses(two, 0)
-    assert min(singles) - spread <= got <= max(singles) + spread, (got, singles)
+    two = losses(Trainer(cfg))
+    one = losses(Trainer(dataclasses.replace(cfg, num_devices=1)))
+    assert len(one) == 4 and np.isfinite(one[:, 0]).all() and np.isfinite(one[1::2, 1]).all()  # actors every 2nd
+    # A float32 sum of n terms taken in another order differs by at most about n * eps of the sum
+    # of their magnitudes: n = 128, eps = 1.2e-7, so 1.5e-5 of a mean of squares. The parameters
+    # the later losses are computed with differ by such rounding too (an Adam step can flip where
+    # a gradient vanishes, which moves a loss only to second order), so 1e-4 bounds the losses;
+    # a wrong split of the batch or of the envs, or unsynchronized parameters, moves them by %.
+    np.testing.assert_allclose(two, one, rtol=1e-4)

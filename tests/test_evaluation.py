@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import eval as eval_cli
-from mjx_grasp import evaluation, experiments
+from mjx_grasp import evaluation, experiments, media
 from mjx_grasp.config import EnvConfig, RewardConfig, TrainConfig
 from mjx_grasp.evaluation import eval_episode_keys
 from mjx_grasp.modes import Mode
@@ -97,9 +97,9 @@ def test_reward_curves_skip_iterations_in_which_no_episode_ended(tmp_path):
         w = csv.writer(f)
         w.writerow(["env_steps", "episodes", "return_arm1", "return_arm2"])
         w.writerows([(256, 0, 0.0, 0.0), (512, 32, -200.0, -180.0), (768, 0, 0.0, 0.0), (1024, 32, -100.0, -90.0)])
-    got = experiments._read_returns(str(tmp_path))
+    got = media._read_returns(str(tmp_path))
     assert got["env_steps"].tolist() == [512, 1024] and got["return_arm1"].tolist() == [-200.0, -100.0]
-    assert experiments._smooth(np.array([1.0, 2.0, 3.0, 4.0]), 2).tolist() == [1.0, 1.5, 2.5, 3.5]
+    assert media._smooth(np.array([1.0, 2.0, 3.0, 4.0]), 2).tolist() == [1.0, 1.5, 2.5, 3.5]
 
 
 def test_the_ablation_shares_the_comparisons_runs():
@@ -227,8 +227,19 @@ def test_experiments_refuses_bad_arguments(tmp_path, capsys):
     assert e.value.code == 2 and "--seeds" in capsys.readouterr().err
 
 
-def test_quick_config_is_a_valid_small_run():
+def test_quick_config_is_a_valid_small_run_whose_replaced_values_reach_the_evaluation():
     cfg = experiments.quick_config()
     cfg.validate()
     assert cfg.total_env_steps <= 4096
-    assert dataclasses.replace(cfg, seed=3).seed == 3
+    # a hold radius of 10 m holds every TCP from the first step, so every episode completes at
+    # exactly the quick config's 5 hold steps: the evaluator judged by the replaced radius and
+    # the base's hold count (the quick config's 5 cm radius leaves random actors far from that)
+    reward = dataclasses.replace(cfg.env.reward, done_radius=10.0)
+    wide = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
+    from mjx_grasp.agents import MultiAgentTD3
+
+    actor = MultiAgentTD3(wide.agent).init(jax.random.PRNGKey(0)).actor
+    got = evaluation.ReachEvaluator(wide, 4, seed=1)(actor, 0.01)
+    assert cfg.env.reward.done_hold_steps == 5
+    for mode in ("single", "dual"):
+        assert (got[mode]["successes"], got[mode]["mean_steps"]) == (4, 5.0), (mode, got[mode])

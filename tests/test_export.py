@@ -48,15 +48,19 @@ def test_numpy_and_onnx_match_the_jax_actor(trained, exported):
     obs = _obs(512)
     ref = np.asarray(agent.act(actor, jnp.asarray(obs)))
     policy = load_policy(npz)
+    # three runtimes, each with its own float32 kernels: a dot product of k <= 256 terms of unit
+    # scale rounds by about sqrt(k) * eps = 2e-6 of its terms in whatever order it sums, so two
+    # of them agree on a tanh output to within 1e-5; a wrong layer, layout or activation is off by 0.1
+    tol = 1e-5
     a1, a2 = policy(obs[:, 0], obs[:, 1])
-    np.testing.assert_allclose(np.stack([a1, a2], 1), ref, atol=1e-6)
+    np.testing.assert_allclose(np.stack([a1, a2], 1), ref, atol=tol)
     s1, s2 = policy(obs[0, 0], obs[0, 1])  # a single observation
-    np.testing.assert_allclose(np.stack([s1, s2]), ref[0], atol=1e-6)
+    np.testing.assert_allclose(np.stack([s1, s2]), ref[0], atol=tol)
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     o1, o2 = sess.run(None, {"obs_arm1": obs[:, 0], "obs_arm2": obs[:, 1]})
-    np.testing.assert_allclose(np.stack([o1, o2], 1), ref, atol=1e-6)
+    np.testing.assert_allclose(np.stack([o1, o2], 1), ref, atol=tol)
 
 
 def test_the_file_describes_itself(exported):

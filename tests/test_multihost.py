@@ -27,7 +27,8 @@ def _free_port() -> int:
 def _two_processes(args: list[str]) -> list[dict]:
     """Run train.py as processes 0 and 1 of one jax.distributed job; their summary lines."""
     port = _free_port()
-    cmd = [sys.executable, "train.py", *args, "--no-progress", "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+    cmd = [sys.executable, "train.py", *args, "--no-progress", "--json", "--coordinator", f"localhost:{port}",
+           "--num-processes", "2"]
     procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in range(2)]
     outs = [p.communicate(timeout=1200) for p in procs]

@@ -132,8 +132,9 @@ def test_results_identical_under_jit(per):
     np.testing.assert_array_equal(np.asarray(ix), np.asarray(iy))  # the same items, bit for bit
     for u, v in zip(jax.tree_util.tree_leaves(bx), jax.tree_util.tree_leaves(by)):
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
-    # XLA fuses the power differently when the whole sample is one program: one float32 ulp
-    np.testing.assert_allclose(np.asarray(wx), np.asarray(wy), rtol=2.5e-7, atol=0)
+    # XLA fuses the power differently when the whole sample is one program; a float32 pow is
+    # accurate to a few ulps (1.2e-7 each), so two evaluations agree within 1e-6 (8 ulps)
+    np.testing.assert_allclose(np.asarray(wx), np.asarray(wy), rtol=1e-6, atol=0)
 
 
 def test_uniform_buffer_has_the_same_api_and_unit_weights():

@@ -97,11 +97,58 @@ def test_reach_model_has_the_same_geometry_as_the_full_scene(model, index):
     assert len(candidate_pairs(model)) > 50 and candidate_pairs(reach) == candidate_pairs(model)
 
 
-def test_scene_loads_in_mjx(model):
+def _penetrating_pairs(geoms, dists, depth: float) -> set[tuple[int, int]]:
+    """The geom pairs in contact deeper than ``depth`` (sorted ids)."""
+    return {tuple(sorted((int(a), int(b)))) for (a, b), d in zip(geoms, dists) if d < -depth}
+
+
+def test_mjx_kinematics_and_collisions_match_classic_mujoco():
+    """The model the MJX environment runs, posed at home, in hand-made collisions (the arms
+    meeting, an arm pushed into the belt) and at random joint angles: MJX (float32) and classic
+    MuJoCo (float64) give the same poses and the same penetrating geom pairs."""
+    import jax
     from mujoco import mjx
 
-    mx = mjx.put_model(model)
-    assert mx.nq == model.nq
+    from mjx_grasp.config import SceneConfig
+
+    m = scene.load_reach_model()
+    idx = scene.SceneIndex.of(m)
+    mx = mjx.put_model(m)
+    forward = jax.jit(lambda d: mjx.collision(mx, mjx.kinematics(mx, d)))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    sc = SceneConfig()
+    home = d.qpos[idx.arm_qpos].copy()
+    meet, into_belt = home.copy(), home.copy()
+    for arm in range(2):  # both TCPs to one point between the arms
+        meet[arm], ok = kinematics.tool_down_ik(np.array([0.6, 0.0, sc.belt_top + 0.15]) - np.array(sc.arm_bases[arm]))
+        assert ok
+    into_belt[0], ok = kinematics.tool_down_ik(np.array([0.6, -0.5, sc.belt_top - 0.05]) - np.array(sc.arm_bases[0]))
+    assert ok
+    rng = np.random.default_rng(0)
+    lo, hi = kinematics.JOINT_LIMITS.T
+    poses = [home, meet, into_belt, *rng.uniform(lo, hi, (12, 2, 6))]
+    collided = []
+    for q in poses:
+        d.qpos[idx.arm_qpos.ravel()] = q.ravel()
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        dx = forward(mjx.put_data(m, d))
+        # float32 carries a relative error of 1.2e-7 per operation; a geom's pose composes about
+        # ten rigid transforms of links under 1 m, so its error stays below ~1e-6; 1e-5 keeps
+        # a 10x margin and still catches a wrong axis, offset or joint order (errors of mm or more)
+        for field in ("xpos", "xmat", "xanchor", "site_xpos", "geom_xpos", "geom_xmat"):
+            want = getattr(d, field)
+            np.testing.assert_allclose(np.asarray(getattr(dx, field)).reshape(want.shape), want, atol=1e-5, err_msg=field)
+        # the environment reads only whether a pair penetrates; a pair within 0.1 mm of touching
+        # may fall either way between float32 and float64 (and between the two collision codes)
+        contact = dx._impl.contact
+        classic = [(c.geom1, c.geom2) for c in d.contact[: d.ncon]], d.contact.dist[: d.ncon]
+        assert _penetrating_pairs(*classic, 1e-4) <= _penetrating_pairs(contact.geom, np.asarray(contact.dist), 0.0)
+        assert _penetrating_pairs(contact.geom, np.asarray(contact.dist), 1e-4) <= _penetrating_pairs(*classic, 0.0)
+        collided.append(d.ncon > 0)
+    assert collided[:3] == [False, True, True]  # home is free, the hand-made collisions collide
+    assert 0 < sum(collided[3:]) < len(poses) - 3  # random poses of both kinds
 
 
 def test_no_contact_at_home(model):

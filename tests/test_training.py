@@ -9,12 +9,15 @@ import shutil
 import signal
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import train as train_cli
-from mjx_grasp import rundir, training
+from mjx_grasp import evaluation, reach, rundir, training
 from mjx_grasp.config import ConfigError, migrate, preset, to_json
+from mjx_grasp.env import ReachEnv
+from mjx_grasp.modes import Mode
 from mjx_grasp.rundir import RunDir, RunDirError, load_checkpoint, read_config
 from mjx_grasp.trainer import Trainer, TrainingError, schedules
 
@@ -73,6 +76,25 @@ def test_run_directory_holds_every_artifact(full_run, cfg):
     keys = [training.selection_key(e) for e in evals]
     latest_best = max(range(len(keys)), key=lambda i: (keys[i], i))
     assert summary["best"]["env_steps"] == int(evals[latest_best]["env_steps"])
+
+
+def test_an_iteration_in_which_no_episode_ended_logs_no_return(full_run, cfg):
+    run_dir, _ = full_run
+    rows = list(csv.DictReader((run_dir / RunDir.METRICS).open()))
+    per_episode = [k for k in rows[0] if k.startswith(("return_", "reward_")) or k in ("train_success", "train_steps")]
+    for r in rows:
+        ended = float(r["episodes"]) > 0
+        assert all((r[k] != "") == ended for k in per_episode), r
+
+
+def test_the_run_ends_with_a_summary_for_a_person(full_run, cfg):
+    run_dir, summary = full_run
+    result = {"env_steps": summary["env_steps"], "updates": summary["updates"], "best": summary["best"],
+              "wall_s": summary["wall_s"]}
+    text = train_cli.summary_text(run_dir, cfg, result)
+    assert f"{summary['env_steps']:,} env steps" in text and "paper's bar" in text
+    assert str(run_dir / RunDir.BEST_POLICY) in text and f"python eval.py reach {run_dir}" in text
+    assert len(text.splitlines()) <= 6
 
 
 def test_the_best_policy_is_chosen_by_success_then_the_harder_noise():
@@ -310,13 +332,57 @@ def test_a_damaged_metrics_file_is_repaired_on_resume(cfg, trainer, tmp_path, da
     assert (tmp_path / RunDir.LEARNING_CURVE).is_file()
 
 
+LEARN_EPISODES = 128  # per mode: enough that a trained and an untrained actor's rates cannot overlap by chance
+
+
+def _reach_outcomes(cfg, env, agent, keys, codes):
+    """Per test episode, whether it succeeded and, per targeted arm, the closest the TCP came to
+    its target, for the deterministic actor at the final step size and the evaluation's noise."""
+    spec = jax.tree_util.tree_map(np.float32, reach.Spec(action_noise=cfg.eval_noise, belt_speed=0.0))
+
+    @jax.jit
+    def run(actor):
+        act = evaluation.policy_act(agent, actor)
+        s = jax.vmap(lambda k, m: env.reset(k, m, spec))(keys, codes)
+        s = s.replace(step_size=jnp.full_like(s.step_size, cfg.step_size_schedule[-1]))
+
+        def body(carry, _):
+            s, ended, success, closest = carry
+            s = jax.vmap(env.step)(s, act(s))
+            first = (s.terminated | s.truncated) & ~ended
+            success = jnp.where(first, reach.succeeded(s, jnp), success)
+            closest = jnp.where(ended[:, None], closest, jnp.minimum(closest, s.dist))
+            return (s, ended | first, success, closest), None
+
+        n = codes.shape[0]
+        init = (s, jnp.zeros(n, bool), jnp.zeros(n, bool), jnp.full(s.dist.shape, jnp.inf))
+        (s, _, success, closest), _ = jax.lax.scan(body, init, None, length=cfg.env.episode_length)
+        return success, closest, s.task.has_target
+
+    def outcomes(actor):
+        success, closest, has_target = map(np.asarray, run(actor))
+        return success, closest[has_target]
+
+    return outcomes
+
+
 @pytest.mark.long
 def test_smoke_preset_learns(tmp_path):
+    """Trained against untrained on the same 2 x 128 unseen episodes: the success rates' 95 %
+    Wilson intervals are apart, and the median closest approach to the targets is at most half
+    the untrained actor's (about 0.06 m against 0.26 m where measured). Both are comparisons
+    within the run, so they hold on any CPU's floating point; a trainer whose update does not
+    learn fails both."""
     cfg = preset("smoke")
     trainer = Trainer(cfg)
-    final_step = cfg.step_size_schedule[-1]
-    untrained = jax.device_get(trainer.evaluate(trainer.init().agent.actor, final_step))
+    env, agent = ReachEnv(cfg.env), trainer.agent
+    codes = jnp.concatenate([jnp.full(LEARN_EPISODES, Mode.SINGLE), jnp.full(LEARN_EPISODES, Mode.DUAL)])
+    outcomes = _reach_outcomes(cfg, env, agent, evaluation.eval_episode_keys(codes, 777), codes)
+    untrained = outcomes(training.tested_actor(cfg, trainer.init()))
     summary = training.train(cfg, tmp_path, progress=False, trainer=trainer)
-    trained = jax.device_get(trainer.evaluate(summary["state"].agent.actor, final_step))
-    score = lambda ev: float(ev["eval_single_success"]) + float(ev["eval_dual_success"])
-    assert score(trained) >= score(untrained) + 0.2, (untrained, trained)
+    trained = outcomes(training.tested_actor(cfg, summary["state"]))
+    n = len(codes)
+    before, after = (evaluation.wilson_interval(int(o[0].sum()), n) for o in (untrained, trained))
+    assert after[0] > before[1], f"success {untrained[0].sum()}/{n} untrained, {trained[0].sum()}/{n} trained"
+    near_before, near_after = float(np.median(untrained[1])), float(np.median(trained[1]))
+    assert near_after <= 0.5 * near_before, f"median closest approach {near_before:.3f} m untrained, {near_after:.3f} m trained"
