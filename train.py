@@ -39,6 +39,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None)
     p.add_argument("--resume", type=pathlib.Path, default=None, metavar="RUN_DIR")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--json", action="store_true", help="end with one JSON line (every figure of the run) instead of the summary")
     p.add_argument("--devices", type=cli.bounded_int(1, 4096, "--devices"), default=None,
                    help="data-parallel devices (default: every device JAX sees, over all processes)")
     p.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="multi-host: process 0's address")
@@ -48,6 +49,28 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     if args.resume is not None and (args.overwrite or args.run_dir is not None):
         p.error("--resume continues the run in its own folder: it takes neither --run-dir nor --overwrite")
     return args
+
+
+def summary_text(run_dir: pathlib.Path, cfg, result: dict) -> str:
+    """What a person wants at the end of a run: how good the policy got and when, where it is,
+    and what to run next (``--json`` has every figure)."""
+    from mjx_grasp.evaluation import SUCCESS_BAR, first_at_bar
+    from mjx_grasp.rundir import RunDir
+
+    run = RunDir(run_dir)
+    lines = [f"trained {run_dir}: {result['env_steps']:,} env steps, {result['updates']:,} updates "
+             f"in {result['wall_s'] / 60:.1f} min"]
+    best = result["best"].get("eval")
+    if best is not None:
+        lines.append(f"best evaluation (action noise {cfg.eval_noise}): single-arm {100 * best['eval_single_success']:.0f} %, "
+                     f"dual-arm {100 * best['eval_dual_success']:.0f} %, at {result['best']['env_steps']:,} env steps")
+    bar = first_at_bar(run_dir) if run.metrics.is_file() else None
+    target = f"{100 * SUCCESS_BAR['single']:.2f} / {100 * SUCCESS_BAR['dual']:.2f} %"
+    lines.append(f"paper's bar ({target}): " + ("not reached" if bar is None else
+                 f"first reached at {int(bar['env_steps']):,} env steps, {float(bar['wall_s']) / 60:.1f} min"))
+    lines.append(f"policy: {run.best_policy}   curve: {run.learning_curve}   metrics: {run.metrics}")
+    lines.append(f"next:   python eval.py reach {run_dir} --episodes 50 --mode dual")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,10 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (ConfigError, TrainingError, RunDirError) as e:
         return error(str(e))
-    print_json({"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
-                "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "timing_s": summary["timing_s"],
-                "devices": cfg.num_devices,
-                "process": jax.process_index(), "params_sha256": state_checksum(summary["state"].agent)})
+    result = {"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
+              "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "timing_s": summary["timing_s"],
+              "devices": cfg.num_devices, "process": jax.process_index(),
+              "params_sha256": state_checksum(summary["state"].agent)}
+    if args.json:
+        print_json(result)
+    elif jax.process_index() == 0:
+        print(summary_text(pathlib.Path(run_dir), cfg, result))
     return 0
 
 

@@ -53,7 +53,7 @@ def train_fresh(seed: int, run_dir: pathlib.Path, cache: pathlib.Path) -> dict:
     env = {**os.environ, "MJX_GRASP_COMPILE_CACHE": str(cache)}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     cmd = [sys.executable, str(ROOT / "train.py"), "--seed", str(seed), "--run-dir", str(run_dir), "--overwrite",
-           "--no-progress"]
+           "--no-progress", "--json"]
     out = subprocess.run(cmd, env=env, check=True, stdout=subprocess.PIPE, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 

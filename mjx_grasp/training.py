@@ -228,6 +228,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
         iterate = trainer.iterate.lower(ts).compile()
         host_barrier("iteration-compiled")
     logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *eval_fields(cfg))]
+    per_episode = fields[fields.index("train_success"):len(fields) - len(eval_fields(cfg))]
 
     def checkpoint() -> None:
         host = to_host(ts)  # a gather: every process takes part
@@ -253,6 +254,8 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                 row = {"iteration": it + 1, "env_steps": env_steps, "wall_s": round(time.perf_counter() - t0, 3),
                        "updates_per_s": round(cfg.updates_per_iter / dt, 2) if stats["learned"] else 0.0,
                        **{k: float(stats[k]) for k in logged}}
+                if row["episodes"] == 0:  # no episode ended: this iteration has no return, no success, no steps
+                    row.update(dict.fromkeys(per_episode, ""))
                 if (it + 1) % evals_every == 0 or it + 1 == n_iters:
                     with clock("evaluate", keep_calls=True):
                         _, step_size = schedules(cfg, ts.env_steps)
