@@ -1,9 +1,10 @@
-"""Evaluate, replay and export trained reaching policies.
+"""Evaluate trained reaching policies, run them in the classic-MuJoCo pick and place and the
+conveyor cell, and export them.
 
     python eval.py reach POLICY --episodes 50 --mode single --noise 0.01 --seed 0 --json
     python eval.py robustness POLICY                 # the paper's Table 3
     python eval.py experiments --suite compare --seeds 5 --out results/compare
-    python eval.py replay POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
+    python eval.py pick-place POLICY --object mixed --episodes 50 --seed 0 --json [--video out.mp4] [--plots DIR]
     python eval.py belt POLICY --speeds 0.05 0.1 0.2 --episodes 50 --seed 0 --out DIR [--workers 2]
     python eval.py conveyor POLICY --belt-speed 0.1 --rate 4 --minutes 10 --seed 0 --json [--plots DIR] [--video FILE]
     python eval.py conveyor-sweep POLICY --rates 2 4 8 12 16 20 --minutes 10 --seed 0 --out DIR [--workers 2]
@@ -331,7 +332,7 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
                     metavar=("W", "H"))
     rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
-    bs = sub.add_parser("belt", help="replay success and cycle time per object kind against belt speed")
+    bs = sub.add_parser("belt", help="pick-and-place success and cycle time per object kind against belt speed")
     bs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
     bs.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.05, 0.1, 0.2], metavar="V")
     bs.add_argument("--objects", choices=FOREIGN_KINDS, nargs="+", default=list(FOREIGN_KINDS), metavar="KIND",
@@ -393,7 +394,7 @@ def parser() -> argparse.ArgumentParser:
                     help="the run pool (default OUT/runs); give both suites one pool to share their common runs")
     ex.add_argument("--quick", action="store_true", help="tiny runs that only exercise the machinery")
     ex.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None,
-                    help="override the cpu preset's 400 k env steps per run")
+                    help="override the preset's env steps per run")
     ex.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
     x.add_argument("policy", type=pathlib.Path, help=policy_help)

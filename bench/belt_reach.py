@@ -5,7 +5,7 @@
 The same fixed episodes per mode at every speed (action noise 0.01, the paper's), in the MJX
 env: the policy, and the oracle that every step commands the tool-down IK solution of the true
 target (``evaluation.oracle_act``), so each rate stands beside the best any policy can do. This
-is how the conveyor preset's top speed was found (docs/conveyor.md). One JSON line per speed,
+is how the conveyor preset's top speed was found (docs/moving_belt.md). One JSON line per speed,
 then a JSON summary line.
 """
 

@@ -2,7 +2,7 @@
 
 Playground-style and purely functional: ``env.reset(key, mode) -> State`` and
 ``env.step(state, action) -> State``, both jittable and vmappable. The step's rules are those
-of ``mjx_grasp.reach`` (shared with the classic twin and the replay); this module adds the MJX
+of ``mjx_grasp.reach`` (shared with the classic twin and the pick and place); this module adds the MJX
 physics. ``wrappers.AutoReset`` starts a new episode when one ends.
 
 Physics: ``kinematic`` (default) sets the joint angles and runs MJX kinematics and collision

@@ -6,7 +6,7 @@ d1 = 0.147, a2 = -0.427, a3 = -0.357, d4 = 0.141, d5 = 0.116, d6 = 0.105 (metres
 Every joint is revolute about its local z axis. ``models/cr5.xml`` is built from the same
 numbers; the tests check both against each other.
 
-This module needs numpy only (the exported-policy runtime and the classic replay use it).
+This module needs numpy only (the exported-policy runtime and the classic-MuJoCo pick and place use it).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ WRIST3 = 5  # the joint index of wrist 3: it turns the gripper about the tool ax
 JOINT_LIMITS = np.array([[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 2 + [[-2.79, 2.79]] + [[-FULL_TURN_LIMIT, FULL_TURN_LIMIT]] * 3)
 MAX_JOINT_SPEED = math.pi
 # The controller's joint acceleration in a point-to-point move (rad/s^2, up and down): what the
-# replay's servos follow under the arm's torque limits (docs/replay_physics.md, "Cycle time").
+# pick and place's servos follow under the arm's torque limits (docs/pick_place_physics.md, "Cycle time").
 MAX_JOINT_ACCEL = 8.0
 # Flange to tool centre point (between the fingertips of our gripper), along the flange z axis.
 TCP_OFFSET = 0.12

@@ -1,6 +1,6 @@
 """Task modes: one arm takes the object (a block) or both do (a rod).
 
-One name for the idea everywhere: the reaching tasks, the object classifier, the replay and
+One name for the idea everywhere: the reaching tasks, the object classifier, the pick and place and
 every report. The value is an int so that JAX arrays can carry it; ``label`` is how files and
 command lines spell it.
 """

@@ -129,7 +129,7 @@ def make_gangue(rng: np.random.Generator) -> ForeignObject:
 
 
 def make_coal(rng: np.random.Generator) -> ForeignObject:
-    """A coal lump: the static convex obstacle of the replay scene."""
+    """A coal lump: the static convex obstacle of the pick-and-place scene."""
     return _finish("coal", _rough_rock(rng, rng.uniform(0.06, 0.16)))
 
 

@@ -1,7 +1,7 @@
 """The reaching step (SPEC 3), written once for numpy and jax.numpy (``xp``).
 
 Three backends run it: the MJX environment (``env.ReachEnv``), the classic twin
-(``twin.ClassicReachEnv``) and the policy reach of the classic replay
+(``twin.ClassicReachEnv``) and the policy reach of the classic-MuJoCo pick and place
 (``pick_place.episode``). Each step is the same three stages:
 
   command   the action, late by a step if the episode has latency, clipped and disturbed by
@@ -267,7 +267,7 @@ ORACLE_JOINTS = (1.0, 1.0, 1.0, 0.0, 0.0, 0.0)  # the wrists follow the pose con
 
 
 def oracle_action(state: State, bases: Any, cfg: EnvConfig, xp: Any) -> Any:
-    """The ceiling's controller (``evaluation.oracle_act``, the replay's ``--reach oracle``):
+    """The ceiling's controller (``evaluation.oracle_act``, the pick and place's ``--reach oracle``):
     the action (..., 2, 6) that commands the tool-down IK solution of the true targets, from
     where the action still pending leaves the arms in a delayed episode. The action noise of
     the step it is in is what no policy can cancel. ``bases`` (2, 3): the arms' base origins."""

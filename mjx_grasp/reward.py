@@ -1,7 +1,7 @@
 """The multi-factor reaching reward (SPEC 3, the paper's Eq. 14-19), as named terms.
 
 Written once for numpy and jax.numpy (the ``xp`` argument), so the MJX environment, the
-classic twin and the replay compute the same numbers from the same code. ``reward_terms``
+classic twin and the pick and place compute the same numbers from the same code. ``reward_terms``
 returns every term by name (a switched-off term is zero) and ``total_reward`` is the one
 place that sums them; the trainer logs each term per arm.
 """

@@ -6,7 +6,7 @@ contract, and a test checks that regenerating it gives the same model.
 Collision filtering (what keeps MJX collision affordable: MJX has no broadphase, so every
 candidate pair costs every step). Bits of contype / conaffinity:
   1 platform and placement table     2 the cell floor (belt top plane)     512 coal lumps
-  64 free objects (replay scene)    1024 the belt and placement boxes that carry objects
+  64 free objects (pick-and-place scene)    1024 the belt and placement boxes that carry objects
   4 / 8    arm1 / arm2 distal links (forearm, wrists, palm)
   16 / 32  arm1 / arm2 proximal links (shoulder, upper arm)
   128 / 256 arm1 / arm2 fingers

@@ -4,9 +4,9 @@ the choices a config field may take."""
 from __future__ import annotations
 
 COMPLETION_RULES = ("hold", "count")
-SERVO_CYCLE = 0.006  # s: the controller's shortest joint move (3 physics steps of the replay)
+SERVO_CYCLE = 0.006  # s: the controller's shortest joint move (3 physics steps of the pick and place)
 EVAL_ACTORS = ("online", "target")
-BELT_REACHES = ("intercept", "track")  # how the replay's reach meets an object on a moving belt
+BELT_REACHES = ("intercept", "track")  # how the pick and place's reach meets an object on a moving belt
 
 
 class ConfigError(ValueError):

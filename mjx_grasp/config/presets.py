@@ -16,7 +16,7 @@ TRAINING_DISTURBANCE = DisturbanceConfig(action_noise=(0.0, 0.1), target_noise=(
 PRESETS = ("cpu", "conveyor", "paper", "smoke")
 CONVEYOR_MAX_SPEED = 0.2  # m/s: the conveyor preset's fastest belt
 # The conveyor preset learns the stopped belt's reach first, then ever faster belts (a belt
-# drawn from the whole range from the start never learns to hold: docs/conveyor.md).
+# drawn from the whole range from the start never learns to hold: docs/moving_belt.md).
 CONVEYOR_ENV_STEPS = 800_000
 CONVEYOR_RAMP = (0.25, 0.6)  # fractions of training over which the top belt speed rises to the max
 
@@ -32,11 +32,11 @@ def preset(name: str) -> TrainConfig:
     tested and kept policy, evaluated every 12,800 env steps (about 3 s), and more single-arm
     tasks in the training mix (p_dual 0.3: a lone arm's targets are the harder ones and the
     last to pass the bar).
-    conveyor: the session-6 cpu schedule (16 updates per iteration, tau 5e-3, p_dual 0.5, the
+    conveyor: an earlier cpu schedule (16 updates per iteration, tau 5e-3, p_dual 0.5, the
     schedules over the whole run: its policy was found and measured on it) on a moving belt:
     each episode's belt runs at a speed drawn from [0, top], the top rising from 0 to
     CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run; the policy sees the target's
-    velocity; a target carried out of reach ends that arm's task, unpaid (docs/conveyor.md says
+    velocity; a target carried out of reach ends that arm's task, unpaid (docs/moving_belt.md says
     why, and how the top speed was found).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
