@@ -27,7 +27,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, epilog=cli.COMPILE_CACHE_HELP,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", choices=PRESETS, default="cpu")
-    p.add_argument("--run-dir", type=pathlib.Path, default=None, help="default: runs/<preset>-<algo>-s<seed>")
+    p.add_argument("--run-dir", type=cli.folder, default=None, help="default: runs/<preset>-<algo>-s<seed>")
     p.add_argument("--overwrite", action="store_true", help="delete the run already in --run-dir and start over")
     p.add_argument("--seed", type=cli.seed, default=None)
     p.add_argument("--algo", choices=["matd3", "maddpg"], default=None)
@@ -37,7 +37,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                    help="train under randomised action noise, camera jitter and latency (config.TRAINING_DISTURBANCE); "
                         "default: the preset's (none)")
     p.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None)
-    p.add_argument("--resume", type=pathlib.Path, default=None, metavar="RUN_DIR")
+    p.add_argument("--resume", type=cli.folder, default=None, metavar="RUN_DIR")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true", help="end with one JSON line (every figure of the run) instead of the summary")
     p.add_argument("--devices", type=cli.bounded_int(1, 4096, "--devices"), default=None,

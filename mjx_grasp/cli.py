@@ -54,6 +54,13 @@ noise = finite_float(0.0, 1.0, "the noise sigma")
 belt_speed = finite_float(0.0, 5.0, "the belt speed (m/s)")
 
 
+def folder(text: str) -> pathlib.Path:
+    """A folder argument: an empty one (which would mean the current directory) is refused."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path; name the folder")
+    return pathlib.Path(text)
+
+
 def plain(obj: Any) -> Any:
     """``obj`` with NaN and infinities as null, numpy scalars as Python numbers: standard JSON."""
     if isinstance(obj, dict):

@@ -70,11 +70,15 @@ class RunDir:
         self.result = self.path / self.RESULT
         self.lock = self.path / self.LOCK
 
+    RUN_FILES = (CONFIG, METRICS, TENSORBOARD, "checkpoints", BEST_POLICY, LEARNING_CURVE, RESULT, OLD_POLICY)
+
     def run_files(self) -> list[pathlib.Path]:
-        """What a training run leaves here (what starting over replaces)."""
-        names = (self.CONFIG, self.METRICS, self.TENSORBOARD, "checkpoints", self.BEST_POLICY, self.LEARNING_CURVE,
-                 self.RESULT, self.OLD_POLICY)
-        return [self.path / n for n in names if (self.path / n).exists()]
+        """What a training run leaves here (what starting over replaces); links count as there."""
+        return [self.path / n for n in self.RUN_FILES if os.path.lexists(self.path / n)]
+
+    def written_paths(self) -> list[pathlib.Path]:
+        """Every path a trainer writes in the run (files, and the folders it writes into)."""
+        return [self.path / n for n in (*self.RUN_FILES, self.CHECKPOINT, self.LOCK)]
 
 
 # --------------------------------------------------------------------------- the folder ----
@@ -87,17 +91,74 @@ def check_writable(folder: pathlib.Path, what: str) -> None:
         raise RunDirError(f"{what} {folder} is not writable ({e.strerror or e})") from None
 
 
-def prepare_new_run(run: RunDir, overwrite: bool) -> list[pathlib.Path]:
-    """Make ``run`` ready for a new run: refused if it holds one, unless ``overwrite``, which
-    removes the old run's files. Returns what was removed."""
+def check_inside(run: RunDir) -> None:
+    """No path the trainer writes is a symbolic link: a run directory from someone else must not
+    make the trainer write (or delete) anywhere but inside it."""
+    for p in run.written_paths():
+        if p.is_symlink():
+            raise RunDirError(f"{p} is a symbolic link: a run directory's files must lie inside it (remove the link)")
+
+
+def is_our_run(run: RunDir) -> bool:
+    """Whether ``run`` holds a training run of mjx-grasp: a config.json that reads as a TrainConfig."""
+    try:
+        read_config(run)
+    except (RunDirError, ConfigError):
+        return False
+    return True
+
+
+def check_new_run(run: RunDir, overwrite: bool) -> list[pathlib.Path]:
+    """Whether a new run may start in ``run``: refused if it holds a run, unless ``overwrite``;
+    refused with ``overwrite`` too if what it holds is not a run of ours (``is_our_run``).
+    Returns the old run's files that starting over removes."""
+    check_inside(run)
     old = run.run_files()
     if old and not overwrite:
         names = ", ".join(p.name for p in old)
         raise RunDirError(f"{run.path} already holds a run ({names}): continue it with --resume {run.path}, "
                           f"or start over with --overwrite (which deletes them)")
-    for p in old:
-        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    if old and not is_our_run(run):
+        names = ", ".join(p.name for p in old)
+        raise RunDirError(f"{run.path} holds {names} but no mjx-grasp run (no readable {run.CONFIG} of ours): "
+                          "--overwrite deletes only a run; move those files away yourself")
     return old
+
+
+def prepare_new_run(run: RunDir, overwrite: bool) -> list[pathlib.Path]:
+    """Make ``run`` ready for a new run (``check_new_run``): the old run is first moved aside in
+    one folder, then deleted, so an error leaves it whole. Returns what was removed."""
+    old = check_new_run(run, overwrite)
+    if not old:
+        return old
+    aside = pathlib.Path(tempfile.mkdtemp(prefix=".overwritten-", dir=run.path))
+    moved: list[pathlib.Path] = []
+    try:
+        for p in old:
+            os.rename(p, aside / p.name)
+            moved.append(p)
+    except OSError as e:
+        for p in reversed(moved):  # put back what was moved: the old run stays whole
+            os.rename(aside / p.name, p)
+        aside.rmdir()
+        raise RunDirError(f"--overwrite could not move {run.path}'s run aside ({e.strerror or e}); "
+                          "it is left as it was") from None
+    shutil.rmtree(aside)
+    return old
+
+
+def lost_checkpoint(run: RunDir, cfg: TrainConfig) -> str | None:
+    """Why resuming ``run`` without a checkpoint would lose work, or None: its metrics show that
+    it got past the first checkpoint (or finished), so one was written and is gone."""
+    if has_checkpoint(run) or not run.metrics.is_file():
+        return None
+    with open(run.metrics, newline="", errors="replace") as f:
+        logged = [int(r[0]) for r in csv.reader(f) if r and r[0].isdigit()]
+    last = max(logged, default=0)
+    if last < min(cfg.checkpoint_every_iters, cfg.iterations):
+        return None  # stopped before its first checkpoint: starting again loses nothing that was kept
+    return (f"{run.path} has no checkpoint ({run.checkpoint} is gone) but logged {last} iterations: --resume would "
+            f"start it again from zero; to do that, start over with  python train.py --run-dir {run.path} --overwrite")
 
 
 @contextlib.contextmanager
@@ -108,7 +169,10 @@ def run_lock(run: RunDir) -> Iterator[None]:
     import fcntl
 
     run.path.mkdir(parents=True, exist_ok=True)
-    fd = os.open(run.lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:  # never through a link: the lock's text would land in whatever file it points to
+        fd = os.open(run.lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as e:
+        raise RunDirError(f"cannot open the run's lock {run.lock} ({e.strerror or e})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -26,9 +26,13 @@ from mjx_grasp.export import write_policy
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.rundir import (
     RunDir,
+    RunDirError,
     append_metrics,
+    check_inside,
+    check_new_run,
     check_writable,
     has_checkpoint,
+    lost_checkpoint,
     prepare_new_run,
     read_checkpoint,
     repair_metrics,
@@ -157,7 +161,9 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     """Run (or resume) training in ``run_dir``; returns the final summary.
 
     A folder that holds a run is refused unless ``resume`` (continue from its checkpoint, or
-    from the start if it has none yet) or ``overwrite`` (delete it and start over). One trainer
+    from the start if it stopped before its first one; a checkpoint that is gone is refused) or
+    ``overwrite`` (delete it, if it is a run of ours, and start over). No path the trainer
+    writes may be a symbolic link (``rundir.check_inside``). One trainer
     at a time (``rundir.run_lock``). SIGINT / SIGTERM stop at an iteration boundary with a
     checkpoint (``Interrupted``). ``trainer`` lets callers (tests, suites) reuse compiled
     functions for the same config; ``stop_after_iters`` ends early as a kill would (the last
@@ -166,8 +172,11 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     run = RunDir(run_dir)
     writes = is_writer()  # every process computes; process 0 alone writes
     check_writable(run.path, "the run directory")
-    if not resume and not overwrite:  # every process looks before any writes, so all of them agree
-        prepare_new_run(run, overwrite=False)
+    check_inside(run)
+    if resume and (why := lost_checkpoint(run, cfg)):
+        raise RunDirError(why)
+    if not resume:  # every process looks before any writes (the lock too), so all of them agree
+        check_new_run(run, overwrite)
     with run_lock(run) if writes else contextlib.nullcontext():
         if not resume and overwrite and writes:
             removed = prepare_new_run(run, overwrite=True)

@@ -1,0 +1,141 @@
+"""Faults a run directory from someone else, or a damaged one, must not turn into lost work or
+writes outside the folder the user named. Every case is refused before anything compiles."""
+
+import csv
+import os
+import pathlib
+
+import pytest
+
+import train as train_cli
+from mjx_grasp import rundir, training
+from mjx_grasp.config import preset
+from mjx_grasp.rundir import RunDir, RunDirError
+from mjx_grasp.training import metric_fields
+
+
+@pytest.fixture
+def cfg():
+    return preset("smoke")
+
+
+def _finished_run(path: pathlib.Path, cfg, iterations: int | None = None) -> RunDir:
+    """A run directory as a run leaves it: config, metrics up to ``iterations`` (default: the
+    end), a checkpoint, a policy file and TensorBoard events."""
+    run = RunDir(path)
+    run.path.mkdir(parents=True, exist_ok=True)
+    rundir.write_config(run, cfg)
+    fields = metric_fields(cfg)
+    with open(run.metrics, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        for it in range(1, (cfg.iterations if iterations is None else iterations) + 1):
+            w.writerow([it, it * cfg.env_steps_per_iter] + [0.0] * (len(fields) - 2))
+    run.checkpoint.parent.mkdir()
+    run.checkpoint.write_bytes(b"a checkpoint")
+    run.best_policy.write_bytes(b"a policy")
+    run.tensorboard.mkdir()
+    (run.tensorboard / "events.out").write_bytes(b"events")
+    return run
+
+
+def _snapshot(folder: pathlib.Path) -> dict[str, bytes | None]:
+    """Every path under ``folder`` with its bytes (None for a folder), links not followed."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        out[str(p.relative_to(folder))] = None if p.is_dir() and not p.is_symlink() else (
+            os.readlink(p).encode() if p.is_symlink() else p.read_bytes())
+    return out
+
+
+@pytest.mark.parametrize("link", [RunDir.LOCK, RunDir.TENSORBOARD, RunDir.METRICS, "checkpoints"])
+def test_a_linked_file_of_the_run_is_refused_and_nothing_outside_is_written(cfg, tmp_path, link, capsys):
+    run = _finished_run(tmp_path / "run", cfg, iterations=3)
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "precious.txt").write_text("keep me")
+    target = outside if link in (RunDir.TENSORBOARD, "checkpoints") else outside / "precious.txt"
+    place = run.path / link
+    if os.path.lexists(place):
+        os.rename(place, tmp_path / "moved-away")
+    place.symlink_to(target)
+    before = _snapshot(outside), _snapshot(run.path)
+    assert train_cli.main(["--resume", str(run.path), "--no-progress"]) == 2
+    assert "symbolic link" in capsys.readouterr().err
+    assert (_snapshot(outside), _snapshot(run.path)) == before
+    with pytest.raises(RunDirError, match="symbolic link"):
+        training.train(cfg, run.path, overwrite=True, progress=False)
+    assert (_snapshot(outside), _snapshot(run.path)) == before
+
+
+def test_the_lock_is_never_opened_through_a_link(tmp_path):
+    run = RunDir(tmp_path / "run")
+    run.path.mkdir()
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    run.lock.symlink_to(victim)
+    with pytest.raises(RunDirError, match="lock"), rundir.run_lock(run):
+        pass
+    assert victim.read_text() == "keep me"
+
+
+def test_overwrite_deletes_only_a_run_of_ours(cfg, tmp_path, capsys):
+    folder = tmp_path / "not-a-run"
+    folder.mkdir()
+    (folder / "config.json").write_text('{"my": "own settings"}')
+    (folder / "tb").mkdir()
+    (folder / "tb" / "notes.txt").write_text("mine")
+    (folder / "result.json").write_text("[]")
+    before = _snapshot(folder)
+    assert train_cli.main(["--preset", "smoke", "--run-dir", str(folder), "--overwrite", "--no-progress"]) == 2
+    assert "no mjx-grasp run" in capsys.readouterr().err
+    assert _snapshot(folder) == before
+
+
+def test_overwrite_that_cannot_move_the_old_run_aside_leaves_it_whole(cfg, tmp_path, monkeypatch):
+    run = _finished_run(tmp_path / "run", cfg)
+    before = _snapshot(run.path)
+    real_rename, calls = os.rename, []
+
+    def rename(src, dst):
+        calls.append(src)
+        if len(calls) == 3:  # the third file of the run: the disk refuses
+            raise OSError(28, "No space left on device")
+        real_rename(src, dst)
+
+    monkeypatch.setattr(os, "rename", rename)
+    with pytest.raises(RunDirError, match="left as it was"):
+        rundir.prepare_new_run(run, overwrite=True)
+    monkeypatch.undo()
+    assert _snapshot(run.path) == before
+    assert sorted(p.name for p in rundir.prepare_new_run(run, overwrite=True)) == sorted(
+        ["config.json", "metrics.csv", "tb", "checkpoints", "best_policy.npz"])
+    assert list(run.path.iterdir()) == []  # the old run, and the folder it was moved aside into, are gone
+
+
+def test_a_run_whose_checkpoint_is_gone_is_not_started_again_from_zero(cfg, tmp_path, capsys):
+    run = _finished_run(tmp_path / "run", cfg)
+    os.remove(run.checkpoint)
+    os.rmdir(run.checkpoint.parent)
+    before = _snapshot(run.path)
+    assert train_cli.main(["--resume", str(run.path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint" in err and f"logged {cfg.iterations} iterations" in err and "--overwrite" in err
+    assert _snapshot(run.path) == before
+
+
+def test_a_run_stopped_before_its_first_checkpoint_may_start_again(cfg, tmp_path):
+    run = _finished_run(tmp_path / "run", cfg, iterations=cfg.checkpoint_every_iters - 1)
+    os.remove(run.checkpoint)
+    assert rundir.lost_checkpoint(run, cfg) is None
+    _finished_run(tmp_path / "later", cfg, iterations=cfg.checkpoint_every_iters)
+    later = RunDir(tmp_path / "later")
+    os.remove(later.checkpoint)
+    assert "no checkpoint" in rundir.lost_checkpoint(later, cfg)
+
+
+@pytest.mark.parametrize("flag", ["--run-dir", "--resume"])
+def test_an_empty_folder_name_is_refused(flag, capsys):
+    with pytest.raises(SystemExit) as e:
+        train_cli.parse([flag, ""])
+    assert e.value.code == 2 and "empty path" in capsys.readouterr().err
