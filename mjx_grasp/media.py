@@ -8,6 +8,7 @@ a CPU machine: Debian packages ``libegl1 libgl1-mesa-dri``) or ``MUJOCO_GL=osmes
 from __future__ import annotations
 
 import csv
+import math
 import pathlib
 from typing import Any
 
@@ -137,23 +138,25 @@ def open_video_writer(path: pathlib.Path, fps: int) -> Any:
 
 class VideoRecorder:
     """Collects frames from a ``frame_callback(model, data)`` and writes an MP4 on ``close``
-    (atomically: a temporary file, then a rename). Renders every ``every``-th call."""
+    (atomically: a temporary file, then a rename). A frame is rendered once simulated time has
+    reached the next ``1 / fps`` mark, so the video plays in real time (a software renderer
+    spends ~50 ms a frame: rendering every control step cost most of a short run's time)."""
 
     def __init__(self, path: str | pathlib.Path, width: int = 640, height: int = 480, fps: int = 25,
-                 camera: str = "overview", every: int = 1) -> None:
+                 camera: str = "overview") -> None:
         self.path = pathlib.Path(path)
-        self.width, self.height, self.fps, self.camera, self.every = width, height, fps, camera, every
+        self.width, self.height, self.fps, self.camera = width, height, fps, camera
         self.frames: list[np.ndarray] = []
         self._renderer = None
         self._model = None
-        self._calls = 0
+        self._next = -math.inf  # simulated time of the next frame
 
     def __call__(self, model: Any, data: Any) -> None:
         import mujoco
 
-        self._calls += 1
-        if (self._calls - 1) % self.every:
+        if data.time < self._next:
             return
+        self._next = (math.floor(data.time * self.fps + 1e-9) + 1) / self.fps
         if self._renderer is None or self._model is not model:
             if self._renderer is not None:
                 self._renderer.close()

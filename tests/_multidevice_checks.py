@@ -56,10 +56,25 @@ def test_a_sharded_update_equals_the_full_batch_update():
     np.testing.assert_allclose(l1["critic_loss"], l2["critic_loss"], rtol=1e-5)
 
 
+def _same_data_config():
+    """Set up so that 1 and 2 devices see the same data: no exploration noise or warm-up (the
+    actions are the actor's), no target smoothing noise, and a replay of exactly one iteration's
+    transitions with one full-batch update per iteration (prioritized sampling of a whole buffer
+    of equal priorities draws every slot once, on 1 device and on each of 2: the new transitions
+    all enter at the maximum priority). Each env keeps its own random stream, so the rollouts are
+    the same too; the runs differ only in how the batch is summed. The actors update with every
+    critic update (delay 1), so each iteration has an actor loss for the trainer's NaN guard.
+    One config (and one compile) serves every test here."""
+    base = quick_config()
+    n = base.num_envs * base.steps_per_iter
+    return dataclasses.replace(base, num_devices=2, warmup_env_steps=0, explore_noise=(0.0, 0.0), updates_per_iter=1,
+                               replay_capacity=n, total_env_steps=8 * n, checkpoint_every_iters=4,
+                               agent=dataclasses.replace(base.agent, batch_size=n, policy_noise=0.0, policy_delay=1))
+
+
 @pytest.fixture(scope="module")
 def two_device_trainer():
-    cfg = dataclasses.replace(quick_config(), num_devices=2, checkpoint_every_iters=4)
-    return Trainer(cfg)
+    return Trainer(_same_data_config())
 
 
 def _device_copies_equal(tree) -> bool:
@@ -89,18 +104,9 @@ def test_two_devices_keep_identical_parameters_and_resume_exactly(two_device_tra
     assert _device_copies_equal(ts.agent)
 
 
-def test_two_devices_learn_like_one():
-    """Set up so that both runs see the same data, 2 devices compute what 1 does: no exploration
-    noise or warm-up (the actions are the actor's), no target smoothing noise, and a replay of
-    exactly one iteration's transitions with one full-batch update per iteration (prioritized
-    sampling of a whole buffer of equal priorities draws every slot once, on 1 device and on each
-    of 2: the new transitions all enter at the maximum priority). Each env keeps its own random
-    stream, so the rollouts are the same too; the runs differ only in how the batch is summed."""
-    base = quick_config()
-    n = base.num_envs * base.steps_per_iter
-    cfg = dataclasses.replace(base, num_devices=2, warmup_env_steps=0, explore_noise=(0.0, 0.0), updates_per_iter=1,
-                              replay_capacity=n, total_env_steps=4 * n,
-                              agent=dataclasses.replace(base.agent, batch_size=n, policy_noise=0.0))
+def test_two_devices_learn_like_one(two_device_trainer):
+    """2 devices compute what 1 does on the same data (``_same_data_config``)."""
+    cfg = two_device_trainer.cfg
 
     def losses(trainer):
         ts, out = trainer.init(), []
@@ -111,9 +117,9 @@ def test_two_devices_learn_like_one():
             out.append((float(stats["critic_loss"]), float(stats["actor_loss"])))
         return np.array(out)
 
-    two = losses(Trainer(cfg))
+    two = losses(two_device_trainer)
     one = losses(Trainer(dataclasses.replace(cfg, num_devices=1)))
-    assert len(one) == 4 and np.isfinite(one[:, 0]).all() and np.isfinite(one[1::2, 1]).all()  # actors every 2nd
+    assert len(one) == cfg.iterations and np.isfinite(one[:, 0]).all() and np.isfinite(one[:, 1]).all()
     # A float32 sum of n terms taken in another order differs by at most about n * eps of the sum
     # of their magnitudes: n = 128, eps = 1.2e-7, so 1.5e-5 of a mean of squares. The parameters
     # the later losses are computed with differ by such rounding too (an Adam step can flip where

@@ -13,8 +13,12 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _env(**extra: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    return {**env, "JAX_PLATFORMS": "cpu", **extra}
+    """This process's environment for the child, its XLA flags without a device count of their own."""
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+    if "XLA_FLAGS" in extra:
+        extra = {**extra, "XLA_FLAGS": f"{flags} {extra['XLA_FLAGS']}".strip()}
+    return {**env, **extra}
 
 
 @pytest.mark.long
