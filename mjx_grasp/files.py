@@ -8,6 +8,8 @@ the old file or the new one, never half of one.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import pathlib
 from collections.abc import Iterator
@@ -44,6 +46,36 @@ def atomic_write(path: str | pathlib.Path, payload: bytes | str) -> pathlib.Path
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return pathlib.Path(path)
+
+
+JSON_MAX_CHARS = 4_000_000  # a config or a policy's description is a few KB
+JSON_MAX_DIGITS = 40  # the longest number a config or description holds is a float's 17 digits
+
+
+def _json_number(text: str, kind: type) -> int | float:
+    if len(text) > JSON_MAX_DIGITS:
+        raise ValueError(f"a number of {len(text)} characters")
+    value = kind(text)
+    if kind is float and not math.isfinite(value):
+        raise ValueError(f"a number out of range ({text})")
+    return value
+
+
+def _json_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json(text: str) -> object:
+    """Strict JSON from a file of someone else's: no NaN or Infinity, no number of more than
+    ``JSON_MAX_DIGITS`` characters, bounded size and nesting. A ``ValueError`` (``json``'s
+    own decode errors included) says what is wrong."""
+    if len(text) > JSON_MAX_CHARS:
+        raise ValueError(f"{len(text)} characters, more than the {JSON_MAX_CHARS} allowed")
+    try:
+        return json.loads(text, parse_int=lambda t: _json_number(t, int), parse_float=lambda t: _json_number(t, float),
+                          parse_constant=_json_constant)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
 
 
 def fresh_processes():

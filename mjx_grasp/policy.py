@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_grasp.files import read_json
+
 FORMAT = "mjx-grasp-policy"
 FORMAT_VERSION = 1
 
@@ -123,8 +125,8 @@ def load_policy(path: str | pathlib.Path) -> Policy:
     if "meta" not in arrays:
         raise PolicyFileError(f"{path} has no 'meta' entry: not an mjx-grasp policy file")
     try:
-        meta = json.loads(str(arrays.pop("meta")))
-    except json.JSONDecodeError as e:
+        meta = read_json(str(arrays.pop("meta")))
+    except ValueError as e:
         raise PolicyFileError(f"{path}: its metadata is not valid JSON ({e})") from e
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise PolicyFileError(f"{path} is not an mjx-grasp policy file")

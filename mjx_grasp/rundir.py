@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import ConfigError, TrainConfig, from_dict, from_json, migrate, to_json
-from mjx_grasp.files import atomic_path, atomic_write
+from mjx_grasp.files import atomic_path, atomic_write, read_json
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -270,7 +270,27 @@ def read_checkpoint(run: RunDir) -> tuple[dict[str, np.ndarray], dict]:
         raise RunDirError(f"{path}: its state is not a table of named arrays")
     if not isinstance(extra, str) or _digest(extra, arrays) != digest:
         raise RunDirError(f"{path}: checksum mismatch (the file was altered or damaged)")
-    return arrays, json.loads(extra)
+    try:
+        meta = read_json(extra)
+    except ValueError as e:
+        raise RunDirError(f"{path}: its record of the run is not valid JSON ({e})") from None
+    if not _valid_extra(meta):
+        raise RunDirError(f"{path}: its record of the run (the best evaluation) is not one this mjx-grasp writes")
+    return arrays, meta
+
+
+def _valid_extra(meta: Any) -> bool:
+    """A checkpoint's record as ``training`` writes it: ``{"best": {"score": x, "eval": None or
+    {name: number}, "env_steps": n (once there is an evaluation)}}``."""
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+    best = meta.get("best") if isinstance(meta, dict) else None
+    if not isinstance(best, dict) or not number(best.get("score")):
+        return False
+    ev = best.get("eval")
+    if ev is None:
+        return True
+    return (isinstance(ev, dict) and all(isinstance(k, str) and number(v) for k, v in ev.items())
+            and number(best.get("env_steps")))
 
 
 # Fields of the environments' state added since checkpoint version 1 was written (the moving

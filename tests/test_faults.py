@@ -139,3 +139,58 @@ def test_an_empty_folder_name_is_refused(flag, capsys):
     with pytest.raises(SystemExit) as e:
         train_cli.parse([flag, ""])
     assert e.value.code == 2 and "empty path" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ files from someone else ----
+def _config_text(cfg) -> str:
+    from mjx_grasp.config import to_json
+
+    return to_json(cfg)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('"eval_noise": 0.01', '"eval_noise": NaN'), "NaN is not a number JSON allows"),
+    (lambda t: t.replace('"gamma": 0.99', '"gamma": Infinity'), "Infinity is not a number JSON allows"),
+    (lambda t: t.replace('"eval_noise": 0.01', '"eval_noise": 1e400'), "out of range"),
+    (lambda t: t.replace('"episode_length": 256', '"episode_length": 1000000000000'), "episode_length must be below 2"),
+    (lambda t: t.replace('"seed": 0', '"seed": ' + "9" * 5000), "a number of 5000 characters"),
+    (lambda t: t.replace('"seed": 0', '"seed": ' + "[" * 100_000 + "]" * 100_000), "nested too deeply"),
+])
+def test_a_config_json_out_of_bounds_is_refused_in_one_line(cfg, tmp_path, edit, message, capsys):
+    run = _finished_run(tmp_path / "run", cfg, iterations=2)
+    text = edit(_config_text(cfg))
+    assert text != _config_text(cfg)
+    run.config.write_text(text)
+    assert train_cli.main(["--resume", str(run.path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err[:500]
+
+
+def test_a_policy_file_with_an_outsized_description_is_refused(tmp_path):
+    import numpy as np
+
+    from mjx_grasp.policy import PolicyFileError, load_policy
+
+    for meta in ("[" * 100_000 + "]" * 100_000, '{"format": ' + "7" * 5000 + "}", '{"x": NaN}'):
+        path = tmp_path / "policy.npz"
+        np.savez(path, meta=np.array(meta))
+        with pytest.raises(PolicyFileError, match="not valid JSON"):
+            load_policy(path)
+
+
+def test_a_checkpoint_whose_record_is_not_ours_is_refused_before_training(tmp_path):
+    """A valid checksum over a record this version never writes: refused when read, not in a
+    traceback after the first iterations."""
+    import numpy as np
+
+    from mjx_grasp.rundir import read_checkpoint, save_checkpoint
+
+    run = RunDir(tmp_path / "run")
+    run.path.mkdir()
+    state = {"x": np.zeros(3)}
+    for extra in ({"best": "the best"}, {"best": {"score": -1.0, "eval": {"eval_single_success": "high"}}}, {}):
+        save_checkpoint(run, state, extra)
+        with pytest.raises(RunDirError, match="record of the run"):
+            read_checkpoint(run)
+    save_checkpoint(run, state, {"best": {"score": -1.0, "eval": None}})
+    assert read_checkpoint(run)[1] == {"best": {"score": -1.0, "eval": None}}

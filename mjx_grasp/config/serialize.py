@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from typing import Any
 
 from mjx_grasp.config.base import SERVO_CYCLE, ConfigError
+from mjx_grasp.files import read_json
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -42,6 +44,10 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
         raise ConfigError(f"{where}: unsupported field type {tp}")
     if not ok[tp](value):
         raise ConfigError(f"{where} must be {tp.__name__}, got {value!r}")
+    if tp is float and not math.isfinite(value):
+        raise ConfigError(f"{where} must be a finite number, got {value!r}")
+    if tp is int and not -(2**31) <= value < 2**31:  # every count and seed of a config is a 32-bit integer
+        raise ConfigError(f"{where} must be below 2^31 in size, got {value}")
     return float(value) if tp is float else value
 
 
@@ -65,8 +71,8 @@ def from_json(cls: type, text: str, where: str = "config", upgrade: Any = None) 
     """``from_dict`` of a JSON text, after ``upgrade(data)`` if given (``migrate``); invalid
     JSON is a ConfigError too."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
+        data = read_json(text)
+    except ValueError as e:
         raise ConfigError(f"{where} is not valid JSON ({e})") from None
     return from_dict(cls, data if upgrade is None else upgrade(data), where)
 
