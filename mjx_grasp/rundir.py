@@ -147,6 +147,19 @@ def prepare_new_run(run: RunDir, overwrite: bool) -> list[pathlib.Path]:
     return old
 
 
+def remove_leftovers(run: RunDir) -> list[pathlib.Path]:
+    """Remove the temporary files of atomic writes that a killed trainer left in ``run`` (a
+    checkpoint is MBs); only the lock's holder calls this, so no writer of them is alive."""
+    gone = []
+    for folder in (run.path, run.checkpoint.parent):
+        if folder.is_dir() and not folder.is_symlink():
+            for p in folder.glob(".*.tmp-*"):
+                if p.is_file() and not p.is_symlink():
+                    p.unlink()
+                    gone.append(p)
+    return gone
+
+
 def lost_checkpoint(run: RunDir, cfg: TrainConfig) -> str | None:
     """Why resuming ``run`` without a checkpoint would lose work, or None: its metrics show that
     it got past the first checkpoint (or finished), so one was written and is gone."""
@@ -168,6 +181,7 @@ def run_lock(run: RunDir) -> Iterator[None]:
     stale and taken over."""
     import fcntl
 
+    check_inside(run)
     run.path.mkdir(parents=True, exist_ok=True)
     try:  # never through a link: the lock's text would land in whatever file it points to
         fd = os.open(run.lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
@@ -181,6 +195,7 @@ def run_lock(run: RunDir) -> Iterator[None]:
             raise RunDirError(f"{run.path} is in use by another trainer ({holder}); wait for it or stop it") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        remove_leftovers(run)
         yield
     finally:
         os.close(fd)  # closing releases the lock
@@ -364,8 +379,11 @@ def repair_metrics(run: RunDir, fields: list[str], last_iteration: int) -> str |
         start_metrics(run, fields)
         return (f"{run.metrics} was missing: started a new one" +
                 (f" (iterations 1-{last_iteration} are not in it)" if last_iteration else ""))
-    with open(run.metrics, newline="", errors="replace") as f:
-        rows = list(csv.reader(f))
+    try:
+        with open(run.metrics, newline="", errors="replace") as f:
+            rows = list(csv.reader(f))
+    except csv.Error as e:  # a field past the csv module's limit: the file is not one we wrote
+        raise RunDirError(f"{run.metrics} is damaged ({e}): move it aside to resume (a new one is then started)") from None
     if not rows or rows[0] != fields:
         raise RunDirError(f"{run.metrics} does not hold this version's columns: move it aside to resume "
                           "(a new one is then started)")
@@ -374,9 +392,13 @@ def repair_metrics(run: RunDir, fields: list[str], last_iteration: int) -> str |
     damaged = len(rows) - 1 - len(good)
     with atomic_path(run.metrics) as tmp, open(tmp, "w", newline="") as f:
         csv.writer(f).writerows([fields, *keep])
-    if damaged:
-        return f"{run.metrics}: dropped {damaged} incomplete row(s)"
-    return None
+    kept = {int(r[0]) for r in keep}
+    missing = [i for i in range(1, last_iteration + 1) if i not in kept]
+    notes = [f"dropped {damaged} incomplete row(s)"] if damaged else []
+    if missing:
+        notes.append(f"{len(missing)} of the checkpoint's {last_iteration} iterations are not in it "
+                     f"(first missing: {missing[0]}, last: {missing[-1]})")
+    return f"{run.metrics}: {'; '.join(notes)}" if notes else None
 
 
 def read_metrics(run: RunDir | pathlib.Path | str) -> list[dict[str, str]]:

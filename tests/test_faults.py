@@ -194,3 +194,33 @@ def test_a_checkpoint_whose_record_is_not_ours_is_refused_before_training(tmp_pa
             read_checkpoint(run)
     save_checkpoint(run, state, {"best": {"score": -1.0, "eval": None}})
     assert read_checkpoint(run)[1] == {"best": {"score": -1.0, "eval": None}}
+
+
+# ---------------------------------------------------------------------- what a kill leaves ----
+def test_the_lock_holder_removes_the_temporary_files_a_killed_trainer_left(cfg, tmp_path):
+    run = _finished_run(tmp_path / "run", cfg, iterations=2)
+    left = [run.checkpoint.parent / ".checkpoint.tmp-99999.msgpack", run.path / ".metrics.tmp-99999.csv"]
+    for p in left:
+        p.write_bytes(b"x" * 1000)
+    (run.path / ".notes").write_text("a user's file")
+    with rundir.run_lock(run):
+        assert not any(p.exists() for p in left)
+    assert (run.path / ".notes").read_text() == "a user's file" and run.checkpoint.is_file()
+
+
+def test_a_metrics_file_cut_in_half_says_how_many_iterations_are_gone(cfg, tmp_path):
+    run = _finished_run(tmp_path / "run", cfg, iterations=120)
+    text = run.metrics.read_text()
+    run.metrics.write_text(text[: len(text) // 2])
+    note = rundir.repair_metrics(run, metric_fields(cfg), 120)
+    kept = len(run.metrics.read_text().splitlines()) - 1
+    assert f"{120 - kept} of the checkpoint's 120 iterations are not in it" in note, note
+    assert f"first missing: {kept + 1}, last: 120" in note
+
+
+def test_a_metrics_field_past_the_csv_limit_is_a_clear_error(cfg, tmp_path):
+    run = _finished_run(tmp_path / "run", cfg, iterations=3)
+    with open(run.metrics, "a") as f:
+        f.write("4," + "9" * 200_000 + "\n")
+    with pytest.raises(RunDirError, match="is damaged .*move it aside"):
+        rundir.repair_metrics(run, metric_fields(cfg), 3)
