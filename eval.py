@@ -121,23 +121,27 @@ def experiments(args: argparse.Namespace) -> dict:
 
 
 def export(args: argparse.Namespace) -> dict:
-    from mjx_grasp.cli import check_output_file
+    from mjx_grasp.cli import check_new_file
     from mjx_grasp.export import export_npz, export_onnx, onnx_checker
+    from mjx_grasp.files import atomic_path
     from mjx_grasp.rundir import load_trained
 
     load_trained(args.policy)  # checked in full before anything is written
-    check_output_file(args.out, "--out")
+    check_new_file(args.out, "--out", args.overwrite)
     if args.onnx is not None:
         onnx_checker()  # the package is there
-        check_output_file(args.onnx, "--onnx")
-    written = [str(export_npz(args.policy, args.out))]
-    if args.onnx is not None:
-        written.append(str(export_onnx(args.policy, args.onnx)))
-    return {"written": written}
+        check_new_file(args.onnx, "--onnx", args.overwrite)
+    # all or nothing: both files are written under temporary names, then renamed together
+    with atomic_path(args.out) as npz_tmp:
+        export_npz(args.policy, npz_tmp)
+        if args.onnx is not None:
+            with atomic_path(args.onnx) as onnx_tmp:
+                export_onnx(args.policy, onnx_tmp)
+    return {"written": [str(args.out)] + ([str(args.onnx)] if args.onnx is not None else [])}
 
 
 def pick_place(args: argparse.Namespace) -> dict:
-    from mjx_grasp.cli import CliError, check_output_file, print_json
+    from mjx_grasp.cli import CliError, check_new_file, print_json
     from mjx_grasp.config import SequenceConfig, TrainConfig
     from mjx_grasp.evaluation import with_rule
     from mjx_grasp.media import MediaError, VideoRecorder, check_video_output
@@ -153,7 +157,7 @@ def pick_place(args: argparse.Namespace) -> dict:
     if args.plots is not None:
         check_writable(args.plots, "--plots")
     if args.video is not None:
-        check_output_file(args.video, "--video")
+        check_new_file(args.video, "--video", args.overwrite, suffix=".mp4")
         check_video_output(args.video_size[0], args.video_size[1])  # the renderer and the encoder work
     video = VideoRecorder(args.video, width=args.video_size[0], height=args.video_size[1]) if args.video else None
 
@@ -207,8 +211,8 @@ def belt(args: argparse.Namespace) -> dict:
 
 def conveyor(args: argparse.Namespace) -> dict:
     from mjx_grasp.cell.report import CellVideo
-    from mjx_grasp.cell.run import run_conveyor
-    from mjx_grasp.cli import CliError, check_output_file, print_json
+    from mjx_grasp.cell.run import OutputError, run_conveyor
+    from mjx_grasp.cli import CliError, check_new_file, print_json
     from mjx_grasp.config import CellConfig, SequenceConfig
     from mjx_grasp.media import MediaError, check_rendering, check_video_output
     from mjx_grasp.rundir import check_writable, load_trained
@@ -226,9 +230,7 @@ def conveyor(args: argparse.Namespace) -> dict:
         if taken and not args.overwrite:
             raise CliError(f"{args.plots / taken[0]} exists; choose another --plots or pass --overwrite")
     if args.video is not None:
-        check_output_file(args.video, "--video")
-        if args.video.exists() and not args.overwrite:
-            raise CliError(f"{args.video} exists; choose another --video or pass --overwrite")
+        check_new_file(args.video, "--video", args.overwrite, suffix=".mp4")
         check_video_output(640, 480)  # the renderer and the encoder work here
     video = CellVideo(args.video) if args.video is not None else None
 
@@ -244,6 +246,9 @@ def conveyor(args: argparse.Namespace) -> dict:
                                         noise=args.noise, reach=args.reach,
                                         plots_dir=args.plots, video=video, on_object=show, progress=not args.json)
     except MediaError as e:
+        raise CliError(str(e)) from None
+    except OutputError as e:  # the results stand and are printed; the run still fails, its files are missing
+        print_json(e.summary)
         raise CliError(str(e)) from None
     if not args.json:
         print(f"removed {summary['removed']} of {summary['objects']} ({summary['removal_rate']:.1%}); "
@@ -332,6 +337,7 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
                     metavar=("W", "H"))
     rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
+    rp.add_argument("--overwrite", action="store_true", help="replace a video already there")
     bs = sub.add_parser("belt", help="pick-and-place success and cycle time per object kind against belt speed")
     bs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
     bs.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.05, 0.1, 0.2], metavar="V")
@@ -400,6 +406,7 @@ def parser() -> argparse.ArgumentParser:
     x.add_argument("policy", type=pathlib.Path, help=policy_help)
     x.add_argument("--out", type=pathlib.Path, required=True)
     x.add_argument("--onnx", type=pathlib.Path, default=None)
+    x.add_argument("--overwrite", action="store_true", help="replace policy files already there")
     return p
 
 
@@ -411,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         # headless rendering (Mesa's EGL) unless the user chose a backend; mujoco reads this
         # once, when it is first imported, and the error types below import it
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from mjx_grasp.cli import CliError, error, print_json, use_compile_cache
+    from mjx_grasp.cli import CliError, error, print_json, use_compile_cache, write_error
 
     use_compile_cache()
     from mjx_grasp.config import ConfigError
@@ -428,6 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         result = command(args)
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:
         return error(str(e))
+    except OSError as e:
+        return error(write_error(e))
     except KeyboardInterrupt:
         error("interrupted")
         return 130

@@ -75,7 +75,7 @@ def summary_text(run_dir: pathlib.Path, cfg, result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
-    from mjx_grasp.cli import error, print_json
+    from mjx_grasp.cli import error, print_json, write_error
 
     multihost = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     try:
@@ -126,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (ConfigError, TrainingError, RunDirError) as e:
         return error(str(e))
+    except OSError as e:
+        return error(write_error(e))
     result = {"run_dir": str(run_dir), "env_steps": summary["env_steps"], "updates": summary["updates"],
               "best": summary["best"], "wall_s": round(summary["wall_s"], 1), "timing_s": summary["timing_s"],
               "devices": cfg.num_devices, "process": jax.process_index(),

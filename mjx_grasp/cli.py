@@ -111,6 +111,22 @@ def check_output_file(path: pathlib.Path, what: str) -> None:
         raise CliError(f"{what} {path} exists and is not writable")
 
 
+def check_new_file(path: pathlib.Path, what: str, overwrite: bool, suffix: str | None = None) -> None:
+    """``check_output_file``, and: ``path`` ends in ``suffix`` (the writer picks its format by
+    it), and an existing file is replaced only with ``--overwrite``."""
+    check_output_file(path, what)
+    if suffix is not None and path.suffix.lower() != suffix:
+        raise CliError(f"{what} {path} must end in {suffix}")
+    if path.exists() and not overwrite:
+        raise CliError(f"{path} exists; choose another {what} or pass --overwrite")
+
+
+def write_error(e: OSError) -> str:
+    """One line for a failed write: the file and the cause (disk full, read-only, permission...)."""
+    where = f" {e.filename}" if e.filename else ""
+    return f"could not write{where}: {e.strerror or e}; what was written before is left as it was"
+
+
 def compile_cache_dir() -> pathlib.Path | None:
     """Where JAX keeps compiled programs between runs: $JAX_COMPILATION_CACHE_DIR if set, else
     $MJX_GRASP_COMPILE_CACHE ("off" turns it off), else ~/.cache/mjx-grasp/jax."""

@@ -173,3 +173,25 @@ def test_export_command_line(trained, tmp_path, capsys):
     # an exported file is a policy source too, and export checks it in full
     assert eval_cli.main(["export", str(tmp_path / "p.npz"), "--out", str(tmp_path / "t.npz")]) == 0
     assert (tmp_path / "t.npz").read_bytes() == (tmp_path / "p.npz").read_bytes()
+
+
+def test_export_writes_both_files_or_neither_and_replaces_only_when_told(trained, tmp_path, capsys, monkeypatch):
+    run, _, _ = trained
+    out, onnx = tmp_path / "p.npz", tmp_path / "p.onnx"
+    out.write_bytes(b"a user's file")
+    assert eval_cli.main(["export", str(run), "--out", str(out)]) == 2
+    assert "exists; choose another --out or pass --overwrite" in capsys.readouterr().err
+    assert out.read_bytes() == b"a user's file"
+
+    def full_disk(source, path):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(export, "export_onnx", full_disk)
+    assert eval_cli.main(["export", str(run), "--out", str(out), "--onnx", str(onnx), "--overwrite"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "No space left on device" in err and len(err.splitlines()) == 1
+    assert out.read_bytes() == b"a user's file" and not onnx.exists()  # the .npz was not replaced either
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.npz"]  # no temporary file left
+    monkeypatch.undo()
+    assert eval_cli.main(["export", str(run), "--out", str(out), "--onnx", str(onnx), "--overwrite"]) == 0
+    assert out.read_bytes() != b"a user's file" and onnx.is_file()

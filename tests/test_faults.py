@@ -224,3 +224,15 @@ def test_a_metrics_field_past_the_csv_limit_is_a_clear_error(cfg, tmp_path):
         f.write("4," + "9" * 200_000 + "\n")
     with pytest.raises(RunDirError, match="is damaged .*move it aside"):
         rundir.repair_metrics(run, metric_fields(cfg), 3)
+
+
+# ----------------------------------------------------------------------------- write errors ----
+def test_a_write_that_fails_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(tmp_path / "run" / "metrics.csv"))
+
+    monkeypatch.setattr(training, "train", full_disk)
+    assert train_cli.main(["--preset", "smoke", "--run-dir", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: could not write {tmp_path / 'run' / 'metrics.csv'}: No space left on device; "
+                   "what was written before is left as it was")

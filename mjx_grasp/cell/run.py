@@ -14,6 +14,7 @@ def run_conveyor(policy, cfg: CellConfig, seed: int, env: EnvConfig, seq: Sequen
     (``--plots``: timeline and throughput PNGs; ``video``: a ``report.CellVideo``, closed here).
     ``on_object(line)`` gets each object's line once the run is over, in arrival order."""
     from mjx_grasp.cell import report
+    from mjx_grasp.media import MediaError
 
     bar = None
     if progress:
@@ -37,15 +38,30 @@ def run_conveyor(policy, cfg: CellConfig, seed: int, env: EnvConfig, seq: Sequen
     finally:
         if bar is not None:
             bar.close()
-    written = []
-    if video is not None:
-        path = video.close()
-        if path is not None:
-            written.append(str(path))
-    if plots_dir is not None:
-        written.append(str(report.plot_timeline(cell, plots_dir / "conveyor_timeline.png")))
-        written.append(str(report.plot_throughput(cell, plots_dir / "conveyor_throughput.png")))
     if on_object is not None:
         for rec in records:
             on_object(rec.line())
-    return {**report.summarize(cell), "seed": seed, "reach": reach, "noise": noise}, written
+    summary = {**report.summarize(cell), "seed": seed, "reach": reach, "noise": noise}
+    written = []
+    try:  # the results are in hand before any file is written: a failed write loses none of them
+        if video is not None:
+            path = video.close()
+            if path is not None:
+                written.append(str(path))
+        if plots_dir is not None:
+            written.append(str(report.plot_timeline(cell, plots_dir / "conveyor_timeline.png")))
+            written.append(str(report.plot_throughput(cell, plots_dir / "conveyor_throughput.png")))
+    except (OSError, MediaError) as e:
+        from mjx_grasp.cli import write_error
+
+        message = write_error(e) if isinstance(e, OSError) else str(e)
+        raise OutputError(message, {**summary, "written": written}) from None
+    return summary, written
+
+
+class OutputError(Exception):
+    """A file of the run could not be written; ``summary`` holds the run's results all the same."""
+
+    def __init__(self, message: str, summary: dict) -> None:
+        super().__init__(message)
+        self.summary = summary
