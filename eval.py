@@ -41,12 +41,9 @@ def _with_estimator(cfg, on: bool | None):
 
 
 def _check_sees_belt(source: pathlib.Path, cfg, what: str) -> None:
-    """A moving belt needs a policy that observes it (the conveyor preset's)."""
-    from mjx_grasp.cli import CliError
+    from mjx_grasp.cli import check_sees_belt
 
-    if not cfg.env.observe_belt:
-        raise CliError(f"{source} was trained on a stopped belt (it cannot see the belt's speed); "
-                       f"{what} needs a policy of the conveyor preset")
+    check_sees_belt(source, cfg, what)
 
 
 def reach(args: argparse.Namespace) -> dict:

@@ -21,18 +21,26 @@ sys.path.insert(0, str(ROOT))
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy", type=pathlib.Path, help="a conveyor-preset run directory or policy file")
-    p.add_argument("--speeds", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3, 0.4])
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=777)
+    p.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3, 0.4])
+    p.add_argument("--episodes", type=cli.episodes, default=50)
+    p.add_argument("--seed", type=cli.seed, default=777)
     args = p.parse_args()
+    from mjx_grasp.config import ConfigError
     from mjx_grasp.evaluation import ReachEvaluator
     from mjx_grasp.export import actor_params
     from mjx_grasp.reach import Spec
-    from mjx_grasp.rundir import load_trained
+    from mjx_grasp.rundir import RunDirError, load_trained
 
-    policy, cfg = load_trained(args.policy)
+    try:
+        policy, cfg = load_trained(args.policy)
+        if any(v > 0 for v in args.speeds):
+            cli.check_sees_belt(args.policy, cfg, "a moving belt")
+    except (cli.CliError, ConfigError, RunDirError, ValueError) as e:
+        sys.exit(cli.error(str(e)))
     actor = actor_params(policy)
     ours, oracle = ReachEvaluator(cfg, args.episodes, args.seed), ReachEvaluator(cfg, args.episodes, args.seed, oracle=True)
     rows = []

@@ -24,29 +24,30 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def _busy(text: str) -> tuple[float, float]:
-    block, rod = text.split("/")
-    return float(block), float(rod)
-
-
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy", type=pathlib.Path, help="a conveyor policy (its env config sets the scene)")
-    p.add_argument("--rates", type=float, nargs="+", default=[1.0, 2.0, 4.0])
-    p.add_argument("--seeds", type=int, nargs="+", default=list(range(101, 109)))
-    p.add_argument("--minutes", type=float, default=10.0)
-    p.add_argument("--belt-speed", type=float, default=0.1)
-    p.add_argument("--busy", type=_busy, nargs="+", default=[(11.0, 13.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)],
+    p.add_argument("--rates", type=cli.rate, nargs="+", default=[1.0, 2.0, 4.0])
+    p.add_argument("--seeds", type=cli.seed, nargs="+", default=list(range(101, 109)))
+    p.add_argument("--minutes", type=cli.minutes, default=10.0)
+    p.add_argument("--belt-speed", type=cli.moving_belt_speed, default=0.1)
+    p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=[(11.0, 13.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)],
                    help="block/rod busy seconds; the first pair is CellConfig's block_busy / rod_busy")
     args = p.parse_args()
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_grasp.cell import Cell, capacity
-    from mjx_grasp.config import CellConfig
-    from mjx_grasp.rundir import load_trained
+    from mjx_grasp.config import CellConfig, ConfigError
+    from mjx_grasp.rundir import RunDirError, load_trained
 
-    policy, trained = load_trained(args.policy)
+    try:
+        policy, trained = load_trained(args.policy)
+        cli.check_sees_belt(args.policy, trained, "the capacity study")
+    except (cli.CliError, ConfigError, RunDirError, ValueError) as e:
+        sys.exit(cli.error(str(e)))
     for rate in args.rates:
         total = {f"{b:g}/{r:g}": 0 for b, r in args.busy}
         arrived = 0

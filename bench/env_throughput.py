@@ -53,10 +53,12 @@ def classic_rate(steps: int) -> float:
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser()
-    p.add_argument("--batches", type=int, nargs="+", default=[1, 16, 64, 256, 1024])
-    p.add_argument("--steps", type=int, default=64)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--batches", type=cli.bounded_int(1, 65536, "a batch"), nargs="+", default=[1, 16, 64, 256, 1024])
+    p.add_argument("--steps", type=cli.bounded_int(1, 100_000, "--steps"), default=64)
+    p.add_argument("--repeats", type=cli.bounded_int(1, 100, "--repeats"), default=3)
     args = p.parse_args()
     env = AutoReset(ReachEnv())
     by_batch = {}

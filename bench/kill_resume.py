@@ -92,11 +92,14 @@ def _metrics(path: pathlib.Path) -> list[dict]:
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kills", type=int, default=20)
+    p.add_argument("--kills", type=cli.bounded_int(1, 1000, "--kills"), default=20)
     p.add_argument("--work", type=pathlib.Path, default=pathlib.Path("runs/kill-test"))
-    p.add_argument("--seed", type=int, default=0, help="of the kill times (the training seed is the preset's)")
-    p.add_argument("--max-wait", type=float, default=60.0, help="seconds a run may live before its kill")
+    p.add_argument("--seed", type=cli.seed, default=0, help="of the kill times (the training seed is the preset's)")
+    p.add_argument("--max-wait", type=cli.finite_float(1.0, 3600.0, "--max-wait"), default=60.0,
+                   help="seconds a run may live before its kill")
     args = p.parse_args()
     rng = random.Random(args.seed)
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": os.environ.get("JAX_COMPILATION_CACHE_DIR",

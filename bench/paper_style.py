@@ -91,9 +91,12 @@ def run_loop(seconds: float, seed: int = 0) -> dict:
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seconds", type=float, default=120.0, help="wall time of the timed loop")
-    p.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    p.add_argument("--seconds", type=cli.finite_float(1.0, 86_400.0, "--seconds"), default=120.0,
+                   help="wall time of the timed loop")
+    p.add_argument("--threads", type=cli.bounded_int(1, 256, "--threads"), default=2, help="torch intra-op threads")
     p.add_argument("--paper-run", type=pathlib.Path, default=None, help="a finished `train.py --preset paper` run")
     p.add_argument("--ours", type=pathlib.Path, nargs="*", default=[], help="finished default-preset runs")
     args = p.parse_args()

@@ -21,10 +21,12 @@ import time
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--devices", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--iters", type=int, default=20, help="timed iterations per repeat")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--devices", type=cli.bounded_int(1, 4096, "a device count"), nargs="+", default=[1, 2])
+    p.add_argument("--iters", type=cli.bounded_int(1, 100_000, "--iters"), default=20, help="timed iterations per repeat")
+    p.add_argument("--repeats", type=cli.bounded_int(1, 100, "--repeats"), default=3)
     args = p.parse_args()
     if "jax" not in sys.modules and "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         # CPU: split the host into as many devices as asked (accelerators ignore this flag)

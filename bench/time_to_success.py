@@ -59,10 +59,12 @@ def train_fresh(seed: int, run_dir: pathlib.Path, cache: pathlib.Path) -> dict:
 
 
 def main() -> None:
+    from mjx_grasp import cli
+
     p = argparse.ArgumentParser()
     p.add_argument("--run-dir", type=pathlib.Path, default=pathlib.Path("runs/time_to_success"),
                    help="runs go to RUN_DIR/s<seed> (replaced: this benchmark owns the folder)")
-    p.add_argument("--seeds", type=int, default=1, help="train seeds 0..N-1 one after another")
+    p.add_argument("--seeds", type=cli.bounded_int(1, 100, "--seeds"), default=1, help="train seeds 0..N-1 one after another")
     p.add_argument("--cached", action="store_true", help="then seed 0 again on its warm compile cache")
     p.add_argument("--from-run", type=pathlib.Path, nargs="+", default=None, help="read finished runs instead")
     args = p.parse_args()

@@ -52,6 +52,9 @@ seed = bounded_int(0, SEED_MAX, "the seed")
 episodes = bounded_int(1, EPISODES_MAX, "the episode count")
 noise = finite_float(0.0, 1.0, "the noise sigma")
 belt_speed = finite_float(0.0, 5.0, "the belt speed (m/s)")
+moving_belt_speed = finite_float(0.01, 5.0, "the belt speed (m/s)")
+rate = finite_float(0.01, 600.0, "the arrival rate (objects a minute)")
+minutes = finite_float(0.01, 24 * 60.0, "the simulated minutes")
 
 
 def folder(text: str) -> pathlib.Path:
@@ -59,6 +62,22 @@ def folder(text: str) -> pathlib.Path:
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path; name the folder")
     return pathlib.Path(text)
+
+
+def busy_pair(text: str) -> tuple[float, float]:
+    """``BLOCK/ROD``: seconds a block's and a rod's pick hold their arms, each finite and > 0."""
+    parts = text.split("/")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"a busy pair is BLOCK/ROD seconds, got {text!r}")
+    block, rod = (finite_float(0.1, 600.0, "a busy time (s)")(p) for p in parts)
+    return block, rod
+
+
+def check_sees_belt(source: pathlib.Path, cfg: Any, what: str) -> None:
+    """A moving belt needs a policy that observes it (the conveyor preset's)."""
+    if not cfg.env.observe_belt:
+        raise CliError(f"{source} was trained on a stopped belt (it cannot see the belt's speed); "
+                       f"{what} needs a policy of the conveyor preset")
 
 
 def plain(obj: Any) -> Any:

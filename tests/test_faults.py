@@ -236,3 +236,40 @@ def test_a_write_that_fails_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys
     err = capsys.readouterr().err.strip()
     assert err == (f"error: could not write {tmp_path / 'run' / 'metrics.csv'}: No space left on device; "
                    "what was written before is left as it was")
+
+
+# --------------------------------------------------------------------------- bench scripts ----
+@pytest.mark.parametrize("args, message", [
+    (["--rates", "nan"], "--rates: the arrival rate"), (["--rates", "-4"], "--rates: the arrival rate"),
+    (["--minutes", "inf"], "--minutes: the simulated minutes"), (["--busy", "nan/nan"], "--busy: a busy time"),
+    (["--busy", "11"], "a busy pair is BLOCK/ROD"), (["--belt-speed", "0"], "--belt-speed"),
+])
+def test_the_capacity_bench_checks_its_flags_before_any_work(args, message):
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    policy = root / "tests" / "fixtures" / "conveyor_policy.npz"
+    done = subprocess.run([sys.executable, str(root / "bench" / "cell_capacity.py"), str(policy), *args],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr, done.stderr[-500:]
+
+
+def test_the_capacity_bench_refuses_a_stopped_belt_policy(tmp_path):
+    import subprocess
+    import sys
+
+    import jax
+
+    from mjx_grasp.agents import MultiAgentTD3
+    from mjx_grasp.config import TrainConfig, to_dict
+    from mjx_grasp.export import write_policy
+
+    cfg = TrainConfig()  # a stopped belt: the policy does not observe the belt's speed
+    path = write_policy(tmp_path / "still.npz", MultiAgentTD3(cfg.agent).init(jax.random.PRNGKey(0)).actor,
+                        to_dict(cfg), {"score": 0.0})
+    root = pathlib.Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(root / "bench" / "cell_capacity.py"), str(path)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "trained on a stopped belt" in done.stderr, done.stderr[-500:]
+    assert "Traceback" not in done.stderr
