@@ -409,6 +409,19 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    from mjx_grasp.cli import error
+    from mjx_grasp.signals import outcome, stop_on_signals
+
+    stop_on_signals()
+    try:
+        return _evaluate(args)
+    except KeyboardInterrupt as e:  # while starting up, before the command runs
+        how, code = outcome(e)
+        error(f"{how} before the command started")
+        return code
+
+
+def _evaluate(args: argparse.Namespace) -> int:
     if args.cmd in ("conveyor", "conveyor-sweep") or getattr(args, "video", None) is not None:
         import os
 
@@ -416,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         # once, when it is first imported, and the error types below import it
         os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_grasp.cli import CliError, error, print_json, use_compile_cache, write_error
+    from mjx_grasp.signals import outcome, raise_if_pending
 
     use_compile_cache()
     from mjx_grasp.config import ConfigError
@@ -429,14 +443,16 @@ def main(argv: list[str] | None = None) -> int:
                "belt": belt, "conveyor": conveyor, "conveyor-sweep": conveyor_sweep,
                "export": export}[args.cmd]
     try:
+        raise_if_pending()  # a stop whose exception was lost while starting up
         result = command(args)
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:
         return error(str(e))
     except OSError as e:
         return error(write_error(e))
-    except KeyboardInterrupt:
-        error("interrupted")
-        return 130
+    except KeyboardInterrupt as e:
+        how, code = outcome(e)
+        error(f"{how}: nothing half-written is left (outputs are written whole or not at all)")
+        return code
     print_json(result)
     return 0
 

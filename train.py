@@ -75,7 +75,21 @@ def summary_text(run_dir: pathlib.Path, cfg, result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
+    from mjx_grasp.cli import error
+    from mjx_grasp.signals import outcome, stop_on_signals
+
+    stop_on_signals()
+    try:
+        return _train(args)
+    except KeyboardInterrupt as e:  # while starting up, before the run directory is known
+        how, code = outcome(e)
+        error(f"{how} before training started")
+        return code
+
+
+def _train(args: argparse.Namespace) -> int:
     from mjx_grasp.cli import error, print_json, write_error
+    from mjx_grasp.signals import outcome, raise_if_pending
 
     multihost = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     try:
@@ -116,14 +130,20 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = args.run_dir or pathlib.Path("runs") / f"{args.preset}-{cfg.agent.algo}-s{cfg.seed}"
             resume = False
         check_writable(run_dir, "the run directory")
+        raise_if_pending()  # a stop whose exception was lost while starting up
         summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress, overwrite=args.overwrite)
     except Interrupted as e:
         error(str(e))
         return 130
-    except KeyboardInterrupt:
-        error("interrupted before training started" if run_dir is None else
-              f"interrupted; {run_dir} is intact: continue with  python train.py --resume {run_dir}")
-        return 130
+    except KeyboardInterrupt as e:
+        how, code = outcome(e)
+        if run_dir is None:
+            error(f"{how} before training started")
+        elif (pathlib.Path(run_dir) / RunDir.CONFIG).is_file():
+            error(f"{how}; {run_dir} is intact: continue with  python train.py --resume {run_dir}")
+        else:
+            error(f"{how} before the run in {run_dir} began: nothing to resume; start it again with the same command")
+        return code
     except (ConfigError, TrainingError, RunDirError) as e:
         return error(str(e))
     except OSError as e:

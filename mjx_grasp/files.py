@@ -86,3 +86,36 @@ def fresh_processes():
     import multiprocessing
 
     return multiprocessing.get_context("spawn")
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A worker's watch: once its parent is gone (killed, even with SIGKILL), it exits too,
+    instead of finishing its task (minutes of a sweep, hundreds of MB) for no one."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+@contextlib.contextmanager
+def worker_pool(workers: int) -> Iterator[object]:
+    """A process pool of fresh (spawned) workers that end with their parent: on an interrupt or
+    an error the workers are stopped at once, and a worker whose parent died exits by itself."""
+    import concurrent.futures
+
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=fresh_processes(),
+                                                  initializer=_exit_with_parent, initargs=(os.getpid(),))
+    try:
+        yield pool
+    except BaseException:
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+

@@ -18,7 +18,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_grasp import reach
+from mjx_grasp import reach, signals
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import TrainConfig, to_dict
 from mjx_grasp.distributed import any_process, host_barrier, is_writer, to_host
@@ -85,11 +85,13 @@ class StopRequest:
     a second signal stops at once (KeyboardInterrupt). Outside the main thread it does nothing."""
 
     def __init__(self) -> None:
-        self.requested = False
+        self.requested = signals.pending() is not None  # a stop asked for while starting up
+        self.at_once = False  # a second signal: the loop stops even if its exception was lost
         self._old: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.requested:
+            self.at_once = True
             raise KeyboardInterrupt
         self.requested = True
         print(f"\n{signal.Signals(signum).name}: stopping after this iteration (again to stop at once)",
@@ -291,6 +293,8 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                         bar.set_postfix(upd_s=row["updates_per_s"],
                                         succ_single=last_eval.get("eval_single_success", float("nan")),
                                         succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
+                if stop.at_once:
+                    raise KeyboardInterrupt
                 stopping = stop.agreed()
                 if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters or stopping:
                     with clock("checkpoint"):

@@ -38,3 +38,15 @@ def rendering() -> bool:
 def needs_rendering() -> None:
     """Skip the test on a machine that cannot render (fail under MJX_GRASP_REQUIRE_GL)."""
     require_rendering()
+
+
+# The files whose tests take longest (most of it compiling), first: the two xdist workers take
+# whole files in this order, so the long ones start early and none is left to run alone at the end.
+LONGEST_FIRST = ("test_robustness.py", "test_evaluation.py", "test_cell.py", "test_training.py", "test_belt.py",
+                 "test_multihost.py", "test_env.py", "test_multidevice.py", "test_sequence.py", "test_replay.py")
+
+
+def pytest_collection_modifyitems(items: list) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its own order
+

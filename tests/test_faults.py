@@ -1,6 +1,7 @@
 """Faults a run directory from someone else, or a damaged one, must not turn into lost work or
 writes outside the folder the user named. Every case is refused before anything compiles."""
 
+import contextlib
 import csv
 import os
 import pathlib
@@ -273,3 +274,69 @@ def test_the_capacity_bench_refuses_a_stopped_belt_policy(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and "trained on a stopped belt" in done.stderr, done.stderr[-500:]
     assert "Traceback" not in done.stderr
+
+
+# ------------------------------------------------------------------------------- signals ----
+def test_a_signal_whose_exception_is_lost_still_stops_the_command(monkeypatch):
+    import signal
+
+    from mjx_grasp import signals
+
+    monkeypatch.setattr(signals, "_received", [])
+    assert signals.pending() is None
+    with contextlib.suppress(signals.Terminated):  # the handler ran in a gc callback: its exception was dropped
+        signals._handler(signal.SIGTERM, None)
+    assert signals.pending() == signal.SIGTERM
+    with pytest.raises(signals.Terminated) as e:
+        signals.raise_if_pending()
+    assert signals.outcome(e.value) == ("terminated", 143)
+    assert training.StopRequest().requested  # a training loop that starts now stops at its first boundary
+
+
+def _group(pid: int) -> list[str]:
+    import subprocess
+
+    return subprocess.run(["pgrep", "-g", str(pid)], capture_output=True, text=True).stdout.split()
+
+
+@pytest.mark.long
+def test_sigterm_stops_a_sweep_its_workers_and_leaves_no_file(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, str(root / "eval.py"), "belt", str(root / "tests" / "fixtures" / "conveyor_policy.npz"),
+           "--speeds", "0.1", "--objects", "gangue", "wood", "--episodes", "50", "--out", str(out), "--workers", "2",
+           "--json"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(_group(p.pid)) < 3 and time.monotonic() < deadline:  # the parent, its workers, the resource tracker
+        time.sleep(0.5)
+    assert len(_group(p.pid)) >= 3, "the sweep's workers never started"
+    time.sleep(3)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 143 and "error: terminated" in err and "Traceback" not in err, err[-1000:]
+    deadline = time.monotonic() + 20
+    while _group(p.pid) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert _group(p.pid) == [], "worker processes outlived the command"
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_sigterm_while_training_starts_up_says_so_and_exits_143(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    p = subprocess.Popen([sys.executable, str(root / "train.py"), "--preset", "smoke", "--run-dir", str(tmp_path / "run"),
+                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 143 and "error: terminated" in err, err[-1000:]

@@ -9,7 +9,7 @@ import pathlib
 from typing import Any
 
 from mjx_grasp.config import BELT_REACHES
-from mjx_grasp.files import atomic_write, fresh_processes
+from mjx_grasp.files import atomic_write, worker_pool
 
 SWEEP_FILES = ("conveyor_sweep.json", "conveyor_sweep.md", "conveyor_sweep.png")
 GOOD_REMOVAL = 0.9  # the sweep reports the largest rate that removes at least this share
@@ -38,7 +38,7 @@ def conveyor_sweep(policy_path: pathlib.Path, rates: list[float], minutes: float
 
         bar = tqdm(total=len(jobs), desc="conveyor sweep", unit="rate")
     runs: list[dict[str, Any]] = []
-    with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=fresh_processes()) as pool:
+    with worker_pool(max(1, workers)) as pool:
         for f in concurrent.futures.as_completed([pool.submit(_run, *job) for job in jobs]):
             runs.append(f.result())
             if bar is not None:

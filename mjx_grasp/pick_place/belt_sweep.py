@@ -15,7 +15,7 @@ import pathlib
 from typing import Any
 
 from mjx_grasp.config import BELT_REACHES
-from mjx_grasp.files import atomic_write, fresh_processes
+from mjx_grasp.files import atomic_write, worker_pool
 from mjx_grasp.objects import FOREIGN_KINDS
 
 SWEEP_FILES = ("belt_sweep.json", "belt_sweep.csv", "belt_sweep.md", "belt_sweep.png")
@@ -58,7 +58,7 @@ def belt_sweep(policy_path: pathlib.Path, speeds: list[float], episodes: int, se
             if bar is not None:
                 bar.update()
     else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=fresh_processes()) as pool:
+        with worker_pool(workers) as pool:
             futures = [pool.submit(_cell, *job) for job in jobs]
             for f in concurrent.futures.as_completed(futures):
                 cells.append(f.result())

@@ -1,0 +1,54 @@
+"""Stopping on a signal: SIGINT and SIGTERM as exceptions in the main thread, with a record of
+them that survives the exception being lost.
+
+Python runs a signal handler between any two bytecodes, also inside a garbage-collector
+callback, where an exception it raises is printed and dropped ("Exception ignored in ...") and
+the program runs on. So the handler also records the signal, and the places where a command can
+stop cleanly (``pending``) look at the record: a stop is never lost.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from typing import Any
+
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143  # 128 + SIGINT, 128 + SIGTERM
+_received: list[int] = []
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM as an exception, so a command stops on it as it does on Ctrl-C."""
+
+
+def _handler(signum: int, frame: Any) -> None:
+    _received.append(signum)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def stop_on_signals() -> None:
+    """From here on SIGINT raises KeyboardInterrupt and SIGTERM ``Terminated`` (whose default
+    ends the process at once, leaving temporary files and worker processes behind)."""
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _handler)
+
+
+def pending() -> int | None:
+    """The first signal received since ``stop_on_signals`` (None if none): a stop to honour
+    even if its exception was lost."""
+    return _received[0] if _received else None
+
+
+def outcome(e: KeyboardInterrupt) -> tuple[str, int]:
+    """What a stopped command says it was, and its exit code."""
+    if isinstance(e, Terminated) or pending() == signal.SIGTERM:
+        return "terminated", EXIT_TERMINATED
+    return "interrupted", EXIT_INTERRUPTED
+
+
+def raise_if_pending() -> None:
+    """Raise the stop a lost exception left behind, if any."""
+    sig = pending()
+    if sig is not None:
+        raise Terminated if sig == signal.SIGTERM else KeyboardInterrupt
