@@ -103,7 +103,7 @@ def _measures_markdown(result: dict) -> list[str]:
     reference's gain over each baseline with its verdict."""
     agg = result["summary"]
     lines = ["", "## The pre-registered measures", "",
-             f"Fixed before the 5-seed runs (README, \"History\"): test success under the run's completion rule at "
+             f"Fixed before any run (docs/experiments.md): test success under the run's completion rule at "
              f"action noise {ROBUST_NOISE} (same test episodes), the training-time evaluation at "
              f"{EARLY_FRACTION:.0%} of the budget, the area under the evaluation curve (mean success of both modes "
              "over all evaluations), and env steps to the paper's bar (a run that never reached it counts at its "
