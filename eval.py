@@ -40,21 +40,16 @@ def _with_estimator(cfg, on: bool | None):
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, estimator=EstimatorConfig(on, on)))
 
 
-def _check_sees_belt(source: pathlib.Path, cfg, what: str) -> None:
-    from mjx_grasp.cli import check_sees_belt
-
-    check_sees_belt(source, cfg, what)
-
-
 def reach(args: argparse.Namespace) -> dict:
     from mjx_grasp import reach as reach_lib
+    from mjx_grasp.cli import check_sees_belt
     from mjx_grasp.evaluation import ReachEvaluator
     from mjx_grasp.reach import Spec
 
     cfg, actor = _load(args.policy)
     cfg = _with_estimator(cfg, args.estimator)
     if args.belt_speed > 0:
-        _check_sees_belt(args.policy, cfg, "--belt-speed")
+        check_sees_belt(args.policy, cfg, "--belt-speed")
     if args.belt_speed > 0 and not reach_lib.belt_moves(cfg.env):  # a stopped-belt config: let this one move
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, belt_speed=(0.0, args.belt_speed)))
     spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0,
@@ -187,12 +182,12 @@ def pick_place(args: argparse.Namespace) -> dict:
 
 
 def belt(args: argparse.Namespace) -> dict:
-    from mjx_grasp.cli import CliError
+    from mjx_grasp.cli import CliError, check_sees_belt
     from mjx_grasp.pick_place.belt_sweep import SWEEP_FILES, belt_sweep, sweep_markdown, write_sweep
     from mjx_grasp.rundir import check_writable, load_trained
 
     _, trained = load_trained(args.policy)  # checked in full before any episode runs
-    _check_sees_belt(args.policy, trained, "a belt sweep")
+    check_sees_belt(args.policy, trained, "a belt sweep")
     check_writable(args.out, "--out")
     taken = [name for name in SWEEP_FILES if (args.out / name).exists()]
     if taken and not args.overwrite:
@@ -209,13 +204,13 @@ def belt(args: argparse.Namespace) -> dict:
 def conveyor(args: argparse.Namespace) -> dict:
     from mjx_grasp.cell.report import CellVideo
     from mjx_grasp.cell.run import OutputError, run_conveyor
-    from mjx_grasp.cli import CliError, check_new_file, print_json
+    from mjx_grasp.cli import CliError, check_new_file, check_sees_belt, print_json
     from mjx_grasp.config import CellConfig, SequenceConfig
     from mjx_grasp.media import MediaError, check_rendering, check_video_output
     from mjx_grasp.rundir import check_writable, load_trained
 
     policy, trained = load_trained(args.policy)  # checked in full before the run
-    _check_sees_belt(args.policy, trained, "the conveyor")
+    check_sees_belt(args.policy, trained, "the conveyor")
     check_rendering("the conveyor's camera")
     cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
                      mix=tuple(args.mix) if args.mix else CellConfig().mix)
@@ -258,12 +253,12 @@ def conveyor(args: argparse.Namespace) -> dict:
 
 def conveyor_sweep(args: argparse.Namespace) -> dict:
     from mjx_grasp.cell.sweep import SWEEP_FILES, conveyor_sweep, sweep_markdown, write_sweep
-    from mjx_grasp.cli import CliError
+    from mjx_grasp.cli import CliError, check_sees_belt
     from mjx_grasp.media import check_rendering
     from mjx_grasp.rundir import check_writable, load_trained
 
     _, trained = load_trained(args.policy)  # checked in full before any run
-    _check_sees_belt(args.policy, trained, "the conveyor")
+    check_sees_belt(args.policy, trained, "the conveyor")
     check_rendering("the conveyor's camera")
     check_writable(args.out, "--out")
     taken = [name for name in SWEEP_FILES if (args.out / name).exists()]

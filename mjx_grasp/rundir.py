@@ -165,9 +165,7 @@ def lost_checkpoint(run: RunDir, cfg: TrainConfig) -> str | None:
     it got past the first checkpoint (or finished), so one was written and is gone."""
     if has_checkpoint(run) or not run.metrics.is_file():
         return None
-    with open(run.metrics, newline="", errors="replace") as f:
-        logged = [int(r[0]) for r in csv.reader(f) if r and r[0].isdigit()]
-    last = max(logged, default=0)
+    last = max((int(r[0]) for r in _metric_rows(run) if r and r[0].isdigit()), default=0)
     if last < min(cfg.checkpoint_every_iters, cfg.iterations):
         return None  # stopped before its first checkpoint: starting again loses nothing that was kept
     return (f"{run.path} has no checkpoint ({run.checkpoint} is gone) but logged {last} iterations: --resume would "
@@ -371,6 +369,16 @@ def _row_ok(row: list[str], width: int) -> bool:
     return True
 
 
+def _metric_rows(run: RunDir) -> list[list[str]]:
+    """metrics.csv's rows as text, however damaged; a field past the csv module's limit (the
+    file is not one we wrote) is a RunDirError."""
+    try:
+        with open(run.metrics, newline="", errors="replace") as f:
+            return list(csv.reader(f))
+    except csv.Error as e:
+        raise RunDirError(f"{run.metrics} is damaged ({e}): move it aside to resume (a new one is then started)") from None
+
+
 def repair_metrics(run: RunDir, fields: list[str], last_iteration: int) -> str | None:
     """metrics.csv made to end at ``last_iteration`` (the checkpoint being resumed: later rows
     are redone). A row cut by a kill is dropped; a missing file is started again. Returns a
@@ -379,11 +387,7 @@ def repair_metrics(run: RunDir, fields: list[str], last_iteration: int) -> str |
         start_metrics(run, fields)
         return (f"{run.metrics} was missing: started a new one" +
                 (f" (iterations 1-{last_iteration} are not in it)" if last_iteration else ""))
-    try:
-        with open(run.metrics, newline="", errors="replace") as f:
-            rows = list(csv.reader(f))
-    except csv.Error as e:  # a field past the csv module's limit: the file is not one we wrote
-        raise RunDirError(f"{run.metrics} is damaged ({e}): move it aside to resume (a new one is then started)") from None
+    rows = _metric_rows(run)
     if not rows or rows[0] != fields:
         raise RunDirError(f"{run.metrics} does not hold this version's columns: move it aside to resume "
                           "(a new one is then started)")

@@ -28,7 +28,6 @@ from mjx_grasp.rundir import (
     RunDir,
     RunDirError,
     append_metrics,
-    check_inside,
     check_new_run,
     check_writable,
     has_checkpoint,
@@ -165,7 +164,7 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     A folder that holds a run is refused unless ``resume`` (continue from its checkpoint, or
     from the start if it stopped before its first one; a checkpoint that is gone is refused) or
     ``overwrite`` (delete it, if it is a run of ours, and start over). No path the trainer
-    writes may be a symbolic link (``rundir.check_inside``). One trainer
+    writes may be a symbolic link (``rundir.check_inside``, in ``check_new_run`` and ``run_lock``). One trainer
     at a time (``rundir.run_lock``). SIGINT / SIGTERM stop at an iteration boundary with a
     checkpoint (``Interrupted``). ``trainer`` lets callers (tests, suites) reuse compiled
     functions for the same config; ``stop_after_iters`` ends early as a kill would (the last
@@ -174,7 +173,6 @@ def train(cfg: TrainConfig, run_dir: pathlib.Path, resume: bool = False, progres
     run = RunDir(run_dir)
     writes = is_writer()  # every process computes; process 0 alone writes
     check_writable(run.path, "the run directory")
-    check_inside(run)
     if resume and (why := lost_checkpoint(run, cfg)):
         raise RunDirError(why)
     if not resume:  # every process looks before any writes (the lock too), so all of them agree

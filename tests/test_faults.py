@@ -76,7 +76,7 @@ def test_the_lock_is_never_opened_through_a_link(tmp_path):
     victim.write_text("keep me")
     run.lock.symlink_to(victim)
     with pytest.raises(RunDirError, match="lock"), rundir.run_lock(run):
-        pass
+        pytest.fail("the lock was taken through a link")
     assert victim.read_text() == "keep me"
 
 
