@@ -26,13 +26,14 @@ import os
 import pathlib
 import shutil
 import socket
+import sys
 import tempfile
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import ConfigError, TrainConfig, from_dict, from_json, migrate, to_json
+from mjx_grasp.config import ConfigError, TrainConfig, from_dict, migrate, parse_json, to_json
 from mjx_grasp.files import atomic_path, atomic_write, read_json
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
@@ -204,6 +205,25 @@ def write_config(run: RunDir, cfg: TrainConfig) -> None:
     atomic_write(run.config, to_json(cfg))
 
 
+def _say(note: str | None) -> None:
+    """A note for the person at the terminal (stderr), that the command goes on after."""
+    if note:
+        print(f"note: {note}", file=sys.stderr, flush=True)
+
+
+def _recorded_config(run: RunDir) -> Any:
+    """The training_config that the run's best policy file records (checked), or None: what a
+    field removed from config.json is taken from."""
+    from mjx_grasp.policy import PolicyFileError, load_policy
+
+    if not run.best_policy.is_file():
+        return None
+    try:
+        return load_policy(run.best_policy).meta.get("training_config")
+    except PolicyFileError:
+        return None
+
+
 def read_config(run: RunDir) -> TrainConfig:
     """The run's config, checked like one built in code (every field, its type and range);
     a run of an earlier version reads with the fields added since at their old behaviour."""
@@ -214,7 +234,12 @@ def read_config(run: RunDir) -> TrainConfig:
     except (OSError, UnicodeDecodeError) as e:
         raise RunDirError(f"{run.config} is unreadable ({e})") from None
     # fields added since the run began get the value that reproduces how it was trained
-    cfg = from_json(TrainConfig, text, where=str(run.config), upgrade=migrate)
+    try:
+        migration = migrate(parse_json(text, str(run.config)), record=_recorded_config(run))
+    except ConfigError as e:
+        raise ConfigError(f"{run.config}: {e}") from None
+    cfg = from_dict(TrainConfig, migration.data, where=str(run.config))
+    _say(migration.note(str(run.config)))
     try:
         cfg.validate()
     except ConfigError as e:
@@ -442,4 +467,11 @@ def load_trained(source: str | pathlib.Path) -> tuple[Any, TrainConfig]:
     cfg = policy.meta.get("training_config")
     if cfg is None:
         raise RunDirError(f"{path} holds no training config: it was not written by train.py")
-    return policy, from_dict(TrainConfig, migrate(cfg), where=f"{path}: training_config")
+    where = f"{path}: training_config"
+    try:
+        migration = migrate(cfg)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+    trained = from_dict(TrainConfig, migration.data, where=where)
+    _say(migration.note(str(path)))
+    return policy, trained

@@ -197,6 +197,89 @@ def test_a_checkpoint_whose_record_is_not_ours_is_refused_before_training(tmp_pa
     assert read_checkpoint(run)[1] == {"best": {"score": -1.0, "eval": None}}
 
 
+# ----------------------------------------------------------------- configs of earlier versions ----
+FIXTURE_POLICY = pathlib.Path(__file__).parent / "fixtures" / "conveyor_policy.npz"
+
+
+@pytest.fixture
+def conveyor_cfg():
+    """The config of the fixture's policy, in today's fields (its layer sizes fit this config)."""
+    from mjx_grasp.rundir import load_trained
+
+    return load_trained(FIXTURE_POLICY)[1]
+
+
+def _policy_recording(path: pathlib.Path, cfg) -> None:
+    """A policy file as train.py writes it, recording ``cfg`` as its training config."""
+    from mjx_grasp.config import to_dict
+    from mjx_grasp.export import actor_params, write_policy
+    from mjx_grasp.policy import load_policy
+
+    write_policy(path, actor_params(load_policy(FIXTURE_POLICY)), to_dict(cfg), {"env_steps": 0})
+
+
+def _without(text: str, *path: str) -> str:
+    import json
+
+    data = json.loads(text)
+    d = data
+    for part in path[:-1]:
+        d = d[part]
+    del d[path[-1]]
+    return json.dumps(data)
+
+
+@pytest.mark.parametrize("path", [("env", "estimator"), ("env", "belt_lead_time"),
+                                  ("env", "reward", "completion_rule")])
+def test_a_behaviour_field_removed_from_config_json_is_never_guessed(conveyor_cfg, tmp_path, path, capsys):
+    """config.json holds later fields, so a missing one was removed: refused when the run has no
+    policy file to take it from, taken from it when it does."""
+    cfg = conveyor_cfg
+    capsys.readouterr()
+    run = _finished_run(tmp_path / "run", cfg, iterations=2)  # its policy file is not one
+    run.config.write_text(_without(_config_text(cfg), *path))
+    assert train_cli.main(["--resume", str(run.path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert ".".join(path) in err and "not guessed" in err and len(err.strip().splitlines()) == 1, err
+
+    import dataclasses
+
+    trained = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, belt_lead_time=0.5))
+    _policy_recording(run.best_policy, trained)
+    run.config.write_text(_without(_config_text(trained), *path))
+    assert rundir.read_config(run) == trained  # what the policy was trained with, not today's default
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"taken from the run's policy file: {'.'.join(path)}=" in err[0], err
+
+
+def test_a_policy_file_with_a_removed_behaviour_field_is_refused(conveyor_cfg, tmp_path, capsys):
+    import eval as eval_cli
+
+    cfg = conveyor_cfg
+    capsys.readouterr()
+    path = tmp_path / "policy.npz"
+    from mjx_grasp.config import to_dict
+    from mjx_grasp.export import actor_params, write_policy
+    from mjx_grasp.policy import load_policy
+
+    record = to_dict(cfg)
+    del record["env"]["estimator"]  # while it keeps select_noise and schedule_env_steps, added after it
+    write_policy(path, actor_params(load_policy(FIXTURE_POLICY)), record, {"env_steps": 0})
+    assert eval_cli.main(["reach", str(path), "--episodes", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "env.estimator" in err and "not guessed" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_an_older_policy_file_says_in_one_line_what_it_filled_in(capsys):
+    from mjx_grasp.rundir import load_trained
+
+    _, trained = load_trained(FIXTURE_POLICY)  # written before the estimator existed
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"note: {FIXTURE_POLICY}: filled in"), err
+    assert 'env.estimator={"filter_camera": false, "predict_latency": false}' in err[0]
+    assert not trained.env.estimator.filter_camera and not trained.env.estimator.predict_latency
+
+
 # ---------------------------------------------------------------------- what a kill leaves ----
 def test_the_lock_holder_removes_the_temporary_files_a_killed_trainer_left(cfg, tmp_path):
     run = _finished_run(tmp_path / "run", cfg, iterations=2)

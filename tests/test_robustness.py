@@ -252,7 +252,7 @@ def test_the_latency_predictor_shows_the_pose_the_pending_action_leaves():
 def test_old_policy_files_keep_their_raw_sensors():
     from mjx_grasp.config import migrate
 
-    env = migrate({"env": {}})["env"]
+    env = migrate({"env": {}}).data["env"]
     assert env["estimator"] == {"filter_camera": False, "predict_latency": False}
 
 

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _old_configs import written_before
 
 import train as train_cli
 from mjx_grasp import evaluation, reach, rundir, training
@@ -133,8 +134,8 @@ def test_the_tested_actor_is_the_configured_one(cfg, trainer):
     assert all(np.array_equal(a, b) for a, b in zip(_leaves(target), _leaves(ts.agent.target_actor)))
     with pytest.raises(ConfigError, match="eval_actor"):
         dataclasses.replace(cfg, eval_actor="average").validate()
-    older = {k: v for k, v in json.loads(to_json(cfg)).items() if k != "eval_actor"}  # a file of before
-    assert migrate(older)["eval_actor"] == "online"  # what those runs tested and kept
+    older = written_before(json.loads(to_json(cfg)), "eval_actor")
+    assert migrate(older).data["eval_actor"] == "online"  # what those runs tested and kept
 
 
 def test_the_schedules_end_at_their_horizon_and_hold_after_it(cfg):
@@ -151,16 +152,20 @@ def test_the_schedules_end_at_their_horizon_and_hold_after_it(cfg):
     assert dataclasses.replace(cfg, schedule_env_steps=10 * cfg.total_env_steps).schedule_steps == cfg.total_env_steps
     with pytest.raises(ConfigError, match="schedule_env_steps"):
         dataclasses.replace(cfg, schedule_env_steps=-1).validate()
-    older = {k: v for k, v in json.loads(to_json(cfg)).items() if k != "schedule_env_steps"}
-    assert migrate(older)["schedule_env_steps"] == 0  # those runs' schedules spanned the whole run
+    older = written_before(json.loads(to_json(cfg)), "schedule_env_steps")
+    assert migrate(older).data["schedule_env_steps"] == 0  # those runs' schedules spanned the whole run
 
 
-def test_a_run_of_an_earlier_version_reads_at_its_old_behaviour(cfg, tmp_path):
+def test_a_run_of_an_earlier_version_reads_at_its_old_behaviour(cfg, tmp_path, capsys):
     run = RunDir(tmp_path)
-    older = json.loads(to_json(dataclasses.replace(cfg, eval_actor="online")))
-    del older["eval_actor"]  # written before the field existed
-    run.config.write_text(json.dumps(older))
-    assert read_config(run) == dataclasses.replace(cfg, eval_actor="online")
+    run.config.write_text(json.dumps(written_before(json.loads(to_json(cfg)), "eval_actor")))
+    old = read_config(run)
+    assert (old.eval_actor, old.select_noise, old.schedule_env_steps) == ("online", 0.0, 0)
+    assert not old.env.estimator.filter_camera and old.env.belt_lead_time == 1.0  # how those runs were trained
+    assert (old.agent, old.seed, old.total_env_steps) == (cfg.agent, cfg.seed, cfg.total_env_steps)  # kept as written
+    note = capsys.readouterr().err.strip().splitlines()
+    assert len(note) == 1 and note[0].startswith(f"note: {run.config}: filled in")
+    assert 'eval_actor="online"' in note[0] and "schedule_env_steps=0" in note[0]
 
 
 def test_resume_after_a_kill_reaches_the_same_parameters(full_run, cfg, trainer, tmp_path):

@@ -25,7 +25,7 @@ from mjx_grasp.config.presets import (
 )
 from mjx_grasp.config.scene import DisturbanceConfig, EnvConfig, EstimatorConfig, RewardConfig, SceneConfig
 from mjx_grasp.config.sequence import SequenceConfig
-from mjx_grasp.config.serialize import from_dict, from_json, migrate, to_dict, to_json
+from mjx_grasp.config.serialize import Migration, from_dict, from_json, migrate, parse_json, to_dict, to_json
 from mjx_grasp.config.training import AgentConfig, TrainConfig
 
 __all__ = [
@@ -33,5 +33,5 @@ __all__ = [
     "PRESETS", "SERVO_CYCLE", "TRAINING_DISTURBANCE",
     "AgentConfig", "CameraConfig", "CellConfig", "ConfigError", "DisturbanceConfig", "EnvConfig", "EstimatorConfig",
     "RewardConfig", "SceneConfig", "SequenceConfig", "TrainConfig",
-    "from_dict", "from_json", "migrate", "preset", "to_dict", "to_json", "with_variant",
+    "Migration", "from_dict", "from_json", "migrate", "parse_json", "preset", "to_dict", "to_json", "with_variant",
 ]
