@@ -4,12 +4,14 @@ them that survives the exception being lost.
 Python runs a signal handler between any two bytecodes, also inside a garbage-collector
 callback, where an exception it raises is printed and dropped ("Exception ignored in ...") and
 the program runs on. So the handler also records the signal, and the places where a command can
-stop cleanly (``pending``) look at the record: a stop is never lost.
+stop cleanly (``pending``) look at the record: a stop is never lost, and its dropped exception
+is not printed either (``sys.unraisablehook``).
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from typing import Any
 
@@ -26,12 +28,20 @@ def _handler(signum: int, frame: Any) -> None:
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
+def _quiet_about_recorded_stops(unraisable: Any) -> None:
+    """An exception Python had to drop is printed, unless it is a stop the record keeps."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _received:
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def stop_on_signals() -> None:
     """From here on SIGINT raises KeyboardInterrupt and SIGTERM ``Terminated`` (whose default
     ends the process at once, leaving temporary files and worker processes behind)."""
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, _handler)
+        sys.unraisablehook = _quiet_about_recorded_stops
 
 
 def pending() -> int | None:

@@ -360,6 +360,31 @@ def test_the_capacity_bench_refuses_a_stopped_belt_policy(tmp_path):
 
 
 # ------------------------------------------------------------------------------- signals ----
+def test_a_stop_whose_exception_python_dropped_prints_no_traceback():
+    """A signal handled inside a finaliser: Python drops its exception ("Exception ignored in
+    ..."); the record keeps the stop, so nothing is printed. Other dropped errors still are."""
+    import subprocess
+    import sys
+
+    code = """if True:
+        import signal
+        from mjx_grasp import signals
+        signals.stop_on_signals()
+        class Finalised:
+            def __init__(self, signum): self.signum = signum
+            def __del__(self): signals._handler(self.signum, None)
+        class Broken:
+            def __del__(self): raise ValueError("a real bug")
+        Finalised(signal.SIGTERM)
+        print("pending", signals.pending())
+        Broken()
+    """
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.stdout.strip() == "pending 15", p
+    assert "Terminated" not in p.stderr and "Finalised" not in p.stderr, p.stderr
+    assert "ValueError: a real bug" in p.stderr, p.stderr
+
+
 def test_a_signal_whose_exception_is_lost_still_stops_the_command(monkeypatch):
     import signal
 
