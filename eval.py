@@ -298,7 +298,7 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     policy_help = "a run directory or an exported policy file (.npz)"
     r = sub.add_parser("reach", help="success rate and completion steps of the reaching policy")
-    r.add_argument("policy", type=pathlib.Path, help=policy_help)
+    r.add_argument("policy", type=cli.file_path, help=policy_help)
     r.add_argument("--episodes", type=cli.episodes, default=50)
     r.add_argument("--mode", choices=MODE_LABELS, default=Mode.SINGLE.label)
     r.add_argument("--seed", type=cli.seed, default=0)
@@ -310,7 +310,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print only the JSON line")
     rp = sub.add_parser("pick-place", aliases=["replay"],
                         help="pick and place in classic MuJoCo: policy reach, scripted grasp sequence")
-    rp.add_argument("policy", type=pathlib.Path, nargs="?", help=policy_help)
+    rp.add_argument("policy", type=cli.file_path, nargs="?", help=policy_help)
     rp.add_argument("--reach", choices=["policy", "oracle", "ik"], default="policy",
                     help="oracle: the ceiling's controller (the IK solution of the true points, every step, under "
                          "the same noise) at the policy's step size; ik: a scripted diagnostic move, without noise")
@@ -325,27 +325,27 @@ def parser() -> argparse.ArgumentParser:
                     help="m/s: the belt runs and carries the object and the coal (a conveyor-preset policy sees it)")
     belt_reach(rp)
     rp.add_argument("--json", action="store_true", help="one JSON line per episode, then the summary")
-    rp.add_argument("--video", type=pathlib.Path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
+    rp.add_argument("--video", type=cli.file_path, default=None, help="MP4 of the first episode (needs EGL or OSMesa)")
     rp.add_argument("--video-size", type=cli.bounded_int(16, 4096, "a video side"), nargs=2, default=(640, 480),
                     metavar=("W", "H"))
-    rp.add_argument("--plots", type=pathlib.Path, default=None, help="joint-angle and TCP-path PNGs per object kind")
+    rp.add_argument("--plots", type=cli.folder, default=None, help="joint-angle and TCP-path PNGs per object kind")
     rp.add_argument("--overwrite", action="store_true", help="replace a video already there")
     bs = sub.add_parser("belt", help="pick-and-place success and cycle time per object kind against belt speed")
-    bs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    bs.add_argument("policy", type=cli.file_path, help=policy_help + " of the conveyor preset")
     bs.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.05, 0.1, 0.2], metavar="V")
     bs.add_argument("--objects", choices=FOREIGN_KINDS, nargs="+", default=list(FOREIGN_KINDS), metavar="KIND",
                     help=f"object kinds, from {', '.join(FOREIGN_KINDS)} (default: all)")
     bs.add_argument("--episodes", type=cli.bounded_int(1, 100_000, "the episode count"), default=50,
                     help="episodes per kind and speed")
     bs.add_argument("--seed", type=cli.seed, default=0)
-    bs.add_argument("--out", type=pathlib.Path, required=True, help="folder for belt_sweep.{json,csv,md,png}")
+    bs.add_argument("--out", type=cli.folder, required=True, help="folder for belt_sweep.{json,csv,md,png}")
     bs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
     bs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1,
                     help="processes that run the (speed, kind) cells side by side")
     belt_reach(bs)
     bs.add_argument("--json", action="store_true", help="print only the JSON line")
     cv = sub.add_parser("conveyor", help="the cell on a running belt: a stream of objects, the camera, the dispatcher")
-    cv.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    cv.add_argument("policy", type=cli.file_path, help=policy_help + " of the conveyor preset")
     cv.add_argument("--belt-speed", type=cli.belt_speed, default=0.1, help="m/s (default 0.1)")
     cv.add_argument("--rate", type=cli.finite_float(0.01, 600.0, "--rate"), default=4.0,
                     help="foreign objects per minute, arriving at random (default 4)")
@@ -359,24 +359,24 @@ def parser() -> argparse.ArgumentParser:
                     help="oracle: the reach's ceiling controller (the IK of the camera's points) instead of the policy")
     belt_reach(cv)
     cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
-    cv.add_argument("--plots", type=pathlib.Path, default=None, help="folder for the timeline and throughput PNGs")
-    cv.add_argument("--video", type=pathlib.Path, default=None,
+    cv.add_argument("--plots", type=cli.folder, default=None, help="folder for the timeline and throughput PNGs")
+    cv.add_argument("--video", type=cli.file_path, default=None,
                     help="MP4 of the overhead and side views, 4 times faster than the cell (needs EGL or OSMesa)")
     cv.add_argument("--overwrite", action="store_true", help="replace plots or a video already there")
     cs = sub.add_parser("conveyor-sweep", help="the conveyor's removal rate against the arrival rate")
-    cs.add_argument("policy", type=pathlib.Path, help=policy_help + " of the conveyor preset")
+    cs.add_argument("policy", type=cli.file_path, help=policy_help + " of the conveyor preset")
     cs.add_argument("--rates", type=cli.finite_float(0.01, 600.0, "--rates"), nargs="+", default=[2, 4, 6, 8, 12, 16, 20],
                     metavar="R", help="arrivals per minute, one run each (default 2 4 6 8 12 16 20)")
     cs.add_argument("--minutes", type=cli.finite_float(0.01, 24 * 60.0, "--minutes"), default=10.0)
     cs.add_argument("--belt-speed", type=cli.belt_speed, default=0.1)
     cs.add_argument("--seed", type=cli.seed, default=0)
     cs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1)
-    cs.add_argument("--out", type=pathlib.Path, required=True, help="folder for conveyor_sweep.{json,md,png}")
+    cs.add_argument("--out", type=cli.folder, required=True, help="folder for conveyor_sweep.{json,md,png}")
     cs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
     belt_reach(cs)
     cs.add_argument("--json", action="store_true", help="print only the JSON line")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
-    rb.add_argument("policy", type=pathlib.Path, help=policy_help)
+    rb.add_argument("policy", type=cli.file_path, help=policy_help)
     rb.add_argument("--episodes", type=cli.episodes, default=50)
     rb.add_argument("--seed", type=cli.seed, default=0)
     rb.add_argument("--noises", type=cli.noise, nargs="+", default=list(ROBUSTNESS_NOISES))
@@ -387,17 +387,17 @@ def parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("experiments", help="train and test the comparison or the ablation over several seeds")
     ex.add_argument("--suite", choices=["compare", "ablation"], required=True)
     ex.add_argument("--seeds", type=cli.bounded_int(1, 100, "the seed count"), default=5)
-    ex.add_argument("--out", type=pathlib.Path, required=True)
-    ex.add_argument("--runs", type=pathlib.Path, default=None,
+    ex.add_argument("--out", type=cli.folder, required=True)
+    ex.add_argument("--runs", type=cli.folder, default=None,
                     help="the run pool (default OUT/runs); give both suites one pool to share their common runs")
     ex.add_argument("--quick", action="store_true", help="tiny runs that only exercise the machinery")
     ex.add_argument("--total-env-steps", type=cli.bounded_int(1, cli.ENV_STEPS_MAX, "--total-env-steps"), default=None,
                     help="override the preset's env steps per run")
     ex.add_argument("--no-progress", action="store_true")
     x = sub.add_parser("export", help="write the self-describing numpy policy file (and ONNX)")
-    x.add_argument("policy", type=pathlib.Path, help=policy_help)
-    x.add_argument("--out", type=pathlib.Path, required=True)
-    x.add_argument("--onnx", type=pathlib.Path, default=None)
+    x.add_argument("policy", type=cli.file_path, help=policy_help)
+    x.add_argument("--out", type=cli.file_path, required=True)
+    x.add_argument("--onnx", type=cli.file_path, default=None)
     x.add_argument("--overwrite", action="store_true", help="replace policy files already there")
     return p
 
@@ -440,6 +440,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     try:
         raise_if_pending()  # a stop whose exception was lost while starting up
         result = command(args)
+        raise_if_pending()  # one that a library swallowed while the command ran
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:
         return error(str(e))
     except OSError as e:
@@ -453,4 +454,6 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mjx_grasp.signals import exit_process
+
+    exit_process(main())

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
-import sys
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -134,7 +133,7 @@ def _train(args: argparse.Namespace) -> int:
         summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress, overwrite=args.overwrite)
     except Interrupted as e:
         error(str(e))
-        return 130
+        return e.exit_code
     except KeyboardInterrupt as e:
         how, code = outcome(e)
         if run_dir is None:
@@ -160,4 +159,6 @@ def _train(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mjx_grasp.signals import exit_process
+
+    exit_process(main())

@@ -24,7 +24,7 @@ def main() -> None:
     from mjx_grasp import cli
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("policy", type=pathlib.Path, help="a conveyor-preset run directory or policy file")
+    p.add_argument("policy", type=cli.file_path, help="a conveyor-preset run directory or policy file")
     p.add_argument("--speeds", type=cli.belt_speed, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3, 0.4])
     p.add_argument("--episodes", type=cli.episodes, default=50)
     p.add_argument("--seed", type=cli.seed, default=777)

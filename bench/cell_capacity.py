@@ -28,7 +28,7 @@ def main() -> None:
     from mjx_grasp import cli
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("policy", type=pathlib.Path, help="a conveyor policy (its env config sets the scene)")
+    p.add_argument("policy", type=cli.file_path, help="a conveyor policy (its env config sets the scene)")
     p.add_argument("--rates", type=cli.rate, nargs="+", default=[1.0, 2.0, 4.0])
     p.add_argument("--seeds", type=cli.seed, nargs="+", default=list(range(101, 109)))
     p.add_argument("--minutes", type=cli.minutes, default=10.0)

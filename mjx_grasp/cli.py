@@ -64,6 +64,13 @@ def folder(text: str) -> pathlib.Path:
     return pathlib.Path(text)
 
 
+def file_path(text: str) -> pathlib.Path:
+    """A file argument (a policy, an output file): an empty one is refused, not taken for '.'."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path; name the file")
+    return pathlib.Path(text)
+
+
 def busy_pair(text: str) -> tuple[float, float]:
     """``BLOCK/ROD``: seconds a block's and a rod's pick hold their arms, each finite and > 0."""
     parts = text.split("/")

@@ -117,6 +117,8 @@ def load_policy(path: str | pathlib.Path) -> Policy:
     path = pathlib.Path(path)
     if not path.is_file():
         raise PolicyFileError(f"policy file not found: {path}")
+    if not zipfile.is_zipfile(path):  # else numpy would take it for a pickle and suggest loading it unsafely
+        raise PolicyFileError(f"{path} is not a policy file: not an .npz archive (truncated, or another format)")
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}

@@ -10,6 +10,8 @@ is not printed either (``sys.unraisablehook``).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import sys
 import threading
@@ -62,3 +64,16 @@ def raise_if_pending() -> None:
     sig = pending()
     if sig is not None:
         raise Terminated if sig == signal.SIGTERM else KeyboardInterrupt
+
+
+def exit_process(code: int) -> None:
+    """End the process with ``code``. After a stop the interpreter is not torn down
+    (``os._exit``, once stdout and stderr are flushed): a compile that XLA's threads are still
+    running when the stop arrives can crash the teardown (exit 139 instead of 130 / 143), and
+    every file a command writes is whole or gone by the time its main returns."""
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
+    sys.exit(code)

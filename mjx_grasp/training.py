@@ -73,10 +73,12 @@ def metric_fields(cfg: TrainConfig) -> list[str]:
 class Interrupted(Exception):
     """Training stopped on SIGINT or SIGTERM at an iteration boundary, its checkpoint written."""
 
-    def __init__(self, run_dir: pathlib.Path, iteration: int, env_steps: int) -> None:
-        super().__init__(f"interrupted at iteration {iteration} (env step {env_steps}); the checkpoint in {run_dir} "
+    def __init__(self, run_dir: pathlib.Path, iteration: int, env_steps: int, signum: int = signal.SIGINT) -> None:
+        how = "terminated" if signum == signal.SIGTERM else "interrupted"
+        super().__init__(f"{how} at iteration {iteration} (env step {env_steps}); the checkpoint in {run_dir} "
                          f"is current: continue with  python train.py --resume {run_dir}")
         self.run_dir, self.iteration, self.env_steps = run_dir, iteration, env_steps
+        self.exit_code = 128 + int(signum)  # 130 or 143, as for a stop outside the loop
 
 
 class StopRequest:
@@ -84,17 +86,22 @@ class StopRequest:
     a second signal stops at once (KeyboardInterrupt). Outside the main thread it does nothing."""
 
     def __init__(self) -> None:
-        self.requested = signals.pending() is not None  # a stop asked for while starting up
+        self.signum = signals.pending()  # a stop asked for while starting up
+        self.requested = self.signum is not None
         self.at_once = False  # a second signal: the loop stops even if its exception was lost
         self._old: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.requested:
-            self.at_once = True
-            raise KeyboardInterrupt
-        self.requested = True
+            self.at_once, self.signum = True, signum
+            self.stop_now()
+        self.requested, self.signum = True, signum
         print(f"\n{signal.Signals(signum).name}: stopping after this iteration (again to stop at once)",
               file=sys.stderr, flush=True)
+
+    def stop_now(self) -> None:
+        """Stop at once, as the last signal says (SIGTERM: ``signals.Terminated``)."""
+        raise signals.Terminated if self.signum == signal.SIGTERM else KeyboardInterrupt
 
     def __enter__(self) -> StopRequest:
         if threading.current_thread() is threading.main_thread():
@@ -292,13 +299,13 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                                         succ_single=last_eval.get("eval_single_success", float("nan")),
                                         succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
                 if stop.at_once:
-                    raise KeyboardInterrupt
+                    stop.stop_now()
                 stopping = stop.agreed()
                 if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters or stopping:
                     with clock("checkpoint"):
                         checkpoint()
                 if stopping:
-                    raise Interrupted(run.path, it + 1, env_steps)
+                    raise Interrupted(run.path, it + 1, env_steps, stop.signum or signal.SIGINT)
                 if stop_after_iters is not None and it + 1 - start_iter >= stop_after_iters:
                     break
     finally:

@@ -102,7 +102,8 @@ def _meta_edit(fn):
 
 @pytest.mark.parametrize("case,message", [
     ("missing", "not found"),
-    ("truncated", "truncated or corrupted"),
+    ("truncated", "not an .npz archive (truncated"),
+    ("pickle", "not an .npz archive"),
     ("checksum", "checksum mismatch"),
     ("newer", "format version 2"),
     ("meta", "metadata checksum mismatch"),
@@ -116,6 +117,8 @@ def test_bad_files_are_refused(exported, tmp_path, case, message, capsys):
         bad = tmp_path / "nothing.npz"
     elif case == "truncated":
         bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif case == "pickle":  # numpy alone would take it for a pickle and suggest loading it unsafely
+        bad.write_bytes(b"\x80\x04\x95\x10\x00\x00\x00\x00\x00\x00\x00}\x94.")
     elif case == "checksum":
         _rewrite(good, bad, lambda a: a.__setitem__("agent0.layer1.bias", a["agent0.layer1.bias"] + 1e-3))
     elif case == "newer":

@@ -142,6 +142,20 @@ def test_an_empty_folder_name_is_refused(flag, capsys):
     assert e.value.code == 2 and "empty path" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv", [
+    ["reach", ""], ["export", "p.npz", "--out", ""], ["export", "p.npz", "--out", "q.npz", "--onnx", ""],
+    ["belt", "p.npz", "--out", ""], ["conveyor-sweep", "p.npz", "--out", ""], ["conveyor", "p.npz", "--plots", ""],
+    ["conveyor", "p.npz", "--video", ""], ["pick-place", "p.npz", "--plots", ""], ["pick-place", "p.npz", "--video", ""],
+    ["experiments", "--suite", "compare", "--out", ""],
+])
+def test_an_empty_path_to_eval_is_refused_not_taken_for_the_current_folder(argv, capsys):
+    import eval as eval_cli
+
+    with pytest.raises(SystemExit) as e:
+        eval_cli.parser().parse_args(argv)
+    assert e.value.code == 2 and "an empty path" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ files from someone else ----
 def _config_text(cfg) -> str:
     from mjx_grasp.config import to_json

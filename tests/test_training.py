@@ -308,7 +308,7 @@ def test_sigint_stops_at_an_iteration_boundary_with_a_checkpoint(cfg, trainer, f
     monkeypatch.setattr(trainer, "iterate", interrupted_at_3)
     with pytest.raises(training.Interrupted, match="--resume") as e:
         training.train(cfg, tmp_path, progress=False, trainer=trainer)
-    assert e.value.iteration == 3
+    assert (e.value.iteration, e.value.exit_code) == (3, 130)
     ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
     assert int(ckpt.iteration) == 3  # not a multiple of checkpoint_every_iters: written for the stop
     monkeypatch.setattr(trainer, "iterate", real)
@@ -316,6 +316,24 @@ def test_sigint_stops_at_an_iteration_boundary_with_a_checkpoint(cfg, trainer, f
     resumed = training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
     for a, b in zip(_leaves(uninterrupted["state"]), _leaves(resumed["state"])):
         np.testing.assert_array_equal(a, b)
+
+
+def test_sigterm_in_the_middle_of_training_stops_at_the_boundary_with_143(cfg, trainer, tmp_path, monkeypatch):
+    real = trainer.iterate
+
+    def terminated_at_2(ts):
+        out = real(ts)
+        if int(out[0].iteration) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)  # as a job scheduler would
+        return out
+
+    monkeypatch.setattr(trainer, "iterate", terminated_at_2)
+    with pytest.raises(training.Interrupted, match="^terminated at iteration 2") as e:
+        training.train(cfg, tmp_path, progress=False, trainer=trainer)
+    assert e.value.exit_code == 143
+    ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
+    assert int(ckpt.iteration) == 2
+
 
 
 @pytest.mark.parametrize("damage", ["cut", "deleted"])
