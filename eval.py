@@ -274,8 +274,7 @@ def conveyor_sweep(args: argparse.Namespace) -> dict:
 
 def parser() -> argparse.ArgumentParser:
     from mjx_grasp import cli
-    from mjx_grasp.config import BELT_REACHES, COMPLETION_RULES
-    from mjx_grasp.evaluation import ROBUSTNESS_NOISES
+    from mjx_grasp.config import BELT_REACHES, COMPLETION_RULES, FOREIGN_KINDS, ROBUSTNESS_NOISES
 
     def belt_reach(sub: argparse.ArgumentParser) -> None:
         sub.add_argument("--belt-reach", choices=BELT_REACHES, default=BELT_REACHES[0],
@@ -291,7 +290,6 @@ def parser() -> argparse.ArgumentParser:
         sub.add_argument("--estimator", action=argparse.BooleanOptionalAction, default=None,
                          help="the controller's camera filter and latency predictor (default: as the policy was trained)")
     from mjx_grasp.modes import MODE_LABELS, Mode
-    from mjx_grasp.objects import FOREIGN_KINDS
 
     p = argparse.ArgumentParser(description=__doc__, epilog=cli.COMPILE_CACHE_HELP,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

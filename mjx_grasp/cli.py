@@ -102,7 +102,7 @@ def plain(obj: Any) -> Any:
 
 def mix_entry(text: str) -> tuple[str, float]:
     """``KIND=WEIGHT`` of ``eval.py conveyor --mix`` (a kind alone weighs 1)."""
-    from mjx_grasp.objects import FOREIGN_KINDS
+    from mjx_grasp.config import FOREIGN_KINDS
 
     kind, _, weight = text.partition("=")
     if kind not in FOREIGN_KINDS:

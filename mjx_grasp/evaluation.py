@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_grasp import reach
+from mjx_grasp.config.base import ROBUSTNESS_NOISES
 from mjx_grasp.modes import Mode
 
 Z95 = 1.959964
@@ -41,7 +42,6 @@ def rate(successes: int, n: int) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------ reaching -----
-ROBUSTNESS_NOISES = (0.01, 0.05, 0.1)  # the paper's Table 3
 # The paper's Table 3 (P-MATD3, its PyBullet scene): success in % per noise level.
 PAPER_ROBUSTNESS = {0.01: {"single": 85.12, "dual": 95.17}, 0.05: {"single": 82.84, "dual": 93.42},
                     0.1: {"single": 80.18, "dual": 90.14}}

@@ -159,7 +159,6 @@ def make_rod(rng: np.random.Generator) -> ForeignObject:
     return _finish("rod", trimesh.creation.cylinder(radius=radius, height=length, sections=sections))
 
 
-FOREIGN_KINDS = ("gangue", "wood", "long_wood", "rod")  # what the cell picks off the belt
 MAKERS = {"gangue": make_gangue, "wood": make_wood, "long_wood": make_long_wood, "rod": make_rod, "coal": make_coal}
 
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import eval as eval_cli
-from mjx_grasp import kinematics, objects, pick_place
-from mjx_grasp.config import EnvConfig, EstimatorConfig, SceneConfig, SequenceConfig, TrainConfig
+from mjx_grasp import kinematics, pick_place
+from mjx_grasp.config import FOREIGN_KINDS, EnvConfig, EstimatorConfig, SceneConfig, SequenceConfig, TrainConfig
 from mjx_grasp.modes import Mode
 
 SCENE, ENV, SEQ = SceneConfig(), EnvConfig(), SequenceConfig()
@@ -80,7 +80,7 @@ def test_wrist3_for_yaw_turns_the_fingers_to_the_asked_direction():
 
 
 # ---------------------------------------------------------------------------- tasks -----
-@pytest.mark.parametrize("kind", objects.FOREIGN_KINDS)
+@pytest.mark.parametrize("kind", FOREIGN_KINDS)
 def test_sampled_tasks_fit_the_object_and_the_scene(kind):
     rng = np.random.default_rng(11)
     for _ in range(6):

@@ -12,7 +12,15 @@ Config objects are frozen dataclasses (hashable, so jitted functions can close o
   serialize  strict JSON in and out, and ``migrate`` for configs of earlier versions
 """
 
-from mjx_grasp.config.base import BELT_REACHES, COMPLETION_RULES, EVAL_ACTORS, SERVO_CYCLE, ConfigError
+from mjx_grasp.config.base import (
+    BELT_REACHES,
+    COMPLETION_RULES,
+    EVAL_ACTORS,
+    FOREIGN_KINDS,
+    ROBUSTNESS_NOISES,
+    SERVO_CYCLE,
+    ConfigError,
+)
 from mjx_grasp.config.cell import CameraConfig, CellConfig
 from mjx_grasp.config.presets import (
     CONVEYOR_ENV_STEPS,
@@ -30,6 +38,7 @@ from mjx_grasp.config.training import AgentConfig, TrainConfig
 
 __all__ = [
     "BELT_REACHES", "COMPLETION_RULES", "CONVEYOR_ENV_STEPS", "CONVEYOR_MAX_SPEED", "CONVEYOR_RAMP", "EVAL_ACTORS",
+    "FOREIGN_KINDS", "ROBUSTNESS_NOISES",
     "PRESETS", "SERVO_CYCLE", "TRAINING_DISTURBANCE",
     "AgentConfig", "CameraConfig", "CellConfig", "ConfigError", "DisturbanceConfig", "EnvConfig", "EstimatorConfig",
     "RewardConfig", "SceneConfig", "SequenceConfig", "TrainConfig",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mjx_grasp.config.base import check
+from mjx_grasp.config.base import FOREIGN_KINDS, check
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,6 @@ class CellConfig:
     camera: CameraConfig = CameraConfig()
 
     def validate(self) -> None:
-        from mjx_grasp.objects import FOREIGN_KINDS
-
         check(self.belt_speed > 0, f"cell.belt_speed must be > 0 m/s, got {self.belt_speed}")
         check(self.rate > 0, f"cell.rate must be > 0 objects per minute, got {self.rate}")
         check(self.minutes > 0, f"cell.minutes must be > 0, got {self.minutes}")

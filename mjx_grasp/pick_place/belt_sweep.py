@@ -14,9 +14,8 @@ import json
 import pathlib
 from typing import Any
 
-from mjx_grasp.config import BELT_REACHES
+from mjx_grasp.config import BELT_REACHES, FOREIGN_KINDS
 from mjx_grasp.files import atomic_write, worker_pool
-from mjx_grasp.objects import FOREIGN_KINDS
 
 SWEEP_FILES = ("belt_sweep.json", "belt_sweep.csv", "belt_sweep.md", "belt_sweep.png")
 CSV_FIELDS = ("belt_speed", "kind", "episodes", "successes", "success_rate", "ci95_low", "ci95_high",

@@ -10,8 +10,8 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, objects
-from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
+from mjx_grasp import kinematics
+from mjx_grasp.config import FOREIGN_KINDS, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.pick_place.landing import carry_options
 from mjx_grasp.pick_place.plan import make_carry_plan, make_plan
@@ -43,8 +43,8 @@ def sample_pick_place_task(rng: np.random.Generator, kind: str,
     there too (``pickable_downstream``), as the drawn pose's must on a stopped belt.
     Raises NoFeasibleTask (a RuntimeError) if ``seq.plan_tries`` poses in a row fail (a scene
     that cannot work)."""
-    if kind not in objects.FOREIGN_KINDS:
-        raise ValueError(f"unknown object kind {kind!r}; choose from {objects.FOREIGN_KINDS}")
+    if kind not in FOREIGN_KINDS:
+        raise ValueError(f"unknown object kind {kind!r}; choose from {FOREIGN_KINDS}")
     mode = None  # how the drawn objects are taken (for the report if none is feasible)
     for redraws in range(seq.plan_tries):
         task = propose_task(rng, kind, scene, env, seq)

@@ -14,9 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from mjx_grasp.config import EnvConfig, SceneConfig, SequenceConfig
+from mjx_grasp.config import FOREIGN_KINDS, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.evaluation import rate
-from mjx_grasp.objects import FOREIGN_KINDS
 from mjx_grasp.pick_place.episode import run_episode
 from mjx_grasp.pick_place.script import PHASES
 
