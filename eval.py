@@ -426,10 +426,10 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     use_compile_cache()
     from mjx_grasp.config import ConfigError
+    from mjx_grasp.errors import TrainingError
     from mjx_grasp.export import ExportError
     from mjx_grasp.media import MediaError
     from mjx_grasp.rundir import RunDirError
-    from mjx_grasp.trainer import TrainingError
 
     command = {"reach": reach, "robustness": robustness, "experiments": experiments,
                "pick-place": pick_place, "replay": pick_place,

@@ -107,8 +107,8 @@ def _train(args: argparse.Namespace) -> int:
 
     from mjx_grasp.config import ConfigError, preset, with_variant
     from mjx_grasp.distributed import state_checksum
+    from mjx_grasp.errors import TrainingError
     from mjx_grasp.rundir import RunDir, RunDirError, check_writable, read_config
-    from mjx_grasp.trainer import TrainingError
     from mjx_grasp.training import Interrupted, train
 
     run_dir = args.resume if args.resume is not None else args.run_dir

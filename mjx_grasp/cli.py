@@ -177,9 +177,10 @@ def use_compile_cache() -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:
         return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", str(folder))
+    if "jax" in sys.modules:
+        sys.modules["jax"].config.update("jax_compilation_cache_dir", str(folder))
+    else:  # read when JAX is first imported: a command that never compiles does not import it
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = str(folder)
 
 
 COMPILE_CACHE_HELP = ("Compiled programs are cached in $JAX_COMPILATION_CACHE_DIR, else $MJX_GRASP_COMPILE_CACHE "

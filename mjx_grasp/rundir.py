@@ -205,9 +205,14 @@ def write_config(run: RunDir, cfg: TrainConfig) -> None:
     atomic_write(run.config, to_json(cfg))
 
 
+_said: set[str] = set()
+
+
 def _say(note: str | None) -> None:
-    """A note for the person at the terminal (stderr), that the command goes on after."""
-    if note:
+    """A note for the person at the terminal (stderr), that the command goes on after; once per
+    process, however often the file is read."""
+    if note and note not in _said:
+        _said.add(note)
         print(f"note: {note}", file=sys.stderr, flush=True)
 
 

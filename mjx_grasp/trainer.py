@@ -21,16 +21,13 @@ from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place, to_host
 from mjx_grasp.env import ReachEnv
+from mjx_grasp.errors import TrainingError  # noqa: F401 - raised here, re-exported
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import ACT_SIZE, DONE_INDEX, N_AGENTS, obs_size
 from mjx_grasp.reach import Spec, State
 from mjx_grasp.replay import PrioritizedReplay, ReplayState, UniformReplay, beta_schedule
 from mjx_grasp.wrappers import AutoReset
-
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (NaN loss, bad run directory); the message is one line."""
 
 
 @struct.dataclass

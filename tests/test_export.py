@@ -2,6 +2,7 @@
 
 import json
 import os
+import pathlib
 import pickle
 import subprocess
 import sys
@@ -102,8 +103,8 @@ def _meta_edit(fn):
 
 @pytest.mark.parametrize("case,message", [
     ("missing", "not found"),
-    ("truncated", "not an .npz archive (truncated"),
-    ("pickle", "not an .npz archive"),
+    ("truncated", r"not an \.npz archive \(truncated"),
+    ("pickle", r"not an \.npz archive"),
     ("checksum", "checksum mismatch"),
     ("newer", "format version 2"),
     ("meta", "metadata checksum mismatch"),
@@ -198,3 +199,23 @@ def test_export_writes_both_files_or_neither_and_replaces_only_when_told(trained
     monkeypatch.undo()
     assert eval_cli.main(["export", str(run), "--out", str(out), "--onnx", str(onnx), "--overwrite"]) == 0
     assert out.read_bytes() != b"a user's file" and onnx.is_file()
+
+
+def test_export_and_flag_errors_never_import_jax(tmp_path):
+    """The numpy-only paths stay numpy-only: exporting a policy and refusing a flag start in
+    well under a second because they never import JAX, MuJoCo or trimesh."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    policy = root / "tests" / "fixtures" / "conveyor_policy.npz"
+    code = f"""if True:
+        import contextlib, io, sys
+        sys.path.insert(0, {str(root)!r})
+        import eval as eval_cli
+        assert eval_cli.main(["export", {str(policy)!r}, "--out", {str(tmp_path / "p.npz")!r}]) == 0
+        with contextlib.redirect_stderr(io.StringIO()), contextlib.suppress(SystemExit):
+            eval_cli.main(["reach", {str(policy)!r}, "--episodes", "0"])
+        print(sorted(m for m in ("jax", "mujoco", "trimesh", "matplotlib") if m in sys.modules))
+    """
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+    assert (tmp_path / "p.npz").is_file()

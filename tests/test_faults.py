@@ -284,10 +284,12 @@ def test_a_policy_file_with_a_removed_behaviour_field_is_refused(conveyor_cfg, t
     assert "env.estimator" in err and "not guessed" in err and len(err.strip().splitlines()) == 1, err
 
 
-def test_an_older_policy_file_says_in_one_line_what_it_filled_in(capsys):
+def test_an_older_policy_file_says_in_one_line_what_it_filled_in(capsys, monkeypatch):
     from mjx_grasp.rundir import load_trained
 
+    monkeypatch.setattr(rundir, "_said", set())  # a fresh process
     _, trained = load_trained(FIXTURE_POLICY)  # written before the estimator existed
+    load_trained(FIXTURE_POLICY)  # said once, however often a command reads the file
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"note: {FIXTURE_POLICY}: filled in"), err
     assert 'env.estimator={"filter_camera": false, "predict_latency": false}' in err[0]
