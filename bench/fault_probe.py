@@ -6,9 +6,10 @@ is given, a full disk and signals at random moments, each run checked the same w
 A case passes when its exit code is the documented one (0 done, 2 refused or failed with a
 message, 130 / 143 stopped by SIGINT / SIGTERM), stderr holds no traceback, a refusal says
 ``error:`` in one line, every stdout line of ``--json`` is JSON, no temporary file is left, no
-process of its group outlives it, no file outside the folders the case names was touched (a
-sentinel file that the symlinks point at, and every other file of the work folder), and what
-the case says is kept is whole (a run that resumes to its end, outputs all there or all gone).
+process of its group outlives it by more than 5 s (a pool worker polls its parent), no file
+outside the folders the case names was touched (a sentinel file that the symlinks point at,
+and every other file of the work folder), and what the case says is kept is whole (a run that
+resumes to its end, outputs all there or all gone).
 
 The full-disk cases need a small tmpfs, so root (they are reported as skipped otherwise). The
 first step trains a short smoke run (about a minute) that the run-directory cases copy. Prints
@@ -48,6 +49,7 @@ class Probe:
     run: pathlib.Path
     env: dict[str, str]
     rng: random.Random
+    failed: pathlib.Path  # the stderr of each failed case
 
 
 @dataclasses.dataclass
@@ -59,8 +61,9 @@ class Case:
     setup: Callable[[Probe], None] | None = None
     named: tuple[str, ...] = ()  # paths under work (or "full") the command may write
     signal: tuple[int, float, float] | None = None  # signal, and the window (s) it is sent in
-    check: Callable[[Probe, int], None] | None = None  # raises AssertionError when what was kept is not
+    check: Callable[[Probe, int, str], None] | None = None  # (probe, exit, stderr): AssertionError if not kept
     needs_full: bool = False
+    results_on_failure: bool = False  # a failed output still prints the results (JSON) on stdout
 
 
 def _train(*args: str) -> list[str]:
@@ -102,10 +105,18 @@ def _leftovers(*folders: pathlib.Path) -> list[str]:
     return found
 
 
+def _is_mount(path: pathlib.Path) -> bool:
+    return subprocess.run(["mountpoint", "-q", str(path)]).returncode == 0
+
+
 def _mount_full(path: pathlib.Path, kib: int) -> bool:
+    """A tmpfs of ``kib`` KiB at ``path`` (mounted again if it went away); False without root."""
     path.mkdir(parents=True, exist_ok=True)
+    if _is_mount(path):
+        _resize_full(path, kib)
+        return True
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={kib}k", "tmpfs", str(path)], capture_output=True)
-    return done.returncode == 0
+    return done.returncode == 0 and _is_mount(path)
 
 
 def _resize_full(path: pathlib.Path, kib: int) -> None:
@@ -113,14 +124,18 @@ def _resize_full(path: pathlib.Path, kib: int) -> None:
 
 
 def _fill(path: pathlib.Path) -> None:
-    """Fill the tmpfs up to its last few KiB."""
-    with open(path / "filler", "wb") as f:
-        try:
-            while True:
-                f.write(b"\0" * 4096)
-                f.flush()
-        except OSError:
+    """Fill the tmpfs up to its last few KiB (never a folder that is not a mount: that would fill
+    the machine's own disk)."""
+    if not _is_mount(path):
+        raise OSError(f"{path} is not a mounted tmpfs")
+    fd = os.open(path / "filler", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    try:
+        while os.write(fd, b"\0" * 4096):
             pass
+    except OSError:  # ENOSPC: full (unbuffered, so closing it raises nothing more)
+        pass
+    finally:
+        os.close(fd)
 
 
 def _copy_run(probe: Probe, name: str) -> pathlib.Path:
@@ -205,8 +220,12 @@ def _cases() -> list[Case]:
         run = _copy_run(p, "cut")
         text = (run / "metrics.csv").read_text()
         (run / "metrics.csv").write_text(text[: len(text) // 2])
-    add(Case("train.py --resume on a metrics.csv cut in half", lambda p: _train("--resume", "cut"), (2,),
-             "the run unchanged", setup=cut_metrics))
+    def names_the_lost_rows(p: Probe, rc: int, err: str) -> None:
+        _assert("iterations are not in it" in err, "the warning does not say which iterations are gone")
+        _resumes_to_the_end(p, p.work / "cut")
+    add(Case("train.py --resume on a metrics.csv cut in half", lambda p: _train("--resume", "cut"), (0,),
+             "the rows before the cut; a warning names the iterations lost", setup=cut_metrics, named=("cut",),
+             check=names_the_lost_rows))
 
     # links out of the folder
     def linked(name: str) -> Callable[[Probe], None]:
@@ -231,35 +250,45 @@ def _cases() -> list[Case]:
     add(Case("train.py --run-dir FOLDER --overwrite on a folder that holds no run",
              lambda p: _train("--preset", "smoke", "--run-dir", "mine", "--overwrite"), (2,), "the folder unchanged",
              setup=not_a_run))
-    add(Case("eval.py export --out onto a link out of the folder", lambda p: _eval("export", "policy.npz", "--out",
-                                                                                  "link.npz", "--overwrite"),
-             (2,), "the file it links to unchanged",
+    add(Case("eval.py export --out onto a link out of the folder, --overwrite",
+             lambda p: _eval("export", "policy.npz", "--out", "link.npz", "--overwrite"),
+             (0,), "the link replaced by the export; the file it linked to unchanged", named=("link.npz",),
              setup=lambda p: (shutil.copy(POLICY, p.work / "policy.npz"),
                               (p.work / "link.npz").symlink_to(p.work.parent / outside_file))))
 
     # a full disk
-    def full_run(p: Probe) -> None:
-        _fill(p.full)
+    smoke = lambda p: _train("--preset", "smoke", "--total-env-steps", str(RUN_STEPS), "--run-dir",  # noqa: E731
+                             str(p.full / "run"), "--no-progress")
 
-    def resumes_after_space(p: Probe, rc: int) -> None:
-        run = p.full / "run"
-        assert (run / "config.json").is_file(), "config.json was lost"
+    def room_then(p: Probe, err: str, names: str, resume: bool) -> None:
+        """The error names the file; with room again, --resume (or the same command) ends the run."""
+        _assert(names in err, f"the error does not name {names}")
         _resize_full(p.full, 64 * 1024)
-        (p.full / "filler").unlink()
-        _resumes_to_the_end(p, run)
-    add(Case("train.py with its run directory on a full disk",
-             lambda p: _train("--preset", "smoke", "--total-env-steps", str(RUN_STEPS), "--run-dir",
-                              str(p.full / "run"), "--no-progress"),
-             (2,), "the run resumes to its end once there is room", setup=full_run, named=("full",),
-             check=resumes_after_space, needs_full=True))
+        (p.full / "filler").unlink(missing_ok=True)
+        if resume:
+            _resumes_to_the_end(p, p.full / "run")
+            return
+        done = subprocess.run([sys.executable, *smoke(p)], cwd=p.work, env=p.env, capture_output=True, text=True,
+                              timeout=900)
+        _assert(done.returncode == 0, f"the same command failed once there was room: {done.stderr.strip()[-200:]}")
+
+    add(Case("train.py with its run directory on a full disk", smoke, (2,),
+             "nothing cut short: the same command trains the run once there is room", named=("full",),
+             setup=lambda p: _fill(p.full), needs_full=True,
+             check=lambda p, rc, err: room_then(p, err, str(p.full / "run"), resume=False)))
+    add(Case("train.py whose first checkpoint does not fit on the disk", smoke, (2,),
+             "a run stopped before its checkpoint: --resume trains it to its end once there is room",
+             named=("full",), needs_full=True,
+             check=lambda p, rc, err: room_then(p, err, "checkpoint", resume=True)))
     for args, what in ((["export", "policy.npz", "--out", "{full}/p.npz", "--onnx", "{full}/p.onnx"], "export"),
-                       (["conveyor", "policy.npz", "--minutes", "0.2", "--plots", "{full}/plots"], "conveyor --plots"),
+                       (["conveyor", "policy.npz", "--minutes", "1", "--plots", "{full}/plots"], "conveyor --plots"),
                        (["pick-place", "policy.npz", "--episodes", "1", "--plots", "{full}/plots"],
                         "pick-place --plots")):
         add(Case(f"eval.py {what} onto a full disk", lambda p, a=args: _eval(*[x.format(full=p.full) for x in a]), (2,),
-                 "no output file at all", named=("full",), needs_full=True,
+                 "no output file at all" + ("; the results printed" if what.startswith("conveyor") else ""),
+                 named=("full",), needs_full=True, results_on_failure=what.startswith("conveyor"),
                  setup=lambda p: (shutil.copy(POLICY, p.work / "policy.npz"), _fill(p.full)),
-                 check=lambda p, rc: _assert_only_filler(p)))
+                 check=lambda p, rc, err: _assert_only_filler(p)))
 
     # signals at random moments
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -268,12 +297,12 @@ def _cases() -> list[Case]:
                  lambda p: _train("--preset", "smoke", "--total-env-steps", str(RUN_STEPS), "--run-dir", "sig-run",
                                   "--no-progress"),
                  (0, code), "the run resumes to its end", named=("sig-run",), signal=(sig, 1.0, 45.0),
-                 check=lambda p, rc: _resumes_to_the_end(p, p.work / "sig-run") if rc != 0 else None))
+                 check=lambda p, rc, err: _resumes_to_the_end(p, p.work / "sig-run") if rc != 0 else None))
         add(Case(f"eval.py conveyor --video, {SIGNAL_NAMES[sig]} at a random moment",
                  lambda p: _eval("conveyor", "policy.npz", "--minutes", "1", "--video", "cell.mp4", "--json"),
                  (0, code), "no video unless finished", named=("cell.mp4",), signal=(sig, 3.0, 20.0),
                  setup=lambda p: shutil.copy(POLICY, p.work / "policy.npz"),
-                 check=lambda p, rc: _assert(rc == 0 or not (p.work / "cell.mp4").exists(), "a half video")))
+                 check=lambda p, rc, err: _assert(rc == 0 or not (p.work / "cell.mp4").exists(), "a half video")))
         add(Case(f"eval.py belt --workers 2, {SIGNAL_NAMES[sig]} at a random moment",
                  lambda p: _eval("belt", "policy.npz", "--speeds", "0.1", "--episodes", "2", "--workers", "2",
                                  "--out", "sweep"),
@@ -297,7 +326,8 @@ def _assert(ok: bool, message: str) -> None:
 
 
 def _assert_only_filler(p: Probe) -> None:
-    left = sorted(str(x.relative_to(p.full)) for x in p.full.rglob("*") if x.name != "filler")
+    """No file but the filler (the empty output folder the command made may stay)."""
+    left = sorted(str(x.relative_to(p.full)) for x in p.full.rglob("*") if x.name != "filler" and not x.is_dir())
     _assert(not left, f"left on the full disk: {left}")
 
 
@@ -306,15 +336,26 @@ def _group_alive(pgid: int) -> list[str]:
     return subprocess.run(["pgrep", "-g", str(pgid)], capture_output=True, text=True).stdout.split()
 
 
-def run_case(case: Case, probe: Probe) -> dict:
-    for p in probe.work.iterdir():  # every case starts in an empty work folder
+def _prepare(case: Case, probe: Probe) -> None:
+    """An empty work folder (and an empty 1 MiB tmpfs), then the case's own setup."""
+    for p in probe.work.iterdir():
         shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
     if probe.full is not None:
-        for p in probe.full.iterdir():
-            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
-        _resize_full(probe.full, 1024)
+        if _is_mount(probe.full):  # emptied first: it may hold more than it is shrunk to
+            for p in probe.full.iterdir():
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        if not _mount_full(probe.full, 1024):
+            raise OSError(f"could not mount the tmpfs at {probe.full} again")
     if case.setup is not None:
         case.setup(probe)
+
+
+def run_case(case: Case, probe: Probe) -> dict:
+    try:
+        _prepare(case, probe)
+    except (OSError, subprocess.SubprocessError) as e:
+        return {"case": case.name, "exit": None, "signal_at_s": None, "kept": case.kept, "message": "",
+                "ok": False, "problems": [f"the case could not be set up: {e}"], "wall_s": 0.0}
     named = tuple(probe.full if n == "full" else probe.work / n for n in case.named)
     outside_before = _snapshot(probe.outside, ())
     work_before = _snapshot(probe.work, named)
@@ -330,7 +371,10 @@ def run_case(case: Case, probe: Probe) -> dict:
             proc.send_signal(sig)
             sent = round(time.monotonic() - start, 1)
     out, err = proc.communicate(timeout=900)
-    time.sleep(0.5)  # workers that watch their parent end within a poll
+    for _ in range(50):  # workers that watch their parent end within a poll of it
+        if not _group_alive(proc.pid):
+            break
+        time.sleep(0.1)
     problems = []
     if proc.returncode not in case.expect:
         problems.append(f"exit {proc.returncode}, expected {case.expect}")
@@ -348,8 +392,13 @@ def run_case(case: Case, probe: Probe) -> dict:
             except ValueError:
                 problems.append(f"stdout not JSON: {line[:60]!r}")
                 break
-    elif proc.returncode != 0 and out.strip():
+    elif proc.returncode != 0 and out.strip() and not case.results_on_failure:
         problems.append("stdout written by a refused command")
+    if case.results_on_failure and proc.returncode != 0:
+        try:
+            json.loads(out.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            problems.append("the results were not printed")
     alive = _group_alive(proc.pid)
     if alive:
         problems.append(f"{len(alive)} process(es) of its group still running")
@@ -365,10 +414,15 @@ def run_case(case: Case, probe: Probe) -> dict:
         problems.append(f"touched outside the named paths: {sorted({c[0] for c in changed})[:3]}")
     if case.check is not None and not problems:
         try:
-            case.check(probe, proc.returncode)
+            case.check(probe, proc.returncode, err)
         except (AssertionError, subprocess.SubprocessError, OSError) as e:
             problems.append(f"not kept: {e}")
     error = next((x.strip() for x in err.splitlines() if "error:" in x), "")
+    if problems:  # the whole stderr of a failed case, to read
+        probe.failed.mkdir(exist_ok=True)
+        log = probe.failed / f"{len(list(probe.failed.iterdir())):02d}.stderr"
+        log.write_text(f"{case.name}\n{' '.join(case.command(probe))}\n\n{err}")
+        problems.append(f"stderr kept in {log}")
     return {"case": case.name, "exit": proc.returncode, "signal_at_s": sent, "kept": case.kept,
             "message": error[:160], "ok": not problems, "problems": problems,
             "wall_s": round(time.monotonic() - start, 1)}
@@ -409,7 +463,8 @@ def main(argv: list[str] | None = None) -> int:
     (outside / "sentinel.txt").write_text("must never change\n")
     has_full = _mount_full(full, 1024)
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(args.work / "compile-cache"), PYTHONUNBUFFERED="1")
-    probe = Probe(work, outside, full if has_full else None, args.work / "reference-run", env, random.Random(args.seed))
+    probe = Probe(work, outside, full if has_full else None, args.work / "reference-run", env, random.Random(args.seed),
+                  args.work / "failed")
     cases = [c for c in _cases() if args.only is None or args.only in c.name]
     results = []
     try:
@@ -421,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             results.append(run_case(case, probe))
             r = results[-1]
-            print(f"{'ok  ' if r['ok'] else 'FAIL'} exit {r['exit']:>3} {r['wall_s']:6.1f} s  {case.name}"
+            print(f"{'ok  ' if r['ok'] else 'FAIL'} exit {str(r['exit']):>4} {r['wall_s']:6.1f} s  {case.name}"
                   + ("" if r["ok"] else f"  {r['problems']}"), file=sys.stderr, flush=True)
     finally:
         if has_full:

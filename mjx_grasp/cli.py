@@ -121,8 +121,12 @@ def print_json(obj: Any) -> None:
 
 
 def error(message: str) -> int:
-    """Print the one-line error on stderr; the exit code of a refused command."""
-    print(f"error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+    """Print the one-line error on stderr; the exit code of a refused command. A progress bar
+    still open there (its line ends in a carriage return, not a newline) is ended first, so the
+    error has a line of its own."""
+    bars = getattr(getattr(sys.modules.get("tqdm"), "tqdm", None), "_instances", None)
+    lead = "\n" if bars else ""
+    print(f"{lead}error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
     return 2
 
 

@@ -36,8 +36,18 @@ def atomic_path(path: str | pathlib.Path) -> Iterator[pathlib.Path]:
         _fsync_path(tmp)
         os.replace(tmp, path)
         _fsync_path(path.parent, directory=True)
+    except OSError as e:
+        raise named(e, path) from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def named(error: OSError, path: str | pathlib.Path) -> OSError:
+    """``error`` with the file it concerns: a failed write (a full disk) names none, and the
+    message must say which file could not be written."""
+    if error.filename and ".tmp-" not in os.path.basename(str(error.filename)):
+        return error
+    return type(error)(error.errno, error.strerror or str(error), str(path))
 
 
 def atomic_write(path: str | pathlib.Path, payload: bytes | str) -> pathlib.Path:
@@ -96,7 +106,7 @@ def _exit_with_parent(parent: int) -> None:
 
     def watch() -> None:
         while os.getppid() == parent:
-            time.sleep(1.0)
+            time.sleep(0.2)
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()

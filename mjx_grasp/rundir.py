@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.config import ConfigError, TrainConfig, from_dict, migrate, parse_json, to_json
-from mjx_grasp.files import atomic_path, atomic_write, read_json
+from mjx_grasp.files import atomic_path, atomic_write, named, read_json
 
 CHECKPOINT_FORMAT = "mjx-grasp-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -192,8 +192,11 @@ def run_lock(run: RunDir) -> Iterator[None]:
         except BlockingIOError:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
             raise RunDirError(f"{run.path} is in use by another trainer ({holder}); wait for it or stop it") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        except OSError as e:
+            raise named(e, run.lock) from None
         remove_leftovers(run)
         yield
     finally:
@@ -383,8 +386,11 @@ def start_metrics(run: RunDir, fields: list[str]) -> None:
 
 
 def append_metrics(run: RunDir, fields: list[str], row: dict) -> None:
-    with open(run.metrics, "a", newline="") as f:
-        csv.writer(f).writerow([row.get(k, "") for k in fields])
+    try:
+        with open(run.metrics, "a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in fields])
+    except OSError as e:
+        raise named(e, run.metrics) from None
 
 
 def _row_ok(row: list[str], width: int) -> bool:
