@@ -21,6 +21,8 @@ import dataclasses
 import pathlib
 import sys
 
+from mjx_grasp import phases
+
 
 def _load(source: pathlib.Path):
     """The TrainConfig and the actors' parameters of a run directory or a policy file."""
@@ -54,7 +56,9 @@ def reach(args: argparse.Namespace) -> dict:
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, belt_speed=(0.0, args.belt_speed)))
     spec = Spec(action_noise=args.noise, target_noise=args.obs_noise, delay_prob=1.0 if args.delay else 0.0,
                 belt_speed=args.belt_speed)
-    res = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,), rule=args.rule)(actor, spec)[args.mode]
+    evaluator = ReachEvaluator(cfg, args.episodes, args.seed, modes=(args.mode,), rule=args.rule)
+    phases.mark("work")
+    res = evaluator(actor, spec)[args.mode]
     if not args.json:
         steps = f"{res['mean_steps']:.1f}" if res["mean_steps"] is not None else "-"
         print(f"{args.mode}: success {res['success_rate']:.1%} (95% CI {res['ci95'][0]:.1%}-{res['ci95'][1]:.1%}), "
@@ -71,6 +75,7 @@ def robustness(args: argparse.Namespace) -> dict:
     cfg, actor = _load(args.policy)
     cfg = _with_estimator(cfg, args.estimator)
     rules = ("hold", "count") if args.rule == "both" else (args.rule,)
+    phases.mark("work")
     rows = table(cfg, actor, args.episodes, args.seed, tuple(args.noises), rules=rules, target_noise=args.obs_noise,
                  delay=args.delay, ceiling=not args.no_ceiling)
     if not args.json:
@@ -119,6 +124,7 @@ def export(args: argparse.Namespace) -> dict:
     from mjx_grasp.rundir import load_trained
 
     load_trained(args.policy)  # checked in full before anything is written
+    phases.mark("work")
     check_new_file(args.out, "--out", args.overwrite)
     if args.onnx is not None:
         onnx_checker()  # the package is there
@@ -160,6 +166,7 @@ def pick_place(args: argparse.Namespace) -> dict:
             print(f"episode {i:3d} {summary['kind']:<9} {summary['grasp']:<6} {summary['outcome']:<16} "
                   f"reach {summary['reach_steps']:3d} steps  {summary['detail']}", flush=True)
 
+    phases.mark("work")
     result = replay_suite(policy, args.object, args.episodes, args.seed, args.noise, video=video,
                           plots_dir=args.plots, on_episode=show, progress=not args.json, reach=args.reach,
                           obs_noise=args.obs_noise, delay=args.delay, belt_speed=args.belt_speed,
@@ -233,6 +240,7 @@ def conveyor(args: argparse.Namespace) -> dict:
             print(f"object {line['object']:3d} {line['kind']:<9} seen as {line['detected_class'] or '-':<6} "
                   f"arms {line['arms'] or '-'}  {line['outcome']:<7} {line['reason']}", flush=True)
 
+    phases.mark("work")
     try:
         summary, written = run_conveyor(policy, cfg, args.seed, trained.env, SequenceConfig(belt_reach=args.belt_reach),
                                         noise=args.noise, reach=args.reach,

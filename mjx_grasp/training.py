@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import os
 import pathlib
 import signal
 import sys
@@ -18,7 +19,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from mjx_grasp import reach, signals
+from mjx_grasp import phases, reach, signals
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import TrainConfig, to_dict
 from mjx_grasp.distributed import any_process, host_barrier, is_writer, to_host
@@ -246,13 +247,25 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
     logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *eval_fields(cfg))]
     per_episode = fields[fields.index("train_success"):len(fields) - len(eval_fields(cfg))]
 
+    # metrics.csv's length at the last checkpoint: a checkpoint that cannot be written (a full
+    # disk) cuts the file back to it, so the run on disk is one stopped just before that
+    # checkpoint (rows past a checkpoint are redone on resume; with none yet, the run starts
+    # over) and never one whose checkpoint looks lost
+    logged_at_checkpoint = [run.metrics.stat().st_size if writes else 0]
+
     def checkpoint() -> None:
         host = to_host(ts)  # a gather: every process takes part
         if writes:
-            save_checkpoint(run, host, {"best": best})
+            try:
+                save_checkpoint(run, host, {"best": best})
+            except OSError:
+                os.truncate(run.metrics, logged_at_checkpoint[0])
+                raise
+            logged_at_checkpoint[0] = run.metrics.stat().st_size
 
     clock = PhaseClock()
     clock.add("setup", time.perf_counter() - t0)  # config, trainer, initial state, files
+    phases.mark("work")
     try:
         with StopRequest() as stop:
             for it in range(start_iter, n_iters):
@@ -260,6 +273,8 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                 with clock("iterate", keep_calls=True):
                     ts, stats = iterate(ts)
                     stats = to_host(stats)
+                if it == start_iter:
+                    phases.mark("first_env_step")
                 dt = time.perf_counter() - t_it
                 for name in ("critic_loss", "actor_loss"):
                     if not np.isfinite(stats[name]):
