@@ -65,10 +65,12 @@ class ReachEnv:
         mujoco.mj_forward(self.mj_model, d)
         self.home_anchors = d.xanchor[self.index.arm_joint_ids].copy()  # (2, 6, 3)
         self.home_tcp = d.site_xpos[self.index.tcp_site].copy()  # (2, 3)
+        # the home pose's kinematics are MuJoCo's own (mj_forward above, carried by put_data); its
+        # contacts are never read before a step collides again. Which contact slot belongs to
+        # which arm is fixed by MJX's static pair list: a program that returns the slots' geoms
+        # alone compiles in about 0.5 s, where kinematics + collision took 19 s of a cold start
         self._home_data = mjx.put_data(self.mj_model, d, device=self.device)
-        self._home_data = jax.jit(lambda d: mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, d)))(self._home_data)
-        # which contact slots belong to which arm (slots are fixed by the static pair list)
-        slot_geoms = np.asarray(self._home_data._impl.contact.geom)
+        slot_geoms = np.asarray(jax.jit(lambda d: mjx.collision(self.mjx_model, d)._impl.contact.geom)(self._home_data))
         arm_of = self.index.geom_arm
         self.slot_agent = np.stack([(arm_of[slot_geoms[:, 0]] == a) | (arm_of[slot_geoms[:, 1]] == a)
                                     for a in range(N_AGENTS)])  # (2, ncon)
