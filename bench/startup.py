@@ -48,7 +48,7 @@ def commands(policy: pathlib.Path, scratch: pathlib.Path) -> dict[str, list[str]
         "reach": ["eval.py", "reach", str(policy), "--episodes", "50", "--json"],
         "robustness": ["eval.py", "robustness", str(policy), "--episodes", "50", "--noises", "0.01", "--json"],
         "replay": ["eval.py", "replay", str(policy), "--episodes", "2", "--json"],
-        "conveyor": ["eval.py", "conveyor", str(policy), "--minutes", "0.5", "--json"],
+        "conveyor": ["eval.py", "conveyor", str(policy), "--minutes", "1", "--json"],
         "export": ["eval.py", "export", str(policy), "--out", str(scratch / "export.npz")],
     }
 
@@ -90,6 +90,7 @@ def child(result: pathlib.Path, script: str, args: list[str], launched: float) -
     imports: list[tuple[float, float]] = []
     compiles: list[tuple[float, float]] = []
     hits = [0]
+    by_kind: dict[str, float] = {}  # summed seconds of each compile stage (they overlap across threads)
     local = threading.local()
     real_import = builtins.__import__
     listening = [False]
@@ -100,6 +101,8 @@ def child(result: pathlib.Path, script: str, args: list[str], launched: float) -
         def span(event: str, start: float, end: float, **_: object) -> None:
             if event in COMPILE_EVENTS:
                 compiles.append((start, end))
+                kind = event.rsplit("/", 1)[1].removesuffix("_duration")
+                by_kind[kind] = by_kind.get(kind, 0.0) + end - start
 
         def event(name: str, **_: object) -> None:
             if name == "/jax/compilation_cache/cache_hits":
@@ -138,7 +141,8 @@ def child(result: pathlib.Path, script: str, args: list[str], launched: float) -
         parts = {"import_s": _length(imp, launched, end), "compile_s": _length(comp, launched, end),
                  "setup_s": max(0.0, work_at - launched) - _length(imp, launched, work_at) - _length(comp, launched, work_at),
                  "work_s": max(0.0, end - work_at) - _length(imp, work_at, end) - _length(comp, work_at, end),
-                 "inside_s": end - launched, "cache_hits": hits[0], "work_mark": "work" in marks}
+                 "inside_s": end - launched, "cache_hits": hits[0], "work_mark": "work" in marks,
+                 "compile_stages_s": by_kind}
         if "first_env_step" in marks:
             t = marks["first_env_step"]
             parts["first_env_step"] = {"wall_s": t - launched, "import_s": _length(imp, launched, t),

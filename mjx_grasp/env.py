@@ -45,6 +45,30 @@ class StepKeys(NamedTuple):
     next: jax.Array
 
 
+def contact_slot_geoms(mj_model: mujoco.MjModel, mjx_model: mjx.Model, data: mjx.Data) -> np.ndarray:
+    """The geom pair (ncon, 2) of each of ``mjx.collision``'s contact slots, which its static
+    pair list fixes: read from that list (the order ``collision`` lays the slots out in:
+    condims ascending, each collision function's contacts repeated per pair) in milliseconds,
+    instead of tracing the collision (2-3 s). With a broad phase or a contact cap set in the
+    model the slots are chosen at run time, and a program that returns them is run instead.
+    ``tests/test_env.py`` holds the two ways equal."""
+    from mujoco.mjx._src import collision_driver
+
+    numeric = {mj_model.numeric(i).name: mj_model.numeric_data[mj_model.numeric_adr[i]] for i in range(mj_model.nnumeric)}
+    if numeric.get("max_geom_pairs", -1) > -1 or numeric.get("max_contact_points", -1) > -1:
+        return traced_slot_geoms(mjx_model, data)
+    by_condim: dict[int, list[np.ndarray]] = {}
+    for key, pairs in collision_driver._geom_groups(mj_model).items():
+        ncon = collision_driver._COLLISION_FUNC[key.types].ncon
+        by_condim.setdefault(int(key.condim), []).append(np.repeat(np.asarray(pairs)[:, :2], ncon, axis=0))
+    return np.concatenate([g for condim in sorted(by_condim) for g in by_condim[condim]]).astype(np.int32)
+
+
+def traced_slot_geoms(mjx_model: mjx.Model, data: mjx.Data) -> np.ndarray:
+    """The slots' geom pairs as ``mjx.collision`` returns them (a program of its geoms alone)."""
+    return np.asarray(jax.jit(lambda d: mjx.collision(mjx_model, d)._impl.contact.geom)(data))
+
+
 class ReachEnv:
     """Holds the static parts (models, index arrays, configs); its methods are pure."""
 
@@ -66,11 +90,10 @@ class ReachEnv:
         self.home_anchors = d.xanchor[self.index.arm_joint_ids].copy()  # (2, 6, 3)
         self.home_tcp = d.site_xpos[self.index.tcp_site].copy()  # (2, 3)
         # the home pose's kinematics are MuJoCo's own (mj_forward above, carried by put_data); its
-        # contacts are never read before a step collides again. Which contact slot belongs to
-        # which arm is fixed by MJX's static pair list: a program that returns the slots' geoms
-        # alone compiles in about 0.5 s, where kinematics + collision took 19 s of a cold start
+        # contacts are never read before a step collides again (compiling kinematics + collision
+        # for them took 19 s of every cold start)
         self._home_data = mjx.put_data(self.mj_model, d, device=self.device)
-        slot_geoms = np.asarray(jax.jit(lambda d: mjx.collision(self.mjx_model, d)._impl.contact.geom)(self._home_data))
+        slot_geoms = contact_slot_geoms(self.mj_model, self.mjx_model, self._home_data)
         arm_of = self.index.geom_arm
         self.slot_agent = np.stack([(arm_of[slot_geoms[:, 0]] == a) | (arm_of[slot_geoms[:, 1]] == a)
                                     for a in range(N_AGENTS)])  # (2, ncon)

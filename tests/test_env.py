@@ -10,7 +10,7 @@ import pytest
 from mjx_grasp import kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
-from mjx_grasp.env import ReachEnv
+from mjx_grasp.env import ReachEnv, contact_slot_geoms, traced_slot_geoms
 from mjx_grasp.modes import Mode
 from mjx_grasp.twin import ClassicReachEnv
 from mjx_grasp.wrappers import AutoReset
@@ -209,6 +209,15 @@ def test_collisions_detected_for_hand_placed_contacts_and_absent_at_home(env, fn
     q = home.copy()
     q[0] = q1
     assert np.asarray(_posed(env, fns, q).collided).tolist() == [True, False]
+
+
+def test_contact_slots_read_from_the_pair_list_are_those_the_collision_fills(env, fns):
+    listed = contact_slot_geoms(env.mj_model, env.mjx_model, env._home_data)
+    np.testing.assert_array_equal(listed, traced_slot_geoms(env.mjx_model, env._home_data))
+    # and those a step fills: every slot is a pair of geoms, each of an arm's slots touches it
+    stepped = fns["step"](fns["reset"](jax.random.PRNGKey(0)), jnp.zeros((2, 6)))
+    np.testing.assert_array_equal(np.asarray(stepped.data._impl.contact.geom), listed)
+    assert env.slot_agent.any(axis=1).all() and (env.slot_agent.sum(axis=0) <= 2).all()
 
 
 def test_vmap_of_64_envs_equals_64_single_runs(env, fns):
