@@ -76,6 +76,7 @@ class ReachEnv:
                  model: mujoco.MjModel | None = None) -> None:
         env.validate()
         self.cfg, self.scene = env, scene
+        self.default_model = model is None  # the scene of the package's own MJCF, all its config says
         self.mj_model = model if model is not None else scene_lib.load_reach_model()
         self.index = scene_lib.SceneIndex.of(self.mj_model)
         # this process's own device: under jax.distributed the default could be another host's

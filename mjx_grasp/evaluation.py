@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import reach
+from mjx_grasp import program_cache, reach
 from mjx_grasp.config.base import ROBUSTNESS_NOISES
 from mjx_grasp.modes import Mode
 
@@ -159,7 +159,11 @@ class ReachEvaluator:
             act = oracle_act(env) if oracle else policy_act(agent, actor)
             return evaluate_episodes(env, act, keys, codes, step, spec)
 
-        self._run = jax.jit(run)
+        self._run, self._program = run, None
+        # what ``run`` closes over, for the traced program kept on disk (an env of a model of
+        # the caller's own is not described by its config: that one is traced every time)
+        self._closure = (repr(("ReachEvaluator", env.cfg, env.scene, cfg.agent, obs_size(cfg.env.observe_belt), step,
+                               oracle)) if getattr(env, "default_model", False) else None)
 
     def __call__(self, actor: Any, disturbance: float | Any, belt_speed: float | None = None) -> dict[str, dict[str, Any]]:
         """Results per mode; ``disturbance`` is an action-noise sigma or a ``reach.Spec``. A sigma
@@ -173,7 +177,11 @@ class ReachEvaluator:
         success, steps = np.zeros(n, bool), np.zeros(n, np.int32)
         for start in range(0, n, b):
             idx = np.minimum(np.arange(start, start + b), n - 1)  # the last batch repeats its last episode
-            out = jax.device_get(self._run(actor, self.keys[idx], self.codes[idx], spec))
+            args = (actor, self.keys[idx], self.codes[idx], spec)
+            if self._program is None:  # traced once per evaluator, or read from disk (program_cache)
+                self._program = (program_cache.cached(self._run, self._closure, *args) if self._closure is not None
+                                 else jax.jit(self._run))
+            out = jax.device_get(self._program(*args))
             take = slice(0, min(b, n - start))
             success[start:start + b] = np.asarray(out["success"])[take]
             steps[start:start + b] = np.asarray(out["steps"])[take]

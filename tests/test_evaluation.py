@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import eval as eval_cli
-from mjx_grasp import evaluation, experiments, media
+from mjx_grasp import evaluation, experiments, media, program_cache
 from mjx_grasp.config import EnvConfig, RewardConfig, TrainConfig
 from mjx_grasp.evaluation import eval_episode_keys
 from mjx_grasp.modes import Mode
+from mjx_grasp.reach import Spec
 
 
 def test_wilson_interval_against_published_values():
@@ -141,6 +142,54 @@ def test_the_same_seed_gives_the_same_numbers(easy_evaluator):
     assert first["single"]["successes"] + first["dual"]["successes"] > 0  # not a trivial all-fail
     other = evaluation.ReachEvaluator(cfg, 16, seed=6)(actor, 0.05)
     assert other != first
+
+
+def test_the_program_read_from_disk_gives_what_the_traced_one_gives(easy_evaluator):
+    cfg, actor, ev = easy_evaluator
+    spec = jax.tree_util.tree_map(np.float32, Spec(action_noise=0.05))
+    args = (actor, ev.keys[: ev.batch], ev.codes[: ev.batch], spec)
+    ev(actor, 0.05)
+    assert ev._closure is not None and program_cache.folder() is not None  # the suite runs with the cache on
+    kept, traced = ev._program(*args), jax.jit(ev._run)(*args)
+    for name in ("success", "steps"):
+        np.testing.assert_array_equal(np.asarray(kept[name]), np.asarray(traced[name]))
+
+
+def test_a_kept_program_is_read_back_without_a_trace_and_redone_when_damaged(tmp_path, monkeypatch):
+    monkeypatch.setattr(program_cache, "folder", lambda: tmp_path)
+    scale = jnp.arange(3.0)
+
+    def fn(x, pair):
+        return {"sum": x * scale + pair[0], "max": jnp.maximum(x, pair[1])}
+
+    args = (jnp.ones(3), (jnp.float32(2.0), jnp.zeros(3)))
+    want = jax.jit(fn)(*args)
+    traced: list[str] = []
+
+    def listen(event: str, seconds: float, **kw) -> None:
+        if event == "/jax/core/compile/jaxpr_trace_duration" and kw.get("fun_name") == "flat":
+            traced.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        first = program_cache.cached(fn, "fn-v1", *args)(*args)
+        assert len(traced) == 1 and len(list(tmp_path.iterdir())) == 1
+        again = program_cache.cached(fn, "fn-v1", *args)(*args)
+        assert len(traced) == 1  # read back, not traced
+        program_cache.cached(fn, "fn-v2", *args)  # another closure: another file
+        assert len(traced) == 2 and len(list(tmp_path.iterdir())) == 2
+        for f in tmp_path.iterdir():
+            f.write_bytes(b"damaged")
+        redone = program_cache.cached(fn, "fn-v1", *args)(*args)
+        assert len(traced) == 3
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    for got in (first, again, redone):
+        for k in want:
+            np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]))
+    # arguments shaped otherwise than the kept program's: the function traced for them
+    run = program_cache.cached(lambda x: {"twice": 2 * x}, "twice", jnp.ones(3))
+    np.testing.assert_array_equal(np.asarray(run(jnp.arange(5.0))["twice"]), 2 * np.arange(5.0))
 
 
 # ------------------------------------------------------------------------- the suite -----

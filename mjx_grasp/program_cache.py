@@ -1,0 +1,108 @@
+"""Traced programs kept on disk, so that a warm start neither traces nor lowers them again.
+
+JAX's persistent compilation cache spares a warm start XLA's compile, but every process still
+traces the Python function and lowers it to MLIR: for the reach evaluation that is most of a
+warm ``eval.py reach`` (tracing MJX's kinematics and collision alone takes seconds). A function
+whose arguments and results are arrays in dicts, lists and tuples is exported once
+(``jax.export``: the lowered program with its shapes) and read back by later processes, whose
+call then goes straight to the compile cache.
+
+The file's name is a digest of everything the trace depends on: this package's source and its
+models (every file), the versions of Python, jax, jaxlib, mujoco, mujoco-mjx and flax, the
+backend, the caller's description of what the function closes over, and the arguments' tree,
+shapes and dtypes; anything else gets another file. The programs live beside JAX's compile
+cache (``<its folder>/exported``) and only when that cache is on. A file that cannot be read
+is exported again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import pathlib
+from collections.abc import Callable
+from typing import Any
+
+import jax
+
+from mjx_grasp.files import atomic_write
+
+PACKAGE = pathlib.Path(__file__).resolve().parent
+MODELS = PACKAGE.parent / "models"
+
+
+@functools.cache
+def _source_digest() -> str:
+    """A digest of this package's files and its models (read once per process)."""
+    from importlib import metadata
+
+    h = hashlib.sha256()
+    for root in (PACKAGE, MODELS):
+        if not root.is_dir():
+            continue
+        for path in sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(hashlib.sha256(path.read_bytes()).digest())
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax"):
+        try:
+            h.update(f"{dist}={metadata.version(dist)};".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{dist}=none;".encode())
+    import sys
+
+    h.update(sys.version.encode())
+    return h.hexdigest()
+
+
+def folder() -> pathlib.Path | None:
+    """Where exported programs are kept: beside JAX's persistent compile cache, if it is on."""
+    cache = jax.config.jax_compilation_cache_dir
+    return pathlib.Path(cache) / "exported" if cache else None
+
+
+def _key(what: str, leaves: list[Any], tree: Any) -> str:
+    shapes = ";".join(f"{tuple(x.shape)}:{x.dtype}" for x in leaves)
+    text = f"{_source_digest()}|{jax.default_backend()}|{what}|{tree}|{shapes}"
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def cached(fn: Callable[..., Any], what: str, *args: Any) -> Callable[..., Any]:
+    """A callable equal to ``jax.jit(fn)`` for arguments shaped like ``args``, read from disk
+    when a process before this one exported it (else exported now, for the next). ``what``
+    must name everything ``fn`` closes over (its configs, as their repr). Without a compile
+    cache, or for a function whose results are not plain containers of arrays, it is
+    ``jax.jit(fn)`` itself."""
+    jitted = jax.jit(fn)
+    where = folder()
+    if where is None:
+        return jitted
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    path = where / f"{_key(what, leaves, tree)}.bin"
+
+    def flat(*xs: Any) -> Any:
+        return fn(*jax.tree_util.tree_unflatten(tree, xs))
+
+    program = None
+    if path.is_file():
+        try:
+            program = jax.export.deserialize(bytearray(path.read_bytes()))
+        except Exception:  # noqa: BLE001 - a damaged or foreign file: export again
+            program = None
+    if program is None:
+        try:
+            program = jax.export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
+            payload = program.serialize()
+        except (TypeError, ValueError):  # results the export cannot describe (custom pytrees)
+            return jitted
+        with contextlib.suppress(OSError):  # a full or read-only cache only costs the next start its trace
+            atomic_write(path, bytes(payload))
+    call = jax.jit(program.call)
+
+    def run(*xs: Any) -> Any:
+        got, got_tree = jax.tree_util.tree_flatten(xs)
+        if got_tree != tree or any(a.shape != b.shape or a.dtype != b.dtype for a, b in zip(got, leaves, strict=True)):
+            return jitted(*xs)
+        return call(*got)
+
+    return run
