@@ -1,7 +1,9 @@
 """Fault probe: every command run against bad flags, damaged files, symlinks out of the folder it
 is given, a full disk and signals at random moments, each run checked the same way.
 
-    python bench/fault_probe.py --work /tmp/fault-probe --table docs/fault_probe_table.md
+    python bench/fault_probe.py --work /tmp/fault-probe --table cases.md
+
+The table of its last run, and what the cases are for, is docs/faults.md.
 
 A case passes when its exit code is the documented one (0 done, 2 refused or failed with a
 message, 130 / 143 stopped by SIGINT / SIGTERM), stderr holds no traceback, a refusal says
