@@ -21,6 +21,7 @@ a JSON line; ``--table`` writes the Markdown table of the cases.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -131,13 +132,12 @@ def _fill(path: pathlib.Path) -> None:
     if not _is_mount(path):
         raise OSError(f"{path} is not a mounted tmpfs")
     fd = os.open(path / "filler", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
-    try:
-        while os.write(fd, b"\0" * 4096):
-            pass
-    except OSError:  # ENOSPC: full (unbuffered, so closing it raises nothing more)
-        pass
-    finally:
-        os.close(fd)
+    written = 1
+    # ENOSPC ends it: the writes are unbuffered, so closing the file raises nothing more
+    with contextlib.suppress(OSError):
+        while written:
+            written = os.write(fd, b"\0" * 4096)
+    os.close(fd)
 
 
 def _copy_run(probe: Probe, name: str) -> pathlib.Path:

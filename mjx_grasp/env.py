@@ -54,8 +54,7 @@ def contact_slot_geoms(mj_model: mujoco.MjModel, mjx_model: mjx.Model, data: mjx
     ``tests/test_env.py`` holds the two ways equal."""
     from mujoco.mjx._src import collision_driver
 
-    numeric = {mj_model.numeric(i).name: mj_model.numeric_data[mj_model.numeric_adr[i]] for i in range(mj_model.nnumeric)}
-    if numeric.get("max_geom_pairs", -1) > -1 or numeric.get("max_contact_points", -1) > -1:
+    if any(collision_driver._numeric(mj_model, name) > -1 for name in ("max_geom_pairs", "max_contact_points")):
         return traced_slot_geoms(mjx_model, data)
     by_condim: dict[int, list[np.ndarray]] = {}
     for key, pairs in collision_driver._geom_groups(mj_model).items():

@@ -21,6 +21,7 @@ import contextlib
 import functools
 import hashlib
 import pathlib
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -49,8 +50,6 @@ def _source_digest() -> str:
             h.update(f"{dist}={metadata.version(dist)};".encode())
         except metadata.PackageNotFoundError:
             h.update(f"{dist}=none;".encode())
-    import sys
-
     h.update(sys.version.encode())
     return h.hexdigest()
 

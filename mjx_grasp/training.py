@@ -251,17 +251,18 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
     # disk) cuts the file back to it, so the run on disk is one stopped just before that
     # checkpoint (rows past a checkpoint are redone on resume; with none yet, the run starts
     # over) and never one whose checkpoint looks lost
-    logged_at_checkpoint = [run.metrics.stat().st_size if writes else 0]
+    logged_at_checkpoint = run.metrics.stat().st_size if writes else 0
 
     def checkpoint() -> None:
+        nonlocal logged_at_checkpoint
         host = to_host(ts)  # a gather: every process takes part
         if writes:
             try:
                 save_checkpoint(run, host, {"best": best})
             except OSError:
-                os.truncate(run.metrics, logged_at_checkpoint[0])
+                os.truncate(run.metrics, logged_at_checkpoint)
                 raise
-            logged_at_checkpoint[0] = run.metrics.stat().st_size
+            logged_at_checkpoint = run.metrics.stat().st_size
 
     clock = PhaseClock()
     clock.add("setup", time.perf_counter() - t0)  # config, trainer, initial state, files
