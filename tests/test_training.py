@@ -198,6 +198,29 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_checkpoint(cfg, trainer
     assert not list(tmp_path.rglob("*.tmp*"))
 
 
+@pytest.mark.parametrize("failing", [1, 2])
+def test_a_checkpoint_that_does_not_fit_leaves_a_run_that_resumes(cfg, trainer, tmp_path, monkeypatch, failing):
+    """A full disk at checkpoint ``failing``: metrics.csv is cut back to the checkpoint before,
+    so --resume goes on from there (from the start when it was the first)."""
+    real, calls = training.save_checkpoint, []
+
+    def disk_full(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == failing:
+            raise OSError(28, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(training, "save_checkpoint", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        training.train(cfg, tmp_path, progress=False, trainer=trainer)
+    kept = [int(r["iteration"]) for r in rundir.read_metrics(tmp_path)]
+    assert kept == list(range(1, (failing - 1) * cfg.checkpoint_every_iters + 1))
+    assert rundir.lost_checkpoint(RunDir(tmp_path), cfg) is None
+    monkeypatch.setattr(training, "save_checkpoint", real)
+    training.train(cfg, tmp_path, resume=True, progress=False, trainer=trainer)
+    assert [int(r["iteration"]) for r in rundir.read_metrics(tmp_path)] == list(range(1, cfg.iterations + 1))
+
+
 def _resave(src: pathlib.Path, dst: pathlib.Path, edit) -> None:
     """A checkpoint rewritten after ``edit(blob)``, its checksum made valid again (so only the
     edit itself can be what is refused)."""
