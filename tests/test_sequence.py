@@ -197,6 +197,33 @@ def test_the_fence_stops_an_arm_heading_into_the_other():
         ep.fence(q)
 
 
+def test_the_arms_distance_skips_only_pairs_too_far_apart_to_matter():
+    """``link_distance`` asks MuJoCo only for the pairs of links whose bounding spheres come
+    within the limit; over poses from far apart to touching it must give what the distance
+    of every pair gives."""
+    import mujoco
+
+    task, _ = pick_place.sample_pick_place_task(np.random.default_rng(9), "wood")
+    world = pick_place.PickPlaceWorld(task)
+    m, d = world.model, world.scratch
+    rng = np.random.default_rng(0)
+    limits, seen = [0.03, 0.3, 3.0], set()
+    for _ in range(300):
+        q = world.home_q + rng.uniform(-1.2, 1.2, world.home_q.shape)
+        q[:, 0] = rng.uniform(-np.pi, np.pi, 2)  # some poses turn the arms into each other
+        d.qpos[:] = world.data.qpos
+        d.qpos[world.index.arm_qpos.ravel()] = q.ravel()
+        mujoco.mj_kinematics(m, d)
+        for limit in limits:
+            full = limit
+            for g1 in world.arm_collision_geoms[0]:
+                for g2 in world.arm_collision_geoms[1]:
+                    full = min(full, mujoco.mj_geomDistance(m, d, int(g1), int(g2), full, None))
+            assert world.link_distance(d, limit) == full
+            seen.add("touching" if full <= 0 else "within" if full < limit else "beyond")
+    assert seen == {"touching", "within", "beyond"}  # the poses covered every case
+
+
 # ------------------------------------------------------------------------------ CLI -----
 @pytest.fixture(scope="module")
 def untrained_policy(tmp_path_factory):

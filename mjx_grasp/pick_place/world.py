@@ -91,6 +91,9 @@ class PickPlaceWorld:
         self.arm_collision_geoms = [
             np.array([g for g in range(m.ngeom) if self.index.geom_arm[g] == a and m.geom_contype[g] | m.geom_conaffinity[g]])
             for a in range(N_AGENTS)]
+        self._finger_set = frozenset(self.finger_geoms.ravel().tolist())
+        first, second = self.arm_collision_geoms
+        self._rbound_sums = m.geom_rbound[first][:, None] + m.geom_rbound[second][None]
         act = self.index.arm_act.ravel()
         self._servo_kp = m.actuator_gainprm[act, 0].copy()  # the model's servo gains (biasprm holds -kp, -kv)
         self._servo_kv = -m.actuator_biasprm[act, 2].copy()
@@ -133,20 +136,21 @@ class PickPlaceWorld:
         """Penetrating contacts of an arm with anything: the other arm, the belt, the platform,
         the placement table, a coal lump, or the object. Fingers on the object are expected
         while grasping (``fingers_on_object``); any other link on it never is."""
+        n = d.ncon
+        if n == 0:
+            return []
+        # the contacts as arrays (a plan's sweep asks this at every waypoint: no Python loop over them)
+        g1, g2, dist = d.contact.geom1[:n], d.contact.geom2[:n], d.contact.dist[:n]
+        a1, a2 = self.index.geom_arm[g1], self.index.geom_arm[g2]
+        hit = np.zeros(n, bool)
+        for arm in self.watched_arms:  # one or two arms: plain comparisons beat np.isin on a few contacts
+            hit |= (a1 == arm) | (a2 == arm)
+        hit &= dist < -1e-3
         out = []
-        arm_of = self.index.geom_arm
         m = self.model
-        fingers = set(self.finger_geoms.ravel().tolist())
-        for c in d.contact[: d.ncon]:
-            if c.dist >= -1e-3:
-                continue
-            g1, g2 = int(c.geom1), int(c.geom2)
-            a1, a2 = arm_of[g1], arm_of[g2]
-            if (a1 < 0 and a2 < 0) or (a1 not in self.watched_arms and a2 not in self.watched_arms):
-                continue
-            other = g2 if a1 >= 0 else g1
-            mine = g1 if a1 >= 0 else g2
-            if other == self.object_geom and mine in fingers and fingers_on_object:
+        for k in np.flatnonzero(hit):
+            mine, other = (int(g1[k]), int(g2[k])) if a1[k] >= 0 else (int(g2[k]), int(g1[k]))
+            if other == self.object_geom and fingers_on_object and mine in self._finger_set:
                 continue
             out.append(f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, mine)}-"
                        f"{mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, other)}")
@@ -154,12 +158,13 @@ class PickPlaceWorld:
 
     def object_contacts(self, d: mujoco.MjData, below: float = 1e-3) -> set[str]:
         """Names of the geoms the object touches (contact distance below ``below``)."""
-        names = set()
-        for c in d.contact[: d.ncon]:
-            if self.object_geom in (c.geom1, c.geom2) and c.dist < below:
-                other = c.geom2 if c.geom1 == self.object_geom else c.geom1
-                names.add(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(other)))
-        return names
+        n = d.ncon
+        if n == 0:
+            return set()
+        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
+        touching = ((g1 == self.object_geom) | (g2 == self.object_geom)) & (d.contact.dist[:n] < below)
+        others = np.where(g1 == self.object_geom, g2, g1)[touching]
+        return {mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in others}
 
     def placed(self, d: mujoco.MjData) -> bool:
         """The object touches the placement table (the guarded place stops lowering it)."""
@@ -184,10 +189,21 @@ class PickPlaceWorld:
         """Smallest distance between the two arms' collision geoms as posed in ``d`` (its
         kinematics computed), capped at ``limit``."""
         best = limit
-        for g1 in self.arm_collision_geoms[0]:
-            for g2 in self.arm_collision_geoms[1]:
-                best = min(best, mujoco.mj_geomDistance(self.model, d, int(g1), int(g2), best, None))
+        # only pairs whose bounding spheres come within the limit can be nearer than it
+        # (MuJoCo's distance is capped at the limit, so the others change nothing)
+        near = self._near_arm_pairs(d, limit)
+        for g1, g2 in near:
+            best = min(best, mujoco.mj_geomDistance(self.model, d, int(g1), int(g2), best, None))
         return best
+
+    def _near_arm_pairs(self, d: mujoco.MjData, limit: float) -> np.ndarray:
+        """The pairs (n, 2) of one arm's and the other's collision geoms whose bounding spheres
+        lie within ``limit`` of each other, in the order of the double loop over both arms' geoms."""
+        first, second = self.arm_collision_geoms
+        diff = d.geom_xpos[first][:, None] - d.geom_xpos[second][None]
+        reach = self._rbound_sums + (limit + 1e-9)  # centres nearer than this: the spheres within the limit
+        rows, cols = np.nonzero((diff * diff).sum(-1) < reach * reach)
+        return np.stack([first[rows], second[cols]], -1)
 
     def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj: objects.ForeignObject | None = None) -> bool:
         """The object's hull (``obj``'s, by default the task's) lies within the placement
