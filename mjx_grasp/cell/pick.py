@@ -342,16 +342,29 @@ class CellPick(Episode):
             self._run_path(back, fingers)
         # both arms at once where that way keeps the fence's margin all along, else one arm
         # after the other, in the first order whose whole way keeps it
+        # the joint move home first, then the same with each arm folded first (its base turned
+        # last: a folded arm sweeps a smaller circle past the other, which frees arms that
+        # stopped close together behind the bases)
         orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
-        ways = ([self._way_home_together()] if len(self.arms) == N_AGENTS else []) + [self._way_home(o) for o in orders]
+        together = len(self.arms) == N_AGENTS
+        ways = [way for fold in (False, True)
+                for way in ([self._way_home_together(fold)] if together else []) + [self._way_home(o, fold) for o in orders]]
         way = next((x for x in ways if self._keeps_margin(np.concatenate(x))), ways[0])  # none: the fence stops it
         for part in way:  # each part from rest to rest
             self._run_path(part, fingers)
         self.return_time = float(w.data.time) - t0
 
-    def _way_home(self, order: tuple[int, ...]) -> list[np.ndarray]:
+    def _folded(self, q: np.ndarray, arms: Sequence[int]) -> np.ndarray:
+        """Joint angles ``q`` (2, 6) with the arms ``arms`` folded: every joint but the base at home."""
+        out = q.copy()
+        for a in arms:
+            out[a, 1:] = self.world.home_q[a, 1:]
+        return out
+
+    def _way_home(self, order: tuple[int, ...], fold: bool = False) -> list[np.ndarray]:
         """The moves (joint targets (K, 2, 6) each) that take the arms of ``order`` home one
-        after the other: each up first if its gripper is low, then a joint move."""
+        after the other: each up first if its gripper is low, then a joint move (with
+        ``fold``: folded first, then its base turned home)."""
         w = self.world
         q = self.q_cmd.copy()
         parts = []
@@ -361,15 +374,20 @@ class CellPick(Episode):
             if raised is not None:  # else straight to the joint move
                 parts.append(raised)
                 q = raised[-1].copy()
+            if fold:
+                folded = self._folded(q, (a,))
+                parts.append(_joint_move(q, folded, self.cfg))
+                q = folded
             home = q.copy()
             home[a] = w.home_q[a]
             parts.append(_joint_move(q, home, self.cfg))
             q = home
         return parts
 
-    def _way_home_together(self) -> list[np.ndarray]:
+    def _way_home_together(self, fold: bool = False) -> list[np.ndarray]:
         """Both arms home at once: each gripper that is low up first (both together), then one
-        joint move of both (the moves ``_way_home`` makes one arm after the other)."""
+        joint move of both (the moves ``_way_home`` makes one arm after the other; with
+        ``fold``: both folded first)."""
         w = self.world
         q = self.q_cmd.copy()
         parts = []
@@ -382,6 +400,10 @@ class CellPick(Episode):
                     path[:, a] = r[:, a]
             parts.append(path)
             q = path[-1].copy()
+        if fold:
+            folded = self._folded(q, range(N_AGENTS))
+            parts.append(_joint_move(q, folded, self.cfg))
+            q = folded
         parts.append(_joint_move(q, w.home_q.copy(), self.cfg))
         return parts
 
