@@ -130,37 +130,30 @@ class Camera:
     def __init__(self, model: mujoco.MjModel, cfg: CameraConfig, scene: SceneConfig, object_geoms: np.ndarray,
                  arm_geoms: np.ndarray, rng: np.random.Generator) -> None:
         self.model, self.cfg, self.scene, self.rng = model, cfg, scene, rng
-        self.renderer = mujoco.Renderer(model, cfg.height, cfg.width)
+        self.renderer = DepthSegmentation(model, cfg.height, cfg.width)
         self.cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
         self.object_geoms = set(int(g) for g in object_geoms)
         self.arm_geoms = np.asarray(arm_geoms, int)
+        # by geom id + 1 (0: background): whether a pixel's geom is an arm's, a foreign object's
+        self._is_arm = np.zeros(model.ngeom + 1, bool)
+        self._is_arm[self.arm_geoms + 1] = True
+        self._is_object = np.zeros(model.ngeom + 1, bool)
+        self._is_object[np.asarray(object_geoms, int) + 1] = True
         self.frames = 0
 
     def close(self) -> None:
         self.renderer.close()
 
     def render(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-        """Depth (H, W) in metres, with the camera's noise, and the geom id of each pixel (-1: none)."""
-        r = self.renderer
-        r.enable_depth_rendering()
-        r.update_scene(data, camera=self.cam)
-        depth = r.render().astype(float)
-        r.disable_depth_rendering()
-        r.enable_segmentation_rendering()
-        r.update_scene(data, camera=self.cam)
-        seg = r.render()
-        r.disable_segmentation_rendering()
-        ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
-        if self.cfg.depth_noise > 0:
-            depth = depth + self.rng.normal(0.0, self.cfg.depth_noise, depth.shape)
+        """Depth (H, W) in metres, before the camera's noise, and the geom id of each pixel (-1: none)."""
         self.frames += 1
-        return depth, ids
+        return self.renderer.render(data, self.cam)
 
     def detect(self, data: mujoco.MjData) -> list[Detection]:
         """Every foreign object seen in a frame rendered now."""
         depth, ids = self.render(data)
         cam_pos, cam_mat = data.cam_xpos[self.cam], data.cam_xmat[self.cam].reshape(3, 3)
-        arm_mask = np.isin(ids, self.arm_geoms)
+        arm_mask = self._is_arm[ids + 1]
         if arm_mask.any():  # grown by a few pixels: an object next to an arm may be partly under it
             grown = arm_mask.copy()
             for _ in range(self.cfg.occlusion_pixels):
@@ -170,16 +163,76 @@ class Camera:
                 grown[:, :-1] |= grown[:, 1:]
             arm_mask = grown
         out = []
-        for g in np.unique(ids):
-            if int(g) not in self.object_geoms:
-                continue
+        counts = np.bincount(ids.ravel() + 1, minlength=len(self._is_object))
+        for g in np.flatnonzero((counts > 0) & self._is_object) - 1:  # the objects in view, by geom id
             rows, cols = np.nonzero(ids == g)
             if len(rows) < self.cfg.min_pixels:
                 continue
             border = rows.min() == 0 or cols.min() == 0 or rows.max() == self.cfg.height - 1 or cols.max() == self.cfg.width - 1
             occluded = bool(arm_mask[rows, cols].any())
-            points = back_project(rows, cols, depth[rows, cols], cam_pos, cam_mat, self.cfg)
+            z = depth[rows, cols]
+            if self.cfg.depth_noise > 0:  # each pixel's own error, drawn for the pixels that are read
+                z = z + self.rng.normal(0.0, self.cfg.depth_noise, z.shape)
+            points = back_project(rows, cols, z, cam_pos, cam_mat, self.cfg)
             centre, yaw, extents = box_of_points(points, self.scene.belt_top, self.cfg.top_percentile)
             out.append(Detection(geom=int(g), time=float(data.time), centre=centre, yaw=yaw, extents=extents,
                                  pixels=len(rows), complete=not (border or occluded)))
         return out
+
+
+class DepthSegmentation:
+    """Depth and segmentation of one camera from a single render. MuJoCo's ``Renderer`` draws
+    its depth image in segmentation mode too (flat colours, no lighting), so one pass in that
+    mode and one read of both buffers give the same two images as its two passes, at half
+    the cost (rendering is most of a cell run's wall time on a CPU)."""
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int) -> None:
+        glob = model.vis.global_
+        if width > glob.offwidth or height > glob.offheight:
+            raise ValueError(f"camera image {width} x {height} is larger than the model's offscreen buffer "
+                             f"({glob.offwidth} x {glob.offheight})")
+        self.model, self.height, self.width = model, height, width
+        self.gl = mujoco.GLContext(width, height)
+        self.gl.make_current()
+        self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self.context)
+        self.context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self.scene = mujoco.MjvScene(model=model, maxgeom=10_000)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        self.option, self.camera = mujoco.MjvOption(), mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.rect = mujoco.MjrRect(0, 0, width, height)
+        self._rgb = np.empty((height, width, 3), np.uint8)
+        self._z = np.empty((height, width), np.float32)
+
+    def close(self) -> None:
+        if self.gl is not None:
+            self.context.free()
+            self.gl.free()
+            self.gl = None
+
+    def render(self, data: mujoco.MjData, camera: int) -> tuple[np.ndarray, np.ndarray]:
+        """Depth (H, W) in metres along the viewing axis (float64) and each pixel's geom id (-1: none)."""
+        if self.gl is None:
+            raise RuntimeError("the camera's renderer is closed")
+        self.gl.make_current()
+        self.camera.fixedcamid = camera
+        mujoco.mjv_updateScene(self.model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL.value,
+                               self.scene)
+        mujoco.mjr_render(self.rect, self.scene, self.context)
+        mujoco.mjr_readPixels(self._rgb, self._z, self.rect, self.context)
+        # the depth buffer (reversed z, float32) to metres, in float64 as MuJoCo's Renderer does
+        extent = self.model.stat.extent
+        far, near = np.float32(self.model.vis.map.zfar * extent), np.float32(self.model.vis.map.znear * extent)
+        c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
+        depth = (d / (self._z.astype(np.float64) + c)).astype(np.float32)[::-1].astype(float)
+        # each pixel's colour is its segment's id + 1 (0: background)
+        rgb = self._rgb.astype(np.uint32)
+        segid = rgb[..., 0] + (rgb[..., 1] << 8) + (rgb[..., 2] << 16)
+        lookup = np.full(self.scene.ngeom + 1, -1, np.int64)
+        for g in self.scene.geoms[: self.scene.ngeom]:
+            if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lookup[g.segid + 1] = g.objid
+        return depth, lookup[segid][::-1]

@@ -16,6 +16,7 @@ moves (an idle arm's servos hold it), which a pick sets for its own arms and rea
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from collections.abc import Iterator, Sequence
@@ -45,6 +46,8 @@ class Cell:
                  frame_callback=None, progress=None, stream: Stream | None = None) -> None:
         cfg.validate()
         seq.validate()
+        if cfg.reach_hold_steps is not None:  # the picks' reach ends after this hold (the policy acts the same)
+            env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, done_hold_steps=cfg.reach_hold_steps))
         self.cfg, self.env, self.seq, self.scene, self.policy = cfg, env, seq, scene, policy
         self.intercept = seq.belt_reach == "intercept"  # the arms may set off before an object is in reach
         self.noise, self.reach_mode, self.frame_callback, self.progress = noise, reach, frame_callback, progress
@@ -73,6 +76,7 @@ class Cell:
         self._next_home_try = 0.0
         self.arm_contacts: list[tuple[float, str]] = []
         self.wall_time = 0.0
+        self.frames_skipped = 0  # camera frames due that could have changed nothing (``needs_a_view``)
         self.planner = WindowPlanner(w, cfg, seq, scene, env)
 
     @property
@@ -140,6 +144,19 @@ class Cell:
                                          self.planner.clash):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(key, arms, task, det, c.window)
+
+    def picked(self) -> set[int]:
+        """The objects a pick holds (an arm on its way back into service holds none)."""
+        return {p.index for p in self.jobs.values() if not isinstance(p, Homing)}
+
+    def needs_a_view(self) -> bool:
+        """Whether the camera's next frame can change anything: some object on the belt that no
+        pick holds has no complete view yet. A pick is planned from the first complete view
+        since the object's last attempt and later views of it are not read, so a frame with
+        nothing else to show is not rendered (a frame costs more than the physics of its
+        interval on a CPU)."""
+        busy = self.picked()
+        return any(i not in busy and i not in self.tracks for i in self.on_belt)
 
     def running(self) -> tuple[tuple[int, tuple[int, ...], float], ...]:
         """(object, arms, start) of each pick under way (an arm on its way back into service
@@ -251,7 +268,10 @@ class Cell:
                     w.feed(a.index)
                     self.on_belt.add(a.index)
                 if t >= next_frame - 1e-9:
-                    perception.look(self)
+                    if self.needs_a_view():
+                        perception.look(self)
+                    else:
+                        self.frames_skipped += 1
                     next_frame += frame_period
                 if t >= next_retire - 1e-9:
                     self._retire_departed()
@@ -293,9 +313,11 @@ class Cell:
 
     def _check_arm_contacts(self) -> None:
         d, arm_of = self.world.data, self.world.index.geom_arm
-        for c in d.contact[: d.ncon]:
-            a1, a2 = arm_of[c.geom1], arm_of[c.geom2]
-            if a1 >= 0 and a2 >= 0 and a1 != a2 and c.dist < 0:
-                n1 = mujoco.mj_id2name(self.world.model, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom1))
-                n2 = mujoco.mj_id2name(self.world.model, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom2))
-                self.arm_contacts.append((float(d.time), f"{n1}-{n2}"))
+        if d.ncon == 0:
+            return
+        g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]  # arrays over the contacts: no Python loop
+        a1, a2 = arm_of[g1], arm_of[g2]
+        for k in np.flatnonzero((a1 >= 0) & (a2 >= 0) & (a1 != a2) & (d.contact.dist[: d.ncon] < 0)):
+            n1 = mujoco.mj_id2name(self.world.model, mujoco.mjtObj.mjOBJ_GEOM, int(g1[k]))
+            n2 = mujoco.mj_id2name(self.world.model, mujoco.mjtObj.mjOBJ_GEOM, int(g2[k]))
+            self.arm_contacts.append((float(d.time), f"{n1}-{n2}"))

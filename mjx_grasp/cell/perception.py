@@ -45,6 +45,7 @@ def look(cell: Cell) -> None:
     becomes its track (``cell.tracks``), and the first complete view of each is scored against
     its true box (centre, height and, for an elongated one, yaw)."""
     w = cell.world
+    busy = cell.picked()
     for det in cell.camera.detect(w.data):
         i = cell.geom_to_index.get(det.geom)
         if i is None or i not in cell.on_belt:
@@ -52,7 +53,7 @@ def look(cell: Cell) -> None:
         rec = cell.records[i]
         if rec.first_seen is None:
             rec.first_seen = det.time
-        if not det.complete:
+        if not det.complete or i in busy:  # a pick that fails may have moved it: a retry needs a view from after
             continue
         cell.tracks[i] = det
         if rec.detected_mode is None:  # the first complete view is scored against the truth
