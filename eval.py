@@ -220,7 +220,7 @@ def conveyor(args: argparse.Namespace) -> dict:
     check_sees_belt(args.policy, trained, "the conveyor")
     check_rendering("the conveyor's camera")
     cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
-                     mix=tuple(args.mix) if args.mix else CellConfig().mix)
+                     mix=tuple(args.mix) if args.mix else CellConfig().mix, reach_hold_steps=args.reach_hold)
     cfg.validate()
     plots = ("conveyor_timeline.png", "conveyor_throughput.png")
     if args.plots is not None:
@@ -244,7 +244,8 @@ def conveyor(args: argparse.Namespace) -> dict:
     try:
         summary, written = run_conveyor(policy, cfg, args.seed, trained.env, SequenceConfig(belt_reach=args.belt_reach),
                                         noise=args.noise, reach=args.reach,
-                                        plots_dir=args.plots, video=video, on_object=show, progress=not args.json)
+                                        plots_dir=args.plots, video=video, on_object=show,
+                                        progress=not args.no_progress)
     except MediaError as e:
         raise CliError(str(e)) from None
     except OutputError as e:  # the results stand and are printed; the run still fails, its files are missing
@@ -365,6 +366,9 @@ def parser() -> argparse.ArgumentParser:
                     help="oracle: the reach's ceiling controller (the IK of the camera's points) instead of the policy")
     belt_reach(cv)
     cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
+    cv.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (it shows with --json too)")
+    cv.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=None, metavar="STEPS",
+                    help="steps the reach holds its point before the approach (default: the policy's own, 50)")
     cv.add_argument("--plots", type=cli.folder, default=None, help="folder for the timeline and throughput PNGs")
     cv.add_argument("--video", type=cli.file_path, default=None,
                     help="MP4 of the overhead and side views, 4 times faster than the cell (needs EGL or OSMesa)")

@@ -152,6 +152,29 @@ def test_the_camera_sees_the_belt_at_its_height(still_scene):
     assert points[:, 0].min() >= SCENE.belt_x[0] - 5e-3 and points[:, 0].max() <= SCENE.belt_x[1] + 5e-3
 
 
+def test_one_render_gives_the_depth_and_segmentation_of_mujocos_two(still_scene):
+    """The camera reads depth and segmentation off one pass; MuJoCo's Renderer draws each in
+    its own pass (both in segmentation mode). The images must be the same, pixel for pixel."""
+    import mujoco
+
+    world, camera, _ = still_scene
+    depth, ids = camera.render(world.data)
+    reference = mujoco.Renderer(world.model, camera.cfg.height, camera.cfg.width)
+    try:
+        reference.enable_depth_rendering()
+        reference.update_scene(world.data, camera=camera.cam)
+        depth_ref = reference.render().astype(float)
+        reference.enable_segmentation_rendering()
+        reference.update_scene(world.data, camera=camera.cam)
+        seg = reference.render()
+    finally:
+        reference.close()
+    ids_ref = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+    assert len(np.unique(ids_ref)) > 5  # the belt, the objects, the platform, the grippers
+    np.testing.assert_array_equal(ids, ids_ref)
+    np.testing.assert_array_equal(depth, depth_ref)
+
+
 def test_detections_match_the_true_boxes_and_classes(still_scene):
     world, camera, placed = still_scene
     found = {world.geoms.tolist().index(d.geom): d for d in camera.detect(world.data)}
@@ -428,6 +451,34 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
             assert c.window.opens == pytest.approx(ideal[i][arms].opens, abs=0.5)
             assert c.window.closes == pytest.approx(ideal[i][arms].closes, abs=0.5)
     assert summary["capacity"]["most_removable"] == 3 and summary["capacity"]["removed_of_most"] == 1.0
+    # a pick's time runs from its start until its arms are free again: the cycle (reach to
+    # release) and the way home, less the wait at the meeting point
+    times = summary["pick_time_s"]
+    assert times["single"]["n"] == 2 and times["dual"]["n"] == 1
+    rod = times["dual"]
+    assert rod["median"] > summary["cycle_time_s"]["dual"]["median"] - rod["meeting_wait_median"] + 0.5
+    assert rod["phases_median"]["home"] > 0.5 and rod["phases_median"]["grip"] > 0
+    assert sum(rod["phases_median"].values()) == pytest.approx(rod["median"], abs=0.05)  # one pick: its phases add up
+    # frames are rendered only while an object waits for a view: here a few around each arrival
+    assert 3 <= summary["camera_frames"] < 0.2 * (summary["camera_frames"] + summary["camera_frames_skipped"])
+
+
+def test_a_frame_is_rendered_only_while_an_object_waits_for_a_view():
+    """The camera's frame can change the cell only for an object on the belt that no pick
+    holds and that has no complete view yet (a pick is planned from the first one; an object
+    a failed pick let go needs a new one, its track was dropped when the pick started)."""
+    import types
+
+    from mjx_grasp.cell.cell import Cell
+
+    def cell(on_belt, tracks, picked):
+        return types.SimpleNamespace(on_belt=set(on_belt), tracks=dict.fromkeys(tracks), picked=lambda: set(picked))
+
+    assert not Cell.needs_a_view(cell([], [], []))  # nothing on the belt
+    assert Cell.needs_a_view(cell([4], [], []))  # just arrived
+    assert not Cell.needs_a_view(cell([4], [4], []))  # seen whole: its pick is planned from that view
+    assert not Cell.needs_a_view(cell([4], [], [4]))  # being picked
+    assert Cell.needs_a_view(cell([4, 5], [4], [])) and Cell.needs_a_view(cell([4, 5], [], [4]))
 
 
 @pytest.mark.long
@@ -481,13 +532,17 @@ def test_the_conveyor_command_writes_its_lines_summary_and_plots(tmp_path, capsy
     args = ["conveyor", str(CONVEYOR_POLICY), "--minutes", "0.4", "--rate", "6", "--seed", "9", "--json",
             "--mix", "gangue", "wood=2", "--plots", str(plots), "--video", str(video)]
     assert eval_cli.main(args) == 0
-    lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    out, err = capsys.readouterr()
+    lines = [json.loads(x) for x in out.strip().splitlines()]  # stdout: JSON alone
+    assert "sim s" in err  # the progress bar, on stderr with --json too
     summary, objects_ = lines[-1], lines[:-1]
     assert summary["objects"] == len(objects_) >= 1
     assert {o["kind"] for o in objects_} <= {"gangue", "wood"}
     assert summary["removed"] == sum(o["outcome"] == "removed" for o in objects_)
     assert sum(summary["missed"].values()) == summary["objects"] - summary["removed"]
     assert summary["wall_s_per_simulated_minute"] > 0 and summary["camera_frames"] > 0
+    # frames are rendered only while an object waits for a view to plan from
+    assert summary["camera_frames"] + summary["camera_frames_skipped"] >= 0.4 * 60 * CameraConfig().fps
     assert sorted(p.name for p in plots.iterdir()) == ["conveyor_throughput.png", "conveyor_timeline.png"]
     assert summary["arm_arm_contacts"] == 0
     assert video.stat().st_size > 10_000 and str(video) in summary["written"]
@@ -671,6 +726,49 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     assert cell.out_of_service == {} and all(e[2] is not None for e in cell.service_log)
     assert np.abs(w.data.qpos[w.index.arm_qpos.ravel()] - w.home_q.ravel()).max() < 0.01
     assert len(cell.homings) == 1 and cell.homings[0].arms == (0, 1) and not cell.arm_contacts
+
+
+# both arms behind their bases, stopped where every joint move home passes within the fence's
+# margin of the other arm (a 4-a-minute run, seed 9191, ended with both arms out of service here)
+STUCK_BEHIND = [[-2.918791, -1.124549, -1.103012, 0.656764, 1.570796, -0.886810],
+                [-1.638810, -0.865519, -1.288949, 0.583672, 1.570796, 0.290631]]
+
+
+def test_two_arms_stuck_behind_the_bases_go_home_folded(conveyor_policy):
+    """Where the straight joint moves home (both at once, or either arm first) all pass within
+    the fence's margin, an arm folded first (every joint but its base at home, then its base
+    turned) sweeps past the other: the cell brings both back into service without a contact."""
+    require_rendering()
+    import mujoco
+
+    from mjx_grasp.cell import Cell
+    from mjx_grasp.config import SequenceConfig
+
+    policy, trained = conveyor_policy
+    margin = SequenceConfig().fence_margin
+    cell = Cell(policy, CellConfig(rate=30.0, minutes=0.1), seed=2, env=trained.env)
+    w = cell.world
+    q = np.array(STUCK_BEHIND)
+    assert w.arm_distance(q, margin) >= margin  # apart now ...
+    straight = [cell_pick_joint_move(q, w.home_q)]  # ... but not on the joint move home
+    assert min(w.arm_distance(p, margin) for p in straight[0]) < margin
+    cell.set_joints((0, 1), q)
+    w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
+    mujoco.mj_forward(w.model, w.data)
+    for a in range(2):
+        cell.out_of_service[a] = "return home: test"
+        cell.service_log.append([a, 0.0, None, "return home: test"])
+        cell._stuck_views[a] = w.view(0, None, (a,))
+    cell.run(until=8.0)
+    assert cell.out_of_service == {} and all(e[2] is not None for e in cell.service_log)
+    assert np.abs(w.data.qpos[w.index.arm_qpos.ravel()] - w.home_q.ravel()).max() < 0.01
+    assert not cell.arm_contacts
+
+
+def cell_pick_joint_move(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+    from mjx_grasp.cell.pick import _joint_move
+
+    return _joint_move(q_from, q_to, CellConfig())
 
 
 @pytest.mark.long

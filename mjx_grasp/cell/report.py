@@ -33,6 +33,38 @@ def _stats(values: list[float], scale: float = 1.0, digits: int = 1) -> dict[str
             "p95": round(float(np.percentile(v, 95)), digits), "max": round(float(v.max()), digits)}
 
 
+def pick_times(cell) -> dict[str, Any]:
+    """Each successful pick's time from its start until its arms are free for the next (the way
+    home included), less the wait at the meeting point for the object, which is reported apart;
+    by one arm and two: the distribution, and each phase's median (``home`` the way back,
+    ``other`` fence waits and what no phase holds)."""
+    out: dict[str, Any] = {}
+    for label, n_arms in (("single", 1), ("dual", 2)):
+        picks = [p for p in cell.finished_jobs if len(p.arms) == n_arms and p.result is not None and p.result.success
+                 and p.finished is not None]
+        if not picks:
+            out[label] = None
+            continue
+        totals, waits, phases = [], [], {name: [] for name in (*PHASES, "home", "other")}
+        for p in picks:
+            wait = p.result.meet_wait
+            total = p.finished - p.started - wait
+            spent = {name: p.result.phase_time.get(name, 0.0) for name in PHASES}
+            spent["reach"] -= wait
+            spent["home"] = p.return_time
+            spent["other"] = total - sum(spent.values())
+            for name, value in spent.items():
+                phases[name].append(value)
+            totals.append(total)
+            waits.append(wait)
+        t = np.asarray(totals)
+        out[label] = {"n": len(picks), "median": round(float(np.median(t)), 2), "p90": round(float(np.percentile(t, 90)), 2),
+                      "max": round(float(t.max()), 2), "meeting_wait_median": round(float(np.median(waits)), 2),
+                      "phases_median": {k: round(float(np.median(v)), 2) for k, v in phases.items()
+                                        if np.any(np.asarray(v) > 1e-9)}}
+    return out
+
+
 def activity_intervals(cell) -> dict[int, list[tuple[float, float, str]]]:
     """Per arm, (start, end, activity) of every pick, from each pick's own log."""
     out: dict[int, list[tuple[float, float, str]]] = {a: [] for a in range(N_AGENTS)}
@@ -90,6 +122,7 @@ def summarize(cell) -> dict[str, Any]:
         "industrial_picks_per_minute": INDUSTRIAL_PICKS_PER_MINUTE,
         "arm_utilisation": {f"arm{a + 1}": round(busy[a] / sim, 3) if sim else None for a in range(N_AGENTS)},
         "cycle_time_s": {k: _stats(v, digits=2) for k, v in cycles.items()},
+        "pick_time_s": pick_times(cell),
         "localisation_error_mm": _stats([r.centre_error for r in seen], 1000.0),
         "height_error_mm": _stats([r.height_error for r in seen], 1000.0),
         "yaw_error_deg": _stats([r.yaw_error for r in seen if r.yaw_error is not None], 180.0 / np.pi),
@@ -110,6 +143,7 @@ def summarize(cell) -> dict[str, Any]:
                                                       for b, t0, t1, _ in cell.service_log if b == a), 1)
                              for a in range(N_AGENTS)},
         "camera_frames": cell.camera.frames,
+        "camera_frames_skipped": cell.frames_skipped,
         "wall_s": round(cell.wall_time, 1),
         "wall_s_per_simulated_minute": round(cell.wall_time / minutes, 1) if minutes else None,
     }

@@ -46,6 +46,9 @@ class CellConfig:
     coal_per_metre: float = 3.0  # lumps per metre of belt
     coal_clearance: float = 0.1  # m: coal lies at least this far from a foreign object's footprint
     fence_wait: float = 3.0  # s an arm waits for the virtual fence before its pick is given up
+    # steps the reach must hold the done radius before the approach starts (None: the policy's own
+    # rule, the paper's 50); in operation a few steps show the arm has settled on its point
+    reach_hold_steps: int | None = None
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
@@ -107,6 +110,8 @@ class CellConfig:
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         for name in ("contact_check", "capacity_states", "return_steps", "shortcut_stride", "feed_tries", "coal_meshes"):
             check(getattr(self, name) >= 1, f"cell.{name} must be >= 1, got {getattr(self, name)}")
+        check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
+              f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")
         self.camera.validate()
 
