@@ -220,7 +220,8 @@ def conveyor(args: argparse.Namespace) -> dict:
     check_sees_belt(args.policy, trained, "the conveyor")
     check_rendering("the conveyor's camera")
     cfg = CellConfig(belt_speed=args.belt_speed, rate=args.rate, minutes=args.minutes,
-                     mix=tuple(args.mix) if args.mix else CellConfig().mix, reach_hold_steps=args.reach_hold)
+                     mix=tuple(args.mix) if args.mix else CellConfig().mix, reach_hold_steps=args.reach_hold,
+                     placement=args.placement)
     cfg.validate()
     plots = ("conveyor_timeline.png", "conveyor_throughput.png")
     if args.plots is not None:
@@ -367,6 +368,8 @@ def parser() -> argparse.ArgumentParser:
     belt_reach(cv)
     cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
     cv.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (it shows with --json too)")
+    cv.add_argument("--placement", choices=("table", "chute"), default="table",
+                    help="where blocks go: the table behind the arms (default) or a chute beside the belt for each arm")
     cv.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=None, metavar="STEPS",
                     help="steps the reach holds its point before the approach (default: the policy's own, 50)")
     cv.add_argument("--plots", type=cli.folder, default=None, help="folder for the timeline and throughput PNGs")

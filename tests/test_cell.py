@@ -463,6 +463,75 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
     assert 3 <= summary["camera_frames"] < 0.2 * (summary["camera_frames"] + summary["camera_frames_skipped"])
 
 
+@pytest.mark.long
+def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_to_the_table(conveyor_policy):
+    """With chutes, each block is let go over its arm's chute, a short swing from the belt
+    (the table is half a turn away), and lands inside it; a rod still goes to the table."""
+    require_rendering()
+    from mjx_grasp.cell import Cell
+    from mjx_grasp.cell.report import summarize
+
+    policy, trained = conveyor_policy
+    rng = np.random.default_rng(11)
+    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0, placement="chute")
+    # the stream of the table's short run (test_a_short_run_removes_well_spaced_blocks_and_a_rod)
+    kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_rod, 0.65, math.pi / 2), (objects.make_wood, 0.7, -0.5)]
+    arrivals = [Arrival(index=i, time=1.0 + 16.0 * i, placed=lay_on_belt(make(rng), np.array([x, cell_cfg.feed_y]), yaw,
+                                                                           SCENE.belt_top))
+                for i, (make, x, yaw) in enumerate(kinds)]
+    coal = draw_stream(np.random.default_rng(12), cell_cfg, SCENE, trained.env)
+    stream = Stream(arrivals=arrivals, coal_meshes=coal.coal_meshes, horizon=1.0 + 16.0 * 2 + 26.0,
+                    coal=[c for c in coal.coal if abs(c.placed.pos[1] - cell_cfg.feed_y) > 4.0])
+    cell = Cell(policy, cell_cfg, seed=3, env=trained.env, stream=stream)
+    records = cell.run()
+    summary = summarize(cell)
+    assert [r.outcome for r in records] == ["removed"] * 3, [r.line() for r in records]
+    assert summary["arm_arm_contacts"] == 0
+    blocks = [records[0].attempts[-1], records[2].attempts[-1]]
+    assert all(len(a.arms) == 1 for a in blocks) and records[1].attempts[-1].arms == (0, 1)
+    for a in blocks:  # a swing of about 70 degrees: well under the 2 s of the half turn to the table
+        assert a.phase_time["transfer"] < 1.5, a.phase_time
+    assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
+
+
+def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
+    """The chutes are real bins: a block let go over arm 1's chute falls onto its floor (the
+    belt top's level) inside its walls, and the placement judge says so; the same block on
+    the belt is inside no placement, and a rod's view keeps the table's rule."""
+    import copy
+
+    import mujoco
+
+    from mjx_grasp.cell.cell_world import CellWorld
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place.outcome import placement_outcome
+    from mjx_grasp.pick_place.task import grasp_task
+
+    cfg = CellConfig(placement="chute", minutes=0.1)
+    rng = np.random.default_rng(4)
+    placed = lay_on_belt(objects.make_wood(rng), np.array([0.6, -0.5]), 0.3, SCENE.belt_top)
+    stream = Stream(arrivals=[Arrival(index=0, time=0.0, placed=placed)], coal_meshes=[], coal=[], horizon=1.0)
+    world = CellWorld(stream, cfg, SCENE, EnvConfig())
+    assert mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_GEOM, "chute2_wall_far") >= 0
+    task = grasp_task(placed, (0,), SCENE, EnvConfig(), SequenceConfig(), check_reach=False)
+    view = world.view(0, task, (0,))
+    world.feed(0)
+    mujoco.mj_forward(world.model, world.data)
+    assert not view.inside_placement(world.data)  # on the belt
+    (x0, y0), (x1, y1) = world.chute_of(0)
+    q = world.qpos_adr[0]
+    world.data.qpos[q: q + 3] = [(x0 + x1) / 2, (y0 + y1) / 2, SCENE.belt_top + cfg.chute_wall_height + 0.08]
+    world.data.qvel[world.dof_adr[0]: world.dof_adr[0] + 6] = 0.0
+    for _ in range(1000):  # 2 s: it falls 0.1 m past the walls and settles
+        mujoco.mj_step(world.model, world.data)
+    assert view.inside_placement(world.data, margin=0.01)
+    assert placement_outcome(view, SequenceConfig()) == ("success", "")
+    rod_view = copy.copy(view)
+    rod_view.task = copy.copy(task)
+    rod_view.task.arms = (0, 1)
+    assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # the table's rule: not there
+
+
 def test_a_frame_is_rendered_only_while_an_object_waits_for_a_view():
     """The camera's frame can change the cell only for an object on the belt that no pick
     holds and that has no complete view yet (a pick is planned from the first one; an object

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 import mujoco
 import numpy as np
 
+from mjx_grasp import objects
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.cell.camera import add_camera
 from mjx_grasp.cell.stream import Stream
@@ -36,6 +37,29 @@ WAITING_POS = (3.0, 0.0, -5.0)  # where objects wait before they arrive and afte
 PROBE = "probe"  # the box body the planner sweeps in place of a detected object
 KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "long_wood": (0.7, 0.5, 0.28, 1.0),
              "rod": (0.45, 0.47, 0.5, 1.0)}
+
+
+CHUTE_WALL = 0.01  # m: half the thickness of a chute's walls and floor
+
+
+def _add_chutes(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> None:
+    """A bin beside the belt for each arm: a floor at the belt top's level (objects rest on it
+    like on the placement table) and four walls ``chute_wall_height`` high. The walls are
+    obstacles for the arms' links as the platform is; objects land inside (a chute that
+    empties into a bunker: the cell clears what lands in it once its pick has ended)."""
+    (ix, iy), h, t = cell.chute_inner, cell.chute_wall_height, CHUTE_WALL
+    rgba = [0.55, 0.4, 0.15, 1.0]
+    for a, (cx, cy) in enumerate(cell.chute_centres):
+        body = spec.worldbody.add_body(name=f"chute{a + 1}", pos=[cx, cy, scene.belt_top])
+        parts = [("floor", (ix / 2 + 2 * t, iy / 2 + 2 * t, t), (0.0, 0.0, -t), scene_lib.CARRIER_BIT),
+                 ("wall_near", (t, iy / 2 + 2 * t, h / 2), (-ix / 2 - t, 0.0, h / 2), scene_lib.WORLD_BIT),
+                 ("wall_far", (t, iy / 2 + 2 * t, h / 2), (ix / 2 + t, 0.0, h / 2), scene_lib.WORLD_BIT),
+                 ("wall_left", (ix / 2, t, h / 2), (0.0, -iy / 2 - t, h / 2), scene_lib.WORLD_BIT),
+                 ("wall_right", (ix / 2, t, h / 2), (0.0, iy / 2 + t, h / 2), scene_lib.WORLD_BIT)]
+        for name, half, pos, bits in parts:
+            g = body.add_geom(name=f"chute{a + 1}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
+                              rgba=rgba)
+            g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
 
 
 def object_name(i: int) -> str:
@@ -59,6 +83,8 @@ class CellWorld(PickPlaceWorld):
         upstream = (scene.belt_y[0] - cell.feed_y) + self.belt_speed * stream.horizon + 1.0
         slab = _driven_belt(spec, scene, upstream=upstream, segment=BELT_SEGMENT)
         add_camera(spec, cell.camera)
+        if cell.placement == "chute":
+            _add_chutes(spec, cell, scene)
         key = spec.keys[0]
         qpos0, ctrl0 = list(key.qpos) + [0.0], list(key.ctrl) + [self.belt_speed]
         for a in stream.arrivals:
@@ -99,6 +125,26 @@ class CellWorld(PickPlaceWorld):
         self.qpos_adr, self.dof_adr = m.jnt_qposadr[jnt], m.jnt_dofadr[jnt]
         self.arm_geoms = np.flatnonzero(self.index.geom_arm >= 0)
         mujoco.mj_forward(m, d)
+
+    def chute_of(self, arm: int) -> tuple[np.ndarray, np.ndarray]:
+        """The inside of arm ``arm``'s chute in x and y: its low and high corners (2,) each."""
+        centre, half = np.asarray(self.cell.chute_centres[arm], float), np.asarray(self.cell.chute_inner, float) / 2
+        return centre - half, centre + half
+
+    def drops_into_chute(self) -> bool:
+        """Whether this view's object goes into a chute (a block, with the cell's chutes)."""
+        return self.cell.placement == "chute" and self.task is not None and not self.task.dual
+
+    def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj=None) -> bool:
+        """With chutes, a block's hull inside its arm's chute walls by ``margin`` (footprint
+        only); else the placement table's rule."""
+        if not self.drops_into_chute():
+            return super().inside_placement(d, margin, obj)
+        rot = d.xmat[self.object_body].reshape(3, 3)
+        mesh = (obj if obj is not None else self.task.target.obj).mesh
+        xy = objects.posed(mesh.vertices, rot, d.xpos[self.object_body])[:, :2]
+        low, high = self.chute_of(self.task.arms[0])
+        return bool(np.all(xy.min(0) >= low + margin) and np.all(xy.max(0) <= high - margin))
 
     def view(self, i: int, task, arms: tuple[int, ...]) -> PickPlaceWorld:
         """Object ``i`` as a pick's world: the pick-and-place world's queries pointed at it, its task

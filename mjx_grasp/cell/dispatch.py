@@ -127,7 +127,7 @@ class Candidate:
 
 def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
     """Seconds a pick holds its arms, from its start until they are home again."""
-    return cell.rod_busy if len(arms) == 2 else cell.block_busy
+    return cell.rod_busy if len(arms) == 2 else cell.block_busy_s
 
 
 def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
@@ -150,7 +150,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     if not options or not free:
         return []
     busy_until = busy_until or {}
-    ready = {a: now if a in free else max(busy_until.get(a, now + cell.block_busy), now) for a in range(N_AGENTS)}
+    ready = {a: now if a in free else max(busy_until.get(a, now + cell.block_busy_s), now) for a in range(N_AGENTS)}
 
     def deadline(key: int) -> float:
         return max(c.window.closes - lead(c.arms, cell) for c in options[key])

@@ -280,10 +280,11 @@ class CellPick(Episode):
         sweep then comes at the grip)."""
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
+        drop = self._drop()
         for turn in transfer_turns(self.world, self.world.task.grasp):
-            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint)
+            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop)
             if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
-                plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn)
+                plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop)
             if plan is not None and self._clear(plan):
                 return plan
         plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
@@ -298,17 +299,43 @@ class CellPick(Episode):
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
-        for lift, offset, turn in carry_options(self.world, grasp, self.seq):
+        drop = self._drop()
+        options = list(carry_options(self.world, grasp, self.seq))
+        if drop is not None:  # one landing, the chute: only the lifts and the ways round differ,
+            # and first a lift just over the walls (the chute lies beyond the platform's end)
+            low = self.cfg.chute_wall_height + self.cfg.drop_height + self.cfg.drop_lower
+            options = list(dict.fromkeys([(low, 0.0, turn) for _, _, turn in options]
+                                         + [(lift, 0.0, turn) for lift, _, turn in options]))
+        for lift, offset, turn in options:
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
-                                   footprint=footprint)
+                                   footprint=footprint, drop=drop)
             if plan is not None and self._clear(plan):
                 self.carry = plan
                 return plan
         return None
 
+    def _drop(self) -> np.ndarray | None:
+        """With chutes, where a block is let go: its arm's TCP over the middle of its chute,
+        high enough that the block's bottom (at the belt top at the grip) clears the walls by
+        ``CellConfig.drop_height``; None where the object goes to the table."""
+        w = self.world
+        if not getattr(w, "drops_into_chute", lambda: False)():
+            return None
+        a = w.task.arms[0]
+        x, y = self.cfg.chute_centres[a]
+        return np.array([x, y, w.task.grasp[a, 2] + self.cfg.chute_wall_height + self.cfg.drop_height])
+
     def judge_placement(self, obj=None) -> tuple[str, str]:
-        """Judged on the object's true hull (the scoring, not the controller)."""
-        return super().judge_placement(self.cell.true_object(self.index))
+        """Judged on the object's true hull (the scoring, not the controller). A block dropped
+        into a chute may still be rolling on its floor: the arm waits over it (in steps of 0.1
+        s, up to ``CellConfig.chute_rest_wait``) until it rests."""
+        outcome = super().judge_placement(self.cell.true_object(self.index))
+        waited = 0.0
+        while outcome[0] == "not_at_rest" and self._drop() is not None and waited < self.cfg.chute_rest_wait - 1e-9:
+            self._hold(0.1)
+            waited += 0.1
+            outcome = super().judge_placement(self.cell.true_object(self.index))
+        return outcome
 
     # -- after the episode ------------------------------------------------------------------
     def _go_home(self) -> None:

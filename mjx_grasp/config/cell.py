@@ -32,6 +32,9 @@ class CameraConfig:
         check(self.occlusion_pixels >= 0, f"camera.occlusion_pixels must be >= 0, got {self.occlusion_pixels}")
 
 
+PLACEMENTS = ("table", "chute")
+
+
 @dataclass(frozen=True)
 class CellConfig:
     """Conveyor operation (the paper's section 5.2): a stream of foreign objects among coal on
@@ -57,6 +60,16 @@ class CellConfig:
     # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
     # and grip; a rod's window is the band of belt where its whole sequence exists, so the grip must fall in it
     rod_reach_lead: float = 5.5
+    # where a block goes: "table", the placement area behind the arms (the paper's), or "chute",
+    # a bin beside the belt for each arm, a quarter turn from its pick area (rods: the table)
+    placement: str = "table"
+    chute_centres: tuple[tuple[float, float], ...] = ((0.15, -0.97), (0.15, 0.97))  # m, x y of arm 1's and arm 2's
+    chute_inner: tuple[float, float] = (0.34, 0.3)  # m inside the walls, x and y (the longest block, wood, is 0.18 m)
+    chute_wall_height: float = 0.1  # m above its floor, the belt top's level
+    drop_height: float = 0.03  # m: a block is let go with its bottom this far above the chute's walls
+    drop_lower: float = 0.03  # m the block is lowered over the chute before it is let go
+    chute_rest_wait: float = 1.0  # s the arm waits over its chute, at most, for a dropped block to come to rest
+    chute_block_busy: float = 8.5  # s: block_busy with the chutes (measured: 7.6 s median, 8.5 s p90 at 4 a minute)
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
@@ -89,6 +102,11 @@ class CellConfig:
     edge_margin: float = 0.01  # m: a footprint stays this far inside the belt's edges
     camera: CameraConfig = CameraConfig()
 
+    @property
+    def block_busy_s(self) -> float:
+        """The dispatcher's estimate of a block's pick, start to home, for this placement."""
+        return self.chute_block_busy if self.placement == "chute" else self.block_busy
+
     def validate(self) -> None:
         check(self.belt_speed > 0, f"cell.belt_speed must be > 0 m/s, got {self.belt_speed}")
         check(self.rate > 0, f"cell.rate must be > 0 objects per minute, got {self.rate}")
@@ -110,6 +128,13 @@ class CellConfig:
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         for name in ("contact_check", "capacity_states", "return_steps", "shortcut_stride", "feed_tries", "coal_meshes"):
             check(getattr(self, name) >= 1, f"cell.{name} must be >= 1, got {getattr(self, name)}")
+        check(self.placement in PLACEMENTS, f"cell.placement must be one of {PLACEMENTS}, got {self.placement!r}")
+        check(len(self.chute_centres) == 2 and all(len(c) == 2 for c in self.chute_centres),
+              f"cell.chute_centres must give x, y for each of the two arms, got {self.chute_centres}")
+        check(len(self.chute_inner) == 2 and min(self.chute_inner) > 0,
+              f"cell.chute_inner must be two sizes > 0 m, got {self.chute_inner}")
+        for name in ("chute_wall_height", "drop_height", "drop_lower", "chute_rest_wait", "chute_block_busy"):
+            check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")

@@ -77,7 +77,8 @@ def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: n
 
 
 def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
-              footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True) -> Plan | None:
+              footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True,
+              drop: np.ndarray | None = None) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
@@ -85,22 +86,25 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     mirror of its grasp; with ``footprint`` (its points (n, 3) as the controller believes them)
     the landing moves as ``landing_shift`` keeps them inside the placement area. ``turn``: the
     one-arm transfer's way round (``TURNS``). Without ``carry`` the plan ends with the grip
-    (on a moving belt, where the carry is planned at the grip: ``make_carry_plan``)."""
+    (on a moving belt, where the carry is planned at the grip: ``make_carry_plan``). ``drop``
+    (3,): one arm's TCP point to let the object go from (over a chute) instead of a landing."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
-    shift = (0.0, 0.0) if footprint is None else landing_shift(world, world.task.grasp, footprint, seq, across=True)
+    shift = (0.0, 0.0) if footprint is None or drop is not None else landing_shift(world, world.task.grasp, footprint, seq,
+                                                                                   across=True)
     options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
-            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry)
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry, drop)
         except Unreachable:
             continue
     return None
 
 
 def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
-               shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True) -> Plan:
+               shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True,
+               drop: np.ndarray | None = None) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
@@ -115,24 +119,36 @@ def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig
     script.hold("grip", seq.grip_close_steps + waiting,
                 np.r_[ramp(FINGERS_OPEN, FINGERS_CLOSED, seq.grip_close_steps), np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn) if carry else attached_from
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn, drop=drop) if carry else attached_from
     return script.finish(attached_from, attached_until)
 
 
 def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
-           place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], lift: float | None = None) -> int:
+           place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], lift: float | None = None,
+           drop: np.ndarray | None = None) -> int:
     """Lift from the TCP points ``grasp`` (2, 3) by ``lift`` (default ``seq.lift_height``),
     transfer (to the mirror point, moved ``place_shift`` in x and y, one arm turning ``turn``
-    round), place, release, retreat and settle; returns the first step after the release."""
+    round), place, release, retreat and settle; returns the first step after the release.
+    With ``drop`` (3,), one arm swings to that TCP point and lowers to its height instead (over
+    a chute: the release lets the object fall)."""
     n = seq.interp_steps
-    top = raised(grasp, seq.lift_height if lift is None else lift)
-    script.line("lift", grasp, top, n, FINGERS_CLOSED, yaw)
+    lift = seq.lift_height if lift is None else lift
+    top = raised(grasp, lift)
+    # the paper's N steps for the usual lift; a drop into a chute moves shorter ways, in
+    # proportionally fewer steps (each step takes at least ``seq.script_min_step``)
+    scaled = (lambda metres: n) if drop is None else (lambda metres: max(4, math.ceil(n * metres / seq.lift_height)))
+    script.line("lift", grasp, top, scaled(lift), FINGERS_CLOSED, yaw)
+    if drop is not None:  # the base rotation's end moved from the mirror point to over the drop point
+        a = script.arms[0]
+        rel = top[a] - script.world.bases[a]
+        to = np.asarray(drop, float) - script.world.bases[a]
+        place_shift = (float(to[0] + rel[0]), float(to[1] - rel[1]))
     ends = add_transfer(script, top, yaw, n, place_shift, turn)
     low = ends.copy()
-    low[:, 2] = grasp[:, 2] + seq.place_clearance
+    low[:, 2] = grasp[:, 2] + seq.place_clearance if drop is None else drop[2]
     # a base rotation turned the fingers with it: keep their yaw from here on
     place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in script.arms}
-    script.line("place", ends, low, n, FINGERS_CLOSED, place_yaw)
+    script.line("place", ends, low, scaled(float(np.max(ends[:, 2] - low[:, 2]))), FINGERS_CLOSED, place_yaw)
     # a gripper told to open moves its fingers from where they stand on the object (planned at
     # the object's width; the episode starts the ramp where the fingers are: ``release_fingers``)
     held, around = finger_openings(script.world.task, seq)
@@ -144,7 +160,8 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
 
 
 def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
-                    footprint: np.ndarray | None = None, turn: str = TURNS[0], lift: float | None = None) -> Plan | None:
+                    footprint: np.ndarray | None = None, turn: str = TURNS[0], lift: float | None = None,
+                    drop: np.ndarray | None = None) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
     place and release; None if infeasible. On a moving belt the object is gripped where the
@@ -152,7 +169,7 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
     are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
     controller believes them (default: its hull where the world has it); given, the landing is
     also moved across (``landing_shift``). ``turn``: the one-arm transfer's way round;
-    ``lift``: its height (default ``seq.lift_height``)."""
+    ``lift``: its height (default ``seq.lift_height``); ``drop``: as ``make_plan``'s."""
     script = Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = world.tcp_points(q_now)
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
@@ -161,8 +178,8 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
     points = footprint if footprint is not None else objects.posed(
         world.task.target.obj.mesh.vertices, d.xmat[world.object_body].reshape(3, 3), d.xpos[world.object_body])
     try:
-        attached_until = _carry(script, grasp, yaw, seq, landing_shift(world, grasp, points, seq, offset, footprint is not None),
-                                turn, lift)
+        shift = (0.0, 0.0) if drop is not None else landing_shift(world, grasp, points, seq, offset, footprint is not None)
+        attached_until = _carry(script, grasp, yaw, seq, shift, turn, lift, drop)
     except Unreachable:
         return None
     return script.finish(0, attached_until)
