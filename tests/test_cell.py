@@ -532,6 +532,18 @@ def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
     assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # the table's rule: not there
 
 
+def test_a_miss_says_whether_its_arms_were_busy_or_out_of_service():
+    from mjx_grasp.cell.records import ObjectRecord, why_missed
+
+    rec = ObjectRecord(index=0, kind="rod", true_mode="dual", true_shape="rod", arrival=0.0, first_seen=0.2,
+                       detected_mode="dual", had_window=True)
+    assert why_missed(rec, "passed") == "passed: its arms were out of service through its window"
+    rec.had_window_in_service = True
+    assert why_missed(rec, "passed") == "passed: the arms were busy through its window"
+    rec.had_window = rec.had_window_in_service = False
+    assert why_missed(rec, "passed") == "passed: no pick window (no feasible sequence while in reach)"
+
+
 def test_a_frame_is_rendered_only_while_an_object_waits_for_a_view():
     """The camera's frame can change the cell only for an object on the belt that no pick
     holds and that has no complete view yet (a pick is planned from the first one; an object

@@ -134,6 +134,8 @@ class Cell:
         for c, _, _ in found:
             if c.window.startable(now, dispatch.lead(c.arms, self.cfg)):
                 self.records[c.key].had_window = True
+                if not any(a in self.out_of_service for a in c.arms):
+                    self.records[c.key].had_window_in_service = True
         free = tuple(a for a in range(N_AGENTS) if a not in self.jobs and a not in self.out_of_service)
         if not free:
             return

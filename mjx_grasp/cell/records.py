@@ -36,6 +36,7 @@ class ObjectRecord:
     yaw_error: float | None = None  # rad, elongated objects only
     height_error: float | None = None  # m
     had_window: bool = False  # a pick of it could have started at some moment (its arms aside)
+    had_window_in_service: bool = False  # ... at a moment when none of that pick's arms was out of service
     attempts: list[Attempt] = field(default_factory=list)
     outcome: str = "pending"  # removed | missed
     reason: str = ""  # why it was missed
@@ -60,7 +61,7 @@ def _r(x: float | None, n: int = 2) -> float | None:
 def why_missed(rec: ObjectRecord, how: str) -> str:
     """Why an object the arms never removed was missed, ``how`` it went ("passed", "run
     ended"): the first that holds of never seen, never seen whole, its pick failed, no pick
-    window, the arms busy."""
+    window, its arms out of service, the arms busy."""
     if rec.first_seen is None:
         return f"{how}: never seen"
     if rec.detected_mode is None:
@@ -69,4 +70,6 @@ def why_missed(rec: ObjectRecord, how: str) -> str:
         return f"{how}: pick failed ({rec.attempts[-1].outcome})"
     if not rec.had_window:
         return f"{how}: no pick window (no feasible sequence while in reach)"
+    if not rec.had_window_in_service:
+        return f"{how}: its arms were out of service through its window"
     return f"{how}: the arms were busy through its window"

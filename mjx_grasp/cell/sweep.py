@@ -15,7 +15,8 @@ SWEEP_FILES = ("conveyor_sweep.json", "conveyor_sweep.md", "conveyor_sweep.png")
 GOOD_REMOVAL = 0.9  # the sweep reports the largest rate that removes at least this share
 
 
-def _run(policy_path: str, rate: float, minutes: float, belt_speed: float, seed: int, belt_reach: str) -> dict[str, Any]:
+def _run(policy_path: str, rate: float, minutes: float, belt_speed: float, seed: int, belt_reach: str,
+         placement: str = "table", reach_hold: int | None = None) -> dict[str, Any]:
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -24,14 +25,16 @@ def _run(policy_path: str, rate: float, minutes: float, belt_speed: float, seed:
     from mjx_grasp.rundir import load_trained
 
     policy, trained = load_trained(pathlib.Path(policy_path))
-    summary, _ = run_conveyor(policy, CellConfig(belt_speed=belt_speed, rate=rate, minutes=minutes), seed, trained.env,
-                              SequenceConfig(belt_reach=belt_reach))
+    cfg = CellConfig(belt_speed=belt_speed, rate=rate, minutes=minutes, placement=placement, reach_hold_steps=reach_hold)
+    summary, _ = run_conveyor(policy, cfg, seed, trained.env, SequenceConfig(belt_reach=belt_reach))
     return summary
 
 
 def conveyor_sweep(policy_path: pathlib.Path, rates: list[float], minutes: float, belt_speed: float, seed: int,
-                   workers: int = 1, progress: bool = False, belt_reach: str = BELT_REACHES[0]) -> dict[str, Any]:
-    jobs = [(str(policy_path), float(r), minutes, belt_speed, seed, belt_reach) for r in sorted(set(rates))]
+                   workers: int = 1, progress: bool = False, belt_reach: str = BELT_REACHES[0], placement: str = "table",
+                   reach_hold: int | None = None) -> dict[str, Any]:
+    jobs = [(str(policy_path), float(r), minutes, belt_speed, seed, belt_reach, placement, reach_hold)
+            for r in sorted(set(rates))]
     bar = None
     if progress:
         from tqdm import tqdm
@@ -48,7 +51,7 @@ def conveyor_sweep(policy_path: pathlib.Path, rates: list[float], minutes: float
     runs.sort(key=lambda r: r["rate_per_minute"])
     good = [r["rate_per_minute"] for r in runs if r["removal_rate"] >= GOOD_REMOVAL]
     return {"policy": str(policy_path), "belt_speed": belt_speed, "belt_reach": belt_reach, "minutes": minutes,
-            "seed": seed, "runs": runs,
+            "seed": seed, "placement": placement, "reach_hold_steps": reach_hold, "runs": runs,
             "largest_rate_removing_90pct": max(good) if good else None}
 
 
