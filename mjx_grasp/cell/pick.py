@@ -30,7 +30,7 @@ sees the cell only through ``PickHost``.
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
 from typing import Protocol
 
@@ -374,9 +374,21 @@ class CellPick(Episode):
         # stopped close together behind the bases)
         orders = [self.arms, self.arms[::-1]] if len(self.arms) == N_AGENTS else [self.arms]
         together = len(self.arms) == N_AGENTS
-        ways = [way for fold in (False, True)
-                for way in ([self._way_home_together(fold)] if together else []) + [self._way_home(o, fold) for o in orders]]
-        way = next((x for x in ways if self._keeps_margin(np.concatenate(x))), ways[0])  # none: the fence stops it
+
+        def ways() -> Iterator[list[np.ndarray]]:  # built one at a time: the first usually does
+            for fold in (False, True):
+                if together:
+                    yield self._way_home_together(fold)
+                for o in orders:
+                    yield self._way_home(o, fold)
+
+        first = way = None
+        for candidate in ways():
+            first = candidate if first is None else first
+            if self._keeps_margin(np.concatenate(candidate)):
+                way = candidate
+                break
+        way = first if way is None else way  # none keeps it: the first, which the fence stops
         for part in way:  # each part from rest to rest
             self._run_path(part, fingers)
         self.return_time = float(w.data.time) - t0
