@@ -100,7 +100,11 @@ def plot_sweep(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
     ax2 = ax.twinx()
     ax2.plot(x, [r["picks_per_minute"] for r in runs], color="tab:orange", marker="s", label="picks / min")
     ax2.set_ylabel("picks per minute (both arms)", color="tab:orange")
-    ax.set_title(f"belt {result['belt_speed']} m/s, {result['minutes']:g} simulated minutes per rate, seed {result['seed']}")
+    placement = result.get("placement", "table")
+    hold = result.get("reach_hold_steps")
+    extra = ("" if placement == "table" else f", blocks into {placement}s") + ("" if hold is None else f", hold {hold}")
+    ax.set_title(f"belt {result['belt_speed']} m/s, {result['minutes']:g} simulated minutes per rate, seed {result['seed']}"
+                 + extra, fontsize=10)
     fig.tight_layout()
     out = save_figure(fig, path)
     plt.close(fig)
