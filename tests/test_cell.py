@@ -492,6 +492,7 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_to_the_table(convey
     for a in blocks:  # a swing of about 70 degrees: well under the 2 s of the half turn to the table
         assert a.phase_time["transfer"] < 1.5, a.phase_time
     assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
+    assert summary["placement"] == "chute" and summary["reach_hold_steps"] is None
 
 
 def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():

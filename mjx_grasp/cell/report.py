@@ -110,7 +110,8 @@ def summarize(cell) -> dict[str, Any]:
     outcomes = Counter(p.result.outcome for p in cell.finished_jobs if p.result is not None)
     seen = [r for r in recs if r.detected_mode is not None]
     return {
-        "belt_speed": cfg.belt_speed, "belt_reach": cell.seq.belt_reach, "rate_per_minute": cfg.rate,
+        "belt_speed": cfg.belt_speed, "belt_reach": cell.seq.belt_reach, "placement": cfg.placement,
+        "reach_hold_steps": cfg.reach_hold_steps, "rate_per_minute": cfg.rate,
         "arrival_minutes": cfg.minutes,
         "mix": dict(cfg.mix), "simulated_s": round(sim, 1),
         "objects": len(recs), "removed": len(removed),
