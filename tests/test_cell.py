@@ -533,6 +533,22 @@ def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
     assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # the table's rule: not there
 
 
+def test_a_shorter_hold_shortens_the_dispatchers_leads():
+    """The leads (start to grip) are for the policy's own hold; a cell hold of fewer steps
+    takes ``held_step_s`` a step off each, a longer one adds it, never below the approach."""
+    from mjx_grasp.cell.cell import held_leads
+    from mjx_grasp.config import SequenceConfig
+
+    seq = SequenceConfig()
+    base = CellConfig()
+    short = held_leads(CellConfig(reach_hold_steps=5), 50, seq)
+    assert short.reach_lead == pytest.approx(base.reach_lead - 45 * base.held_step_s[0])
+    assert short.rod_reach_lead == pytest.approx(base.rod_reach_lead - 45 * base.held_step_s[1])
+    assert held_leads(CellConfig(reach_hold_steps=50), 50, seq).reach_lead == base.reach_lead
+    assert held_leads(CellConfig(reach_hold_steps=80), 50, seq).rod_reach_lead > base.rod_reach_lead
+    assert held_leads(CellConfig(reach_hold_steps=1, held_step_s=(1.0, 1.0)), 50, seq).reach_lead == seq.approach_lead_time
+
+
 def test_a_miss_says_whether_its_arms_were_busy_or_out_of_service():
     from mjx_grasp.cell.records import ObjectRecord, why_missed
 

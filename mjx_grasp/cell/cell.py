@@ -38,6 +38,19 @@ from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place import FINGERS_OPEN, PickPlaceTask, PickPlaceWorld, Placed
 
 
+def held_leads(cfg: CellConfig, policy_hold: int, seq: SequenceConfig) -> CellConfig:
+    """``cfg`` with its leads (start to grip: ``reach_lead``, ``rod_reach_lead``, for the
+    policy's own hold of ``policy_hold`` steps) moved by what the cell's hold
+    (``reach_hold_steps``) takes off the reach or adds to it (``held_step_s`` a step); never
+    shorter than the approach. Without it a shorter hold only makes the arms wait at the
+    meeting point (measured: docs/conveyor_cell.md)."""
+    fewer = policy_hold - cfg.reach_hold_steps
+    block, rod = cfg.held_step_s
+    floor = seq.approach_lead_time
+    return dataclasses.replace(cfg, reach_lead=max(floor, cfg.reach_lead - fewer * block),
+                               rod_reach_lead=max(floor, cfg.rod_reach_lead - fewer * rod))
+
+
 class Cell:
     """One run of the conveyor cell (``CellConfig``) with a policy; ``run()`` returns the records."""
 
@@ -47,6 +60,7 @@ class Cell:
         cfg.validate()
         seq.validate()
         if cfg.reach_hold_steps is not None:  # the picks' reach ends after this hold (the policy acts the same)
+            cfg = held_leads(cfg, env.reward.done_hold_steps, seq)
             env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, done_hold_steps=cfg.reach_hold_steps))
         self.cfg, self.env, self.seq, self.scene, self.policy = cfg, env, seq, scene, policy
         self.intercept = seq.belt_reach == "intercept"  # the arms may set off before an object is in reach

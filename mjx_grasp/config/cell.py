@@ -52,6 +52,9 @@ class CellConfig:
     # steps the reach must hold the done radius before the approach starts (None: the policy's own
     # rule, the paper's 50); in operation a few steps show the arm has settled on its point
     reach_hold_steps: int | None = None
+    # s each step of that hold adds to a block's / a rod's lead (the leads below are for the
+    # policy's own hold): 50 -> 5 steps shortened the reach by 0.9 s / 1.2 s (median, 4 a minute)
+    held_step_s: tuple[float, float] = (0.02, 0.027)
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
@@ -135,6 +138,8 @@ class CellConfig:
               f"cell.chute_inner must be two sizes > 0 m, got {self.chute_inner}")
         for name in ("chute_wall_height", "drop_height", "drop_lower", "chute_rest_wait", "chute_block_busy"):
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
+        check(len(self.held_step_s) == 2 and min(self.held_step_s) >= 0,
+              f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")
