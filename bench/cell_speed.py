@@ -23,17 +23,11 @@ import sys
 
 HERE = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(HERE / "bench"))
+sys.path.insert(0, str(HERE))
 
 from startup import cpu_name  # noqa: E402  (the bench folder's own helper)
 
-
-def positive(kind):
-    def parse(text: str):
-        value = kind(text)
-        if not value > 0 or value != value or value == float("inf"):
-            raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
-        return value
-    return parse
+from mjx_grasp import cli  # noqa: E402  (the command lines' range-checked flag types)
 
 
 def run_once(tree: pathlib.Path, policy: pathlib.Path, rate: float, minutes: float, seed: int) -> dict:
@@ -51,11 +45,11 @@ def run_once(tree: pathlib.Path, policy: pathlib.Path, rate: float, minutes: flo
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("policy", type=pathlib.Path, help="a conveyor-preset policy (run directory or .npz)")
-    p.add_argument("--rate", type=positive(float), default=4.0)
-    p.add_argument("--minutes", type=positive(float), default=10.0)
-    p.add_argument("--seed", type=int, default=9191)
-    p.add_argument("--repeats", type=positive(int), default=1)
+    p.add_argument("policy", type=cli.file_path, help="a conveyor-preset policy (run directory or .npz)")
+    p.add_argument("--rate", type=cli.rate, default=4.0)
+    p.add_argument("--minutes", type=cli.minutes, default=10.0)
+    p.add_argument("--seed", type=cli.seed, default=9191)
+    p.add_argument("--repeats", type=cli.bounded_int(1, 100, "--repeats"), default=1)
     p.add_argument("--tree", type=pathlib.Path, action="append", default=[], help="another checkout to time the same way")
     args = p.parse_args(argv)
     if not args.policy.exists():

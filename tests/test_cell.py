@@ -802,7 +802,6 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     waiting for the other): with neither at work the cell sends both home in one move, which
     the fence lets through because it parts them; a two-arm pick's own fence would stop it."""
     require_rendering()
-    import mujoco
 
     from mjx_grasp.cell import Cell
     from mjx_grasp.config import SequenceConfig
@@ -813,6 +812,17 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
     w = cell.world
     q, _ = _arms_closing_in(w, 0.01)  # 1 cm apart, deep inside the margin
     assert 0.0 < w.arm_distance(q, seq.fence_margin) < 0.01
+    _both_arms_stuck_at(cell, q)
+    cell.run(until=5.0)
+    _assert_both_back_home(cell)
+    assert len(cell.homings) == 1 and cell.homings[0].arms == (0, 1) and not cell.arm_contacts
+
+
+def _both_arms_stuck_at(cell, q: np.ndarray) -> None:
+    """Both arms stopped at joint angles ``q`` (2, 6) and out of service, as after two ways home the fence stopped."""
+    import mujoco
+
+    w = cell.world
     cell.set_joints((0, 1), q)
     w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
     mujoco.mj_forward(w.model, w.data)
@@ -820,10 +830,12 @@ def test_two_arms_stuck_within_the_fence_margin_are_parted_and_sent_home(conveyo
         cell.out_of_service[a] = "return home: test"
         cell.service_log.append([a, 0.0, None, "return home: test"])
         cell._stuck_views[a] = w.view(0, None, (a,))
-    cell.run(until=5.0)
+
+
+def _assert_both_back_home(cell) -> None:
+    w = cell.world
     assert cell.out_of_service == {} and all(e[2] is not None for e in cell.service_log)
     assert np.abs(w.data.qpos[w.index.arm_qpos.ravel()] - w.home_q.ravel()).max() < 0.01
-    assert len(cell.homings) == 1 and cell.homings[0].arms == (0, 1) and not cell.arm_contacts
 
 
 # both arms behind their bases, stopped where every joint move home passes within the fence's
@@ -837,9 +849,8 @@ def test_two_arms_stuck_behind_the_bases_go_home_folded(conveyor_policy):
     the fence's margin, an arm folded first (every joint but its base at home, then its base
     turned) sweeps past the other: the cell brings both back into service without a contact."""
     require_rendering()
-    import mujoco
-
     from mjx_grasp.cell import Cell
+    from mjx_grasp.cell.pick import _joint_move
     from mjx_grasp.config import SequenceConfig
 
     policy, trained = conveyor_policy
@@ -848,25 +859,12 @@ def test_two_arms_stuck_behind_the_bases_go_home_folded(conveyor_policy):
     w = cell.world
     q = np.array(STUCK_BEHIND)
     assert w.arm_distance(q, margin) >= margin  # apart now ...
-    straight = [cell_pick_joint_move(q, w.home_q)]  # ... but not on the joint move home
-    assert min(w.arm_distance(p, margin) for p in straight[0]) < margin
-    cell.set_joints((0, 1), q)
-    w.data.qpos[w.index.arm_qpos.ravel()] = q.ravel()
-    mujoco.mj_forward(w.model, w.data)
-    for a in range(2):
-        cell.out_of_service[a] = "return home: test"
-        cell.service_log.append([a, 0.0, None, "return home: test"])
-        cell._stuck_views[a] = w.view(0, None, (a,))
+    straight = _joint_move(q, w.home_q, CellConfig())  # ... but not on the joint move home
+    assert min(w.arm_distance(p, margin) for p in straight) < margin
+    _both_arms_stuck_at(cell, q)
     cell.run(until=8.0)
-    assert cell.out_of_service == {} and all(e[2] is not None for e in cell.service_log)
-    assert np.abs(w.data.qpos[w.index.arm_qpos.ravel()] - w.home_q.ravel()).max() < 0.01
+    _assert_both_back_home(cell)
     assert not cell.arm_contacts
-
-
-def cell_pick_joint_move(q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-    from mjx_grasp.cell.pick import _joint_move
-
-    return _joint_move(q_from, q_to, CellConfig())
 
 
 @pytest.mark.long

@@ -132,7 +132,6 @@ class Camera:
         self.model, self.cfg, self.scene, self.rng = model, cfg, scene, rng
         self.renderer = DepthSegmentation(model, cfg.height, cfg.width)
         self.cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
-        self.object_geoms = set(int(g) for g in object_geoms)
         self.arm_geoms = np.asarray(arm_geoms, int)
         # by geom id + 1 (0: background): whether a pixel's geom is an arm's, a foreign object's
         self._is_arm = np.zeros(model.ngeom + 1, bool)
