@@ -68,20 +68,20 @@ def main() -> None:
     p.add_argument("--cached", action="store_true", help="then seed 0 again on its warm compile cache")
     p.add_argument("--from-run", type=pathlib.Path, nargs="+", default=None, help="read finished runs instead")
     args = p.parse_args()
-    runs, timing = args.from_run, {}
+    runs, trained = args.from_run, {}
     cached = None
     if runs is None:
         runs = []
         for seed in range(args.seeds):
             run_dir = args.run_dir / f"s{seed}"
             summary = train_fresh(seed, run_dir, args.run_dir / f"compile_cache_s{seed}")
-            timing[run_dir] = summary["timing_s"]
+            trained[run_dir] = {"timing_s": summary["timing_s"], "params_sha256": summary["params_sha256"]}
             runs.append(run_dir)
         if args.cached:
             run_dir = args.run_dir / "s0_cached"
             summary = train_fresh(0, run_dir, args.run_dir / "compile_cache_s0")
             cached = {**analyse(run_dir), "timing_s": summary["timing_s"]}
-    results = [{**analyse(r), **({"timing_s": timing[r]} if r in timing else {})} for r in runs]
+    results = [{**analyse(r), **trained.get(r, {})} for r in runs]
     for r in results[:-1]:
         print(json.dumps(r))
     last = dict(results[-1])

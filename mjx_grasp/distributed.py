@@ -10,7 +10,6 @@ import hashlib
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 DATA_AXIS = "data"  # the data-parallel mesh axis: envs, replay slices and minibatch slices
@@ -88,6 +87,7 @@ def commit(tree: Any) -> Any:
 
     Own buffers, because the iteration donates the state (targets start equal to the nets).
     Committed, because jit keys its cache on it: an uncommitted first input and committed
-    outputs would compile the whole iteration twice."""
+    outputs would compile the whole iteration twice. Copied on the host: a copy on the device
+    is a program per leaf shape to compile (1.2 s of a cold start)."""
     device = jax.devices()[0]
-    return jax.tree_util.tree_map(lambda x: jax.device_put(jnp.array(x, copy=True), device), tree)
+    return jax.tree_util.tree_map(lambda x: jax.device_put(np.array(x, copy=True), device), tree)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, reach, reach_tasks
+from mjx_grasp import compiling, kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
@@ -65,7 +65,7 @@ def contact_slot_geoms(mj_model: mujoco.MjModel, mjx_model: mjx.Model, data: mjx
 
 def traced_slot_geoms(mjx_model: mjx.Model, data: mjx.Data) -> np.ndarray:
     """The slots' geom pairs as ``mjx.collision`` returns them (a program of its geoms alone)."""
-    return np.asarray(jax.jit(lambda d: mjx.collision(mjx_model, d)._impl.contact.geom)(data))
+    return np.asarray(compiling.jit(lambda d: mjx.collision(mjx_model, d)._impl.contact.geom)(data))
 
 
 class ReachEnv:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_grasp import program_cache, reach
+from mjx_grasp import compiling, program_cache, reach
 from mjx_grasp.config.base import ROBUSTNESS_NOISES
 from mjx_grasp.modes import Mode
 
@@ -151,7 +151,7 @@ class ReachEvaluator:
         env = env if env is not None and rule is None else ReachEnv(cfg.env)
         agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(cfg.env.observe_belt))
         self.codes = jnp.concatenate([jnp.full(episodes, Mode.parse(m)) for m in modes])
-        self.keys = jax.jit(eval_episode_keys, static_argnums=1)(self.codes, seed)
+        self.keys = compiling.jit(eval_episode_keys, static_argnums=1)(self.codes, seed)
         self.batch = min(batch, len(self.codes))
         step = cfg.step_size_schedule[-1]  # the policy's final step size
 
@@ -180,7 +180,7 @@ class ReachEvaluator:
             args = (actor, self.keys[idx], self.codes[idx], spec)
             if self._program is None:  # traced once per evaluator, or read from disk (program_cache)
                 self._program = (program_cache.cached(self._run, self._closure, *args) if self._closure is not None
-                                 else jax.jit(self._run))
+                                 else compiling.jit(self._run))
             out = jax.device_get(self._program(*args))
             take = slice(0, min(b, n - start))
             success[start:start + b] = np.asarray(out["success"])[take]

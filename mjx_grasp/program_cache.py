@@ -27,6 +27,7 @@ from typing import Any
 
 import jax
 
+from mjx_grasp import compiling
 from mjx_grasp.files import atomic_write
 
 PACKAGE = pathlib.Path(__file__).resolve().parent
@@ -67,12 +68,12 @@ def _key(what: str, leaves: list[Any], tree: Any) -> str:
 
 
 def cached(fn: Callable[..., Any], what: str, *args: Any) -> Callable[..., Any]:
-    """A callable equal to ``jax.jit(fn)`` for arguments shaped like ``args``, read from disk
+    """A callable equal to ``compiling.jit(fn)`` for arguments shaped like ``args``, read from disk
     when a process before this one exported it (else exported now, for the next). ``what``
     must name everything ``fn`` closes over (its configs, as their repr). Without a compile
     cache, or for a function whose results are not plain containers of arrays, it is
-    ``jax.jit(fn)`` itself."""
-    jitted = jax.jit(fn)
+    ``compiling.jit(fn)`` itself."""
+    jitted = compiling.jit(fn)
     where = folder()
     if where is None:
         return jitted
@@ -96,7 +97,7 @@ def cached(fn: Callable[..., Any], what: str, *args: Any) -> Callable[..., Any]:
             return jitted
         with contextlib.suppress(OSError):  # a full or read-only cache only costs the next start its trace
             atomic_write(path, bytes(payload))
-    call = jax.jit(program.call)
+    call = compiling.jit(program.call)
 
     def run(*xs: Any) -> Any:
         got, got_tree = jax.tree_util.tree_flatten(xs)

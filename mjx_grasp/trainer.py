@@ -1,11 +1,16 @@
-"""The compiled training step: one call steps N envs K times (scan), adds the transitions to
-the replay, and runs U updates (scan); and the jitted evaluation of the actors.
+"""The compiled training iteration and the jitted evaluation of the actors.
 
-With ``num_devices`` > 1 the same iteration runs data parallel under ``jax.shard_map``.
+An iteration is two programs called one after the other, with no transfer to the host:
+``collect`` steps N envs K times (scan) and adds the transitions to the replay, ``learn`` runs
+U updates (scan) on it. Two, because they compile side by side on two cores (the rollout's MJX
+kinematics and collision are most of the compile); their results are those of one program.
+
+With ``num_devices`` > 1 both run data parallel under ``jax.shard_map``.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import threading
@@ -17,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from mjx_grasp import compiling
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place, to_host
@@ -92,7 +98,7 @@ class Trainer:
         if self.n_dev == 1:
             self.mesh = None
             self.agent = MultiAgentTD3(cfg.agent, obs_size=obs_size(cfg.env.observe_belt))
-            self.iterate = jax.jit(self._iterate, donate_argnums=0)
+            jit_part = lambda fn: compiling.jit(fn, donate_argnums=0)
         else:
             from jax.sharding import Mesh, NamedSharding
             from jax.sharding import PartitionSpec as P
@@ -103,24 +109,96 @@ class Trainer:
             self.mesh = Mesh(np.array(devices[: self.n_dev]), (DATA_AXIS,))
             self.agent = MultiAgentTD3(cfg.agent, axis_name=DATA_AXIS, obs_size=obs_size(cfg.env.observe_belt))
             specs = self.partition_specs()
-            # check_vma off: the replay size and the learn/skip branch are the same on every
-            # device (equal adds), which the type system cannot know
-            sharded = jax.shard_map(self._iterate, mesh=self.mesh, in_specs=(specs,),
-                                    out_specs=(specs, jax.sharding.PartitionSpec()), check_vma=False)
             # shardings pinned on both sides: left to XLA, the empty MJX fields (shape [n, 0])
             # come out replicated, the second call misses the cache and compiles it all again
             state_sharding = self.sharding_prefix()
-            self.iterate = jax.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
-                                   out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
-        self._evaluate_at = jax.jit(self._evaluate)
-        # the initial state's parts, jitted: run eagerly, each of their primitives compiles on its
-        # own (19 s of a 54 s start, measured: docs/measurements.md)
-        on = cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
-        cap0 = belt_cap(cfg, 0)
-        self._reset_all = jax.jit(jax.vmap(lambda k: self.env.reset(k, disturbed=on, belt_cap=cap0)))
-        self._init_agent = jax.jit(self.agent.init)
+
+            def jit_part(fn: Callable[[TrainState], tuple[TrainState, dict]]) -> Any:
+                # check_vma off: the replay size and the learn/skip branch are the same on every
+                # device (equal adds), which the type system cannot know
+                sharded = jax.shard_map(fn, mesh=self.mesh, in_specs=(specs,),
+                                        out_specs=(specs, jax.sharding.PartitionSpec()), check_vma=False)
+                return compiling.jit(sharded, donate_argnums=0, in_shardings=(state_sharding,),
+                                     out_shardings=(state_sharding, NamedSharding(self.mesh, P())))
+        # an iteration is two programs, compiled side by side on two cores (compile_iteration)
+        self._parts = {"collect": jit_part(self._collect), "learn": jit_part(self._learn)}
+        self._evaluate_at = compiling.jit(self._evaluate)
+        # the initial state in one program: run eagerly, each of its primitives compiles on its own
+        self._initial_at = compiling.jit(self._initial)
         self._compiled: dict[Any, Any] = {}
         self._compile_lock = threading.Lock()
+        self._iteration_programs: dict[str, concurrent.futures.Future] = {}
+        self._iteration_lock = threading.Lock()  # apart from the evaluation's: it is held while that compiles
+        # compiles that may wait for a core: the updates' program first, then what callers queue
+        self._background = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile")
+        # tracing is Python, one thread at a time: while the rollout (the longest compile) is
+        # traced, the other traces wait, then run beside its XLA compile
+        self._rollout_traced = threading.Event()
+        self._rollout_traced.set()
+
+    def abstract_state(self) -> TrainState:
+        """The shapes, dtypes and shardings of ``init()``'s state, without computing it (its
+        trace is the one ``init`` compiles): the iteration can compile while the state is made."""
+        shapes = self._initial_at.eval_shape(jax.random.PRNGKey(self.cfg.seed))
+        if self.mesh is None:
+            from jax.sharding import SingleDeviceSharding
+
+            on = SingleDeviceSharding(jax.devices()[0])  # where ``commit`` puts the state
+            shardings = jax.tree_util.tree_map(lambda _: on, shapes)
+        else:
+            shardings = self.shardings(shapes)
+        return jax.tree_util.tree_map(lambda x, at: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=at),
+                                      shapes, shardings)
+
+    def compile_iteration(self, ts: TrainState) -> None:
+        """Start compiling the iteration's two programs for states shaped like ``ts`` (arrays
+        or ``abstract_state()``): the rollout's in a thread of its own, the updates' in the
+        background thread. XLA compiles outside the GIL, so on two cores the iteration is ready
+        when the larger of them is (the rollout's: MJX's kinematics and collision), not after both."""
+        with self._iteration_lock:
+            if len(self._iteration_programs) == len(self._parts):
+                return
+            shapes = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), ts)
+            self._rollout_traced.clear()
+
+            def collect() -> Any:
+                try:
+                    lowered = self._parts["collect"].lower(shapes)
+                finally:
+                    self._rollout_traced.set()
+                return lowered.compile()
+
+            def learn() -> Any:
+                self._rollout_traced.wait()
+                return self._parts["learn"].lower(shapes).compile()
+
+            pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile-collect")
+            self._iteration_programs = {"collect": pool.submit(collect), "learn": self._background.submit(learn)}
+            pool.shutdown(wait=False)  # its thread ends with this compile
+
+    def in_background(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future:
+        """``fn(*args)`` in the background thread once the iteration's programs are compiled
+        (another compile then takes no core from the rollout's, the first iteration's wait)."""
+        def run() -> Any:
+            with self._iteration_lock:
+                started = list(self._iteration_programs.values())
+            concurrent.futures.wait(started)
+            return fn(*args)
+
+        return self._background.submit(run)
+
+    def iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One iteration: N envs stepped K times into the replay, then U updates; no transfer
+        to or from the host. Compiles on first use unless ``compile_iteration`` started it."""
+        collect, learn = self.iteration_programs(ts)
+        ts, stats = collect(ts)
+        ts, learned = learn(ts)
+        return ts, {**stats, **learned}
+
+    def iteration_programs(self, ts: TrainState) -> tuple[Any, Any]:
+        """The iteration's two compiled programs (collect, learn), once they are ready."""
+        self.compile_iteration(ts)
+        return self._iteration_programs["collect"].result(), self._iteration_programs["learn"].result()
 
     def compiled_evaluate(self, actor: Any, step_size: Any) -> Callable[[Any, Any], dict[str, jax.Array]]:
         """``evaluate`` with its program compiled ahead of time for arguments shaped like these
@@ -166,8 +244,16 @@ class Trainer:
 
     # ------------------------------------------------------------------------ state ----
     def init(self) -> TrainState:
-        k_agent, k_env, k_rng = jax.random.split(jax.random.PRNGKey(self.cfg.seed), 3)
-        env_state = self._reset_all(jax.random.split(k_env, self.cfg.num_envs))
+        """The state before the first iteration, on this trainer's device(s)."""
+        self._rollout_traced.wait()
+        return self.put(jax.device_get(self._initial_at(jax.random.PRNGKey(self.cfg.seed))))
+
+    def _initial(self, key: jax.Array) -> TrainState:
+        k_agent, k_env, k_rng = jax.random.split(key, 3)
+        on = self.cfg.disturbance_start <= 0.0  # the curriculum: disturbances from the start or later
+        cap0 = belt_cap(self.cfg, 0)
+        env_state = jax.vmap(lambda k: self.env.reset(k, disturbed=on, belt_cap=cap0))(
+            jax.random.split(k_env, self.cfg.num_envs))
         z2, zo, za = jnp.zeros(N_AGENTS), jnp.zeros((N_AGENTS, self.agent.obs_size)), jnp.zeros((N_AGENTS, ACT_SIZE))
         example = Transition(obs=zo, action=za, reward=z2, next_obs=zo, terminal=jnp.zeros(N_AGENTS, bool),
                              truncated=jnp.zeros((), bool), active=jnp.zeros(N_AGENTS, bool))
@@ -175,29 +261,52 @@ class Trainer:
         if self.n_dev > 1:  # one replay slice and one random stream per device
             replay = jax.tree_util.tree_map(lambda x: jnp.stack([x] * self.n_dev), replay)
             k_rng = jax.random.split(k_rng, self.n_dev)
-        ts = TrainState(agent=self._init_agent(k_agent), replay=replay, env=env_state,
-                        rng=k_rng, env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
-                        frames_sampled=jnp.zeros((), jnp.float32))
-        return self.put(jax.device_get(ts))
+        return TrainState(agent=self.agent.init(k_agent), replay=replay, env=env_state, rng=k_rng,
+                          env_steps=jnp.zeros((), jnp.int32), iteration=jnp.zeros((), jnp.int32),
+                          frames_sampled=jnp.zeros((), jnp.float32))
 
     def disturbed(self, env_steps: jax.Array) -> jax.Array:
         """Whether new episodes draw disturbances yet (the curriculum: the task first, then its errors)."""
         return env_steps.astype(jnp.float32) >= self.cfg.disturbance_start * self.cfg.total_env_steps
 
     # -------------------------------------------------------------------- iteration ----
-    def _iterate(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One iteration; under shard_map, one device's share of it (its envs, its replay)."""
+    def _local(self, ts: TrainState) -> TrainState:
+        """Under shard_map, this device's replay slice and random stream (else ``ts`` itself)."""
+        if self.n_dev == 1:
+            return ts
+        return ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
+
+    def _shared(self, ts: TrainState) -> TrainState:
+        """``_local`` undone: the slice and the stream as this device's block of the global arrays."""
+        if self.n_dev == 1:
+            return ts
+        return ts.replace(replay=jax.tree_util.tree_map(lambda x: x[None], ts.replay), rng=ts.rng[None])
+
+    def _keys(self, ts: TrainState) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The iteration's keys, the rollout's, the updates' and the next iteration's: both
+        programs split the same ``ts.rng`` (collect leaves it as it was)."""
+        k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
+        return k_roll, k_upd, k_next
+
+    def _warm(self, ts: TrainState) -> jax.Array:
+        """Whether this iteration still acts at random and learns nothing (the warm-up)."""
+        return ts.env_steps < self.cfg.warmup_env_steps
+
+    def _collect(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """The iteration's first program: every env stepped ``steps_per_iter`` times with the
+        actor and its exploration noise (uniform actions in the warm-up), the transitions added
+        to the replay, and the episodes that ended summed up. Under shard_map, one device's
+        share (its envs, its replay). The counters and the random stream move on in ``_learn``."""
         cfg = self.cfg
-        if self.n_dev > 1:  # this device's replay slice and random stream
-            ts = ts.replace(replay=jax.tree_util.tree_map(lambda x: x[0], ts.replay), rng=ts.rng[0])
+        ts = self._local(ts)
         total = self.agent._across  # sums over the devices (identity on one)
         sigma, step_size = schedules(cfg, ts.env_steps)
         cap = belt_cap(cfg, ts.env_steps)
-        k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
+        k_roll = self._keys(ts)[0]
         env_state = ts.env.replace(step_size=jnp.full_like(ts.env.step_size, step_size),
                                    disturbed=jnp.full_like(ts.env.disturbed, self.disturbed(ts.env_steps)),
                                    belt_cap=jnp.full_like(ts.env.belt_cap, cap))
-        warm = ts.env_steps < cfg.warmup_env_steps
+        warm = self._warm(ts)
 
         def env_step(s: State, key: jax.Array):
             k_n, k_u = jax.random.split(key)
@@ -210,6 +319,25 @@ class Trainer:
         env_state, (trs, mets) = jax.lax.scan(env_step, env_state, jax.random.split(k_roll, cfg.steps_per_iter))
         flat = jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), trs)
         replay = self.replay.add(ts.replay, flat)
+        ended = mets["episode_done"]
+        count = total(ended.sum())
+        n_ended = jnp.maximum(count, 1)
+        stats = {"sigma": sigma, "step_size": step_size, "belt_cap": cap, "episodes": count,
+                 "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
+                 "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended}
+        per_arm = {"return": mets["episode_return"], **{f"reward_{k}": v for k, v in mets["episode_terms"].items()}}
+        for name, value in per_arm.items():  # mean over the episodes that ended, per arm
+            for j in range(N_AGENTS):
+                stats[f"{name}_arm{j + 1}"] = total(jnp.sum(jnp.where(ended, value[..., j], 0.0))) / n_ended
+        return self._shared(ts.replace(replay=replay, env=env_state)), stats
+
+    def _learn(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """The iteration's second program: ``updates_per_iter`` updates on prioritized samples
+        of the replay (none in the warm-up, or while it holds less than a batch), then the
+        counters and the random stream moved on."""
+        cfg = self.cfg
+        ts = self._local(ts)
+        _, k_upd, k_next = self._keys(ts)
 
         def update(carry, key):
             agent, replay, frames = carry
@@ -220,7 +348,7 @@ class Trainer:
             replay = self.replay.update_priorities(replay, idx, td)
             return (agent, replay, frames + cfg.agent.batch_size), losses
 
-        can_learn = (~warm) & (replay.size >= self.local_batch)
+        can_learn = (~self._warm(ts)) & (ts.replay.size >= self.local_batch)
 
         def learn(args):
             agent, replay, frames = args
@@ -233,25 +361,10 @@ class Trainer:
             agent, replay, frames = args
             return agent, replay, frames, {"critic_loss": jnp.zeros(()), "actor_loss": jnp.zeros(())}
 
-        agent, replay, frames, losses = jax.lax.cond(can_learn, learn, skip, (ts.agent, replay, ts.frames_sampled))
-        ended = mets["episode_done"]
-        count = total(ended.sum())
-        n_ended = jnp.maximum(count, 1)
-        stats = {**losses, "sigma": sigma, "step_size": step_size, "belt_cap": cap,
-                 "episodes": count,
-                 "train_success": total(jnp.sum(ended & mets["episode_success"])) / n_ended,
-                 "train_steps": total(jnp.sum(jnp.where(ended, mets["episode_steps"], 0))) / n_ended,
-                 "learned": can_learn}
-        per_arm = {"return": mets["episode_return"], **{f"reward_{k}": v for k, v in mets["episode_terms"].items()}}
-        for name, value in per_arm.items():  # mean over the episodes that ended, per arm
-            for j in range(N_AGENTS):
-                stats[f"{name}_arm{j + 1}"] = total(jnp.sum(jnp.where(ended, value[..., j], 0.0))) / n_ended
-        if self.n_dev > 1:
-            replay, k_next = jax.tree_util.tree_map(lambda x: x[None], replay), k_next[None]
-        ts = ts.replace(agent=agent, replay=replay, env=env_state, rng=k_next,
-                        env_steps=ts.env_steps + cfg.env_steps_per_iter, iteration=ts.iteration + 1,
-                        frames_sampled=frames)
-        return ts, stats
+        agent, replay, frames, losses = jax.lax.cond(can_learn, learn, skip, (ts.agent, ts.replay, ts.frames_sampled))
+        ts = ts.replace(agent=agent, replay=replay, rng=k_next, env_steps=ts.env_steps + cfg.env_steps_per_iter,
+                        iteration=ts.iteration + 1, frames_sampled=frames)
+        return self._shared(ts), {**losses, "learned": can_learn}
 
     # ------------------------------------------------------------------- evaluation ----
     def _evaluate_with(self, program: Any, actor: Any, step_size: Any) -> dict[str, jax.Array]:

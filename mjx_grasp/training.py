@@ -6,7 +6,6 @@ Every process of a multi-host run executes this loop; process 0 alone writes fil
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import os
 import pathlib
@@ -201,6 +200,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
     trainer = trainer if trainer is not None else Trainer(cfg)
     if trainer.cfg != cfg:
         raise TrainingError("the trainer given was built for another configuration")
+    trainer.compile_iteration(trainer.abstract_state())  # while the initial state is made
     fields = metric_fields(cfg)
     best = {"score": -1.0, "eval": None}
     if saved is not None:
@@ -231,19 +231,18 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
         bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
     last_eval: dict[str, float] = {}
-    # the evaluation compiles in a thread while the first iteration compiles and runs (XLA
-    # compiles outside the GIL, on the other core): the first evaluation then finds it ready
-    # (measured: its ~8 s of lowering and compile no longer show in its first call)
-    step_size0 = schedules(cfg, ts.env_steps)[1]
+    # the evaluation compiles in the background thread once the updates' program has, while
+    # the first iterations run (XLA compiles outside the GIL): the first evaluation finds it ready
+    # (shapes only: an eager op here would compile behind the rollout's compile, seconds late)
+    step_size = jax.eval_shape(lambda steps: schedules(cfg, steps)[1], ts.env_steps)
     shapes = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding, weak_type=x.weak_type),
-        (tested_actor(cfg, ts), step_size0))
-    compiler = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile-evaluate")
-    evaluate_compiled = compiler.submit(trainer.compiled_evaluate, *shapes)
-    iterate = trainer.iterate
+        (tested_actor(cfg, ts), step_size.update(sharding=ts.env_steps.sharding)))
+    evaluate_compiled = trainer.in_background(trainer.compiled_evaluate, *shapes)
     if jax.process_count() > 1:  # every host compiles first, then all start the collectives together
-        iterate = trainer.iterate.lower(ts).compile()
+        trainer.iteration_programs(ts)
         host_barrier("iteration-compiled")
+    iterate = trainer.iterate
     logged = [k for k in fields if k not in ("iteration", "env_steps", "wall_s", "updates_per_s", *eval_fields(cfg))]
     per_episode = fields[fields.index("train_success"):len(fields) - len(eval_fields(cfg))]
 
@@ -325,7 +324,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                 if stop_after_iters is not None and it + 1 - start_iter >= stop_after_iters:
                     break
     finally:
-        compiler.shutdown(wait=False, cancel_futures=True)
+        evaluate_compiled.cancel()  # if it has not started yet
         if bar is not None:
             bar.close()
         if writes:

@@ -13,7 +13,7 @@ import jax
 import mujoco
 import numpy as np
 
-from mjx_grasp import kinematics, reach, reach_tasks
+from mjx_grasp import compiling, kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp import scene as scene_lib
 from mjx_grasp.config import EnvConfig, SceneConfig
@@ -32,8 +32,8 @@ class ClassicReachEnv:
         self.data = mujoco.MjData(self.model)
         self.index = scene_lib.SceneIndex.of(self.model)
         self.home_q = np.tile(kinematics.apply_tool_down(np.array(env.home_pose)), (N_AGENTS, 1))
-        self._sample = jax.jit(lambda key, mode: reach_tasks.sample_task(key, scene, env, mode))
-        self._sample_mix = jax.jit(lambda key: reach_tasks.sample_task(key, scene, env))
+        self._sample = compiling.jit(lambda key, mode: reach_tasks.sample_task(key, scene, env, mode))
+        self._sample_mix = compiling.jit(lambda key: reach_tasks.sample_task(key, scene, env))
 
     @property
     def term_names(self) -> tuple[str, ...]:

@@ -1,4 +1,4 @@
-"""The training loop: one jitted iteration, exact resume, NaN guard, run-directory contents."""
+"""The training loop: a compiled iteration with no host transfer, exact resume, NaN guard, run-directory contents."""
 
 import csv
 import dataclasses
@@ -45,7 +45,7 @@ def _leaves(ts):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(ts)]
 
 
-def test_one_iteration_is_one_device_call(trainer):
+def test_an_iteration_makes_no_transfer_to_or_from_the_host(trainer):
     ts = trainer.init()
     ts, stats = trainer.iterate(ts)  # compiled (or cached) here
     jax.block_until_ready(stats)
@@ -53,6 +53,15 @@ def test_one_iteration_is_one_device_call(trainer):
         ts, stats = trainer.iterate(ts)
         jax.block_until_ready(stats)
     assert int(ts.iteration) == 2
+
+
+def test_the_abstract_state_is_the_initial_state_shape_for_shape(trainer):
+    """The iteration compiles from ``abstract_state`` before the state exists: a leaf whose
+    shape, dtype, weak type or sharding differed would be refused by the compiled programs."""
+    real, abstract = trainer.init(), trainer.abstract_state()
+    assert jax.tree_util.tree_structure(real) == jax.tree_util.tree_structure(abstract)
+    for a, b in zip(jax.tree_util.tree_leaves(real), jax.tree_util.tree_leaves(abstract), strict=True):
+        assert (a.shape, a.dtype, a.weak_type, a.sharding) == (b.shape, b.dtype, b.weak_type, b.sharding)
 
 
 def test_run_directory_holds_every_artifact(full_run, cfg):

@@ -46,7 +46,7 @@ class AgentConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     """The training schedule. One iteration = num_envs x steps_per_iter env steps, then
-    updates_per_iter gradient updates, all in one jitted call."""
+    updates_per_iter gradient updates, in two compiled programs (``Trainer.iterate``)."""
 
     total_env_steps: int = 1_500_000  # the run's length, over all envs
     num_envs: int = 32  # environments stepped together (the total over devices)

@@ -1,0 +1,30 @@
+"""``jax.jit`` with the XLA options this package's programs compile with: the one place for them.
+
+On the CPU, XLA's default code generation spends most of a cold start in LLVM: the MJX
+kinematics and collision of one env step alone are ~800 k characters of HLO, cut into
+hundreds of small kernels, each optimised at LLVM's top level. The older elemental emitters
+(``xla_cpu_use_fusion_emitters`` off) at LLVM level 1 compile the same programs in 55-65 % of
+the time, and run them as fast (docs/benchmarks.md, "Start-up": the training iteration 12.8 s
+against 20.5 s, the training-time evaluation 4.2 s against 9.1 s, 84-100 ms an iteration either
+way). Other backends keep XLA's defaults. The options are part of the compile cache's key, so a
+program compiled with other options is never taken for one of these.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+
+CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
+
+
+def compiler_options() -> dict[str, Any] | None:
+    """The options for the default backend (None: XLA's own)."""
+    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else None
+
+
+def jit(fn: Callable[..., Any], **kwargs: Any) -> Any:
+    """``jax.jit(fn, **kwargs)`` compiling with ``compiler_options()``."""
+    return jax.jit(fn, compiler_options=compiler_options(), **kwargs)
