@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_grasp import kinematics, reach, reach_tasks
+from mjx_grasp import compiling, kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
 from mjx_grasp.env import ReachEnv, contact_slot_geoms, traced_slot_geoms
@@ -23,10 +23,11 @@ def env() -> ReachEnv:
 
 @pytest.fixture(scope="module")
 def fns(env):
-    """The auto-resetting env's functions, compiled once for the module."""
+    """The auto-resetting env's functions, compiled once for the module as the package compiles
+    its programs (the twin's task sampling too: the same options give the same bits)."""
     auto = AutoReset(env)
-    return {"reset": jax.jit(auto.reset), "step": jax.jit(auto.step),
-            "vstep": jax.jit(jax.vmap(auto.step)), "vreset": jax.jit(jax.vmap(auto.reset))}
+    return {"reset": compiling.jit(auto.reset), "step": compiling.jit(auto.step),
+            "vstep": compiling.jit(jax.vmap(auto.step)), "vreset": compiling.jit(jax.vmap(auto.reset))}
 
 
 def test_targets_avoid_grown_coal_boxes_and_are_reachable():
