@@ -6,12 +6,14 @@ hundreds of small kernels, each optimised at LLVM's top level. The older element
 (``xla_cpu_use_fusion_emitters`` off) at LLVM level 1 compile the same programs in 55-65 % of
 the time, and run them as fast (docs/benchmarks.md, "Start-up": the training iteration 12.8 s
 against 20.5 s, the training-time evaluation 4.2 s against 9.1 s, 84-100 ms an iteration either
-way). Other backends keep XLA's defaults. The options are part of the compile cache's key, so a
-program compiled with other options is never taken for one of these.
+way). Other backends keep XLA's defaults, and an option that ``$XLA_FLAGS`` sets is left to
+it (the user's choice wins). The options are part of the compile cache's key, so a program
+compiled with other options is never taken for one of these.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -21,8 +23,11 @@ CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, "x
 
 
 def compiler_options() -> dict[str, Any] | None:
-    """The options for the default backend (None: XLA's own)."""
-    return dict(CPU_COMPILER_OPTIONS) if jax.default_backend() == "cpu" else None
+    """The options for the default backend, less those ``$XLA_FLAGS`` names (None: XLA's own)."""
+    if jax.default_backend() != "cpu":
+        return None
+    flags = os.environ.get("XLA_FLAGS", "")
+    return {k: v for k, v in CPU_COMPILER_OPTIONS.items() if f"--{k}" not in flags} or None
 
 
 def jit(fn: Callable[..., Any], **kwargs: Any) -> Any:

@@ -5,7 +5,9 @@ traces the Python function and lowers it to MLIR: for the reach evaluation that 
 warm ``eval.py reach`` (tracing MJX's kinematics and collision alone takes seconds). A function
 whose arguments and results are arrays in dicts, lists and tuples is exported once
 (``jax.export``: the lowered program with its shapes) and read back by later processes, whose
-call then goes straight to the compile cache.
+call then goes straight to the compile cache (``cached``). A function of other pytrees is kept
+as a function of their leaves (``path_for``, ``load``, ``save``): the training iteration's two
+programs are, their state rebuilt around the leaves by the caller (``Trainer``).
 
 The file's name is a digest of everything the trace depends on: this package's source and its
 models (every file), the versions of Python, jax, jaxlib, mujoco, mujoco-mjx and flax, the
@@ -21,6 +23,7 @@ import contextlib
 import functools
 import hashlib
 import pathlib
+import re
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -63,8 +66,41 @@ def folder() -> pathlib.Path | None:
 
 def _key(what: str, leaves: list[Any], tree: Any) -> str:
     shapes = ";".join(f"{tuple(x.shape)}:{x.dtype}" for x in leaves)
-    text = f"{_source_digest()}|{jax.default_backend()}|{what}|{tree}|{shapes}"
+    # a static field's object may print its address (MJX's contact arrays do): the same tree
+    # in every process without it; what such objects hold follows from the models and code
+    tree_text = re.sub(r" at 0x[0-9a-fA-F]+", "", str(tree))
+    text = f"{_source_digest()}|{jax.default_backend()}|{what}|{tree_text}|{shapes}"
     return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def path_for(what: str, leaves: list[Any], tree: Any) -> pathlib.Path | None:
+    """The file of the program ``what`` for arguments of this tree and these leaves' shapes
+    (None without a compile cache)."""
+    where = folder()
+    return None if where is None else where / f"{_key(what, leaves, tree)}.bin"
+
+
+def load(path: pathlib.Path) -> jax.export.Exported | None:
+    """The program a process before this one exported to ``path``, or None (none, or damaged)."""
+    if not path.is_file():
+        return None
+    try:
+        return jax.export.deserialize(bytearray(path.read_bytes()))
+    except Exception:  # noqa: BLE001 - a damaged or foreign file: export again
+        return None
+
+
+def save(path: pathlib.Path, flat: Callable[..., Any], leaves: list[Any]) -> jax.export.Exported | None:
+    """``flat`` (a function of these leaves) exported and written to ``path`` for later
+    processes; None when its results are not plain containers of arrays."""
+    try:
+        program = jax.export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
+        payload = program.serialize()
+    except (TypeError, ValueError):  # results the export cannot describe (custom pytrees)
+        return None
+    with contextlib.suppress(OSError):  # a full or read-only cache only costs the next start its trace
+        atomic_write(path, bytes(payload))
+    return program
 
 
 def cached(fn: Callable[..., Any], what: str, *args: Any) -> Callable[..., Any]:
@@ -74,29 +110,17 @@ def cached(fn: Callable[..., Any], what: str, *args: Any) -> Callable[..., Any]:
     cache, or for a function whose results are not plain containers of arrays, it is
     ``compiling.jit(fn)`` itself."""
     jitted = compiling.jit(fn)
-    where = folder()
-    if where is None:
-        return jitted
     leaves, tree = jax.tree_util.tree_flatten(args)
-    path = where / f"{_key(what, leaves, tree)}.bin"
+    path = path_for(what, leaves, tree)
+    if path is None:
+        return jitted
 
     def flat(*xs: Any) -> Any:
         return fn(*jax.tree_util.tree_unflatten(tree, xs))
 
-    program = None
-    if path.is_file():
-        try:
-            program = jax.export.deserialize(bytearray(path.read_bytes()))
-        except Exception:  # noqa: BLE001 - a damaged or foreign file: export again
-            program = None
+    program = load(path) or save(path, flat, leaves)
     if program is None:
-        try:
-            program = jax.export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
-            payload = program.serialize()
-        except (TypeError, ValueError):  # results the export cannot describe (custom pytrees)
-            return jitted
-        with contextlib.suppress(OSError):  # a full or read-only cache only costs the next start its trace
-            atomic_write(path, bytes(payload))
+        return jitted
     call = compiling.jit(program.call)
 
     def run(*xs: Any) -> Any:

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjx_grasp import compiling
+from mjx_grasp import compiling, program_cache
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place, to_host
@@ -162,19 +162,53 @@ class Trainer:
             self._rollout_traced.clear()
 
             def collect() -> Any:
-                try:
-                    lowered = self._parts["collect"].lower(shapes)
-                finally:
-                    self._rollout_traced.set()
-                return lowered.compile()
+                return self._program("collect", shapes, traced=self._rollout_traced)
 
             def learn() -> Any:
                 self._rollout_traced.wait()
-                return self._parts["learn"].lower(shapes).compile()
+                return self._program("learn", shapes)
 
             pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="compile-collect")
             self._iteration_programs = {"collect": pool.submit(collect), "learn": self._background.submit(learn)}
             pool.shutdown(wait=False)  # its thread ends with this compile
+
+    def _program(self, name: str, shapes: TrainState, traced: threading.Event | None = None) -> Callable[..., Any]:
+        """The compiled program ``name`` (collect or learn) for states shaped like ``shapes``;
+        ``traced`` is set once it needs the GIL no more. With the compile cache on (one
+        device), the program is the one kept on disk (``program_cache``): read back, a warm
+        start neither traces nor lowers it (3-4 s for the rollout); else exported now and kept
+        for the next. Either way the same exported program runs, so a resumed run computes
+        what an uninterrupted one does, whichever process traced it."""
+        leaves, tree = jax.tree_util.tree_flatten(shapes)
+        what = repr(("Trainer", name, dataclasses.replace(self.cfg, seed=0)))  # the seed only draws the initial state
+        path = program_cache.path_for(what, leaves, tree) if self.mesh is None else None
+        try:
+            if path is None:
+                lowered = self._parts[name].lower(shapes)
+            else:
+                fn = {"collect": self._collect, "learn": self._learn}[name]
+
+                def flat(*xs: Any) -> tuple[tuple[jax.Array, ...], dict[str, jax.Array]]:
+                    ts, out = fn(jax.tree_util.tree_unflatten(tree, xs))
+                    return tuple(jax.tree_util.tree_leaves(ts)), out
+
+                program = program_cache.load(path) or program_cache.save(path, flat, leaves)
+                if program is None:  # not exportable after all: traced as without a cache
+                    path, lowered = None, self._parts[name].lower(shapes)
+                else:
+                    lowered = compiling.jit(program.call, donate_argnums=tuple(range(len(leaves)))).lower(*leaves)
+        finally:
+            if traced is not None:
+                traced.set()
+        compiled = lowered.compile()
+        if path is None:
+            return compiled
+
+        def run(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+            new, out = compiled(*jax.tree_util.tree_leaves(ts))
+            return jax.tree_util.tree_unflatten(tree, new), out
+
+        return run
 
     def in_background(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future:
         """``fn(*args)`` in the background thread once the iteration's programs are compiled

@@ -15,7 +15,7 @@ import pytest
 from _old_configs import written_before
 
 import train as train_cli
-from mjx_grasp import evaluation, reach, rundir, training
+from mjx_grasp import evaluation, program_cache, reach, rundir, training
 from mjx_grasp.config import ConfigError, migrate, preset, to_json
 from mjx_grasp.env import ReachEnv
 from mjx_grasp.modes import Mode
@@ -62,6 +62,23 @@ def test_the_abstract_state_is_the_initial_state_shape_for_shape(trainer):
     assert jax.tree_util.tree_structure(real) == jax.tree_util.tree_structure(abstract)
     for a, b in zip(jax.tree_util.tree_leaves(real), jax.tree_util.tree_leaves(abstract), strict=True):
         assert (a.shape, a.dtype, a.weak_type, a.sharding) == (b.shape, b.dtype, b.weak_type, b.sharding)
+
+
+def test_a_second_trainer_reads_the_iteration_back_instead_of_tracing_it(cfg, trainer, monkeypatch):
+    """With the compile cache on, the iteration's programs are kept on disk: another process
+    (here, another trainer) neither traces nor lowers them, and computes the same bits."""
+    assert program_cache.folder() is not None  # the suite runs with the cache on
+    first, _ = trainer.iterate(trainer.init())
+    again = Trainer(cfg)
+
+    def traced(*_):
+        raise AssertionError("the iteration was traced again")
+
+    monkeypatch.setattr(again, "_collect", traced)
+    monkeypatch.setattr(again, "_learn", traced)
+    second, _ = again.iterate(again.init())
+    for a, b in zip(_leaves(first), _leaves(second), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_run_directory_holds_every_artifact(full_run, cfg):
