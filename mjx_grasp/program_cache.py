@@ -96,7 +96,7 @@ def save(path: pathlib.Path, flat: Callable[..., Any], leaves: list[Any]) -> jax
     try:
         program = jax.export.export(jax.jit(flat))(*[jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves])
         payload = program.serialize()
-    except (TypeError, ValueError):  # results the export cannot describe (custom pytrees)
+    except (TypeError, ValueError, ImportError):  # results it cannot describe, or no serializer
         return None
     with contextlib.suppress(OSError):  # a full or read-only cache only costs the next start its trace
         atomic_write(path, bytes(payload))
