@@ -186,7 +186,7 @@ class Trainer:
             if path is None:
                 lowered = self._parts[name].lower(shapes)
             else:
-                fn = {"collect": self._collect, "learn": self._learn}[name]
+                fn = getattr(self, f"_{name}")  # _collect or _learn, what self._parts[name] jits
 
                 def flat(*xs: Any) -> tuple[tuple[jax.Array, ...], dict[str, jax.Array]]:
                     ts, out = fn(jax.tree_util.tree_unflatten(tree, xs))
@@ -319,8 +319,7 @@ class Trainer:
     def _keys(self, ts: TrainState) -> tuple[jax.Array, jax.Array, jax.Array]:
         """The iteration's keys, the rollout's, the updates' and the next iteration's: both
         programs split the same ``ts.rng`` (collect leaves it as it was)."""
-        k_roll, k_upd, k_next = jax.random.split(ts.rng, 3)
-        return k_roll, k_upd, k_next
+        return tuple(jax.random.split(ts.rng, 3))
 
     def _warm(self, ts: TrainState) -> jax.Array:
         """Whether this iteration still acts at random and learns nothing (the warm-up)."""

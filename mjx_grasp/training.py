@@ -231,7 +231,7 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
         bar = tqdm(total=n_iters * cfg.env_steps_per_iter, initial=start_iter * cfg.env_steps_per_iter,
                    unit="env-step", unit_scale=True, dynamic_ncols=True)
     last_eval: dict[str, float] = {}
-    # the evaluation compiles in the background thread once the updates' program has, while
+    # the evaluation compiles in the background thread once the iteration's programs have, while
     # the first iterations run (XLA compiles outside the GIL): the first evaluation finds it ready
     # (shapes only: an eager op here would compile behind the rollout's compile, seconds late)
     step_size = jax.eval_shape(lambda steps: schedules(cfg, steps)[1], ts.env_steps)
