@@ -453,7 +453,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from mjx_grasp.errors import TrainingError
     from mjx_grasp.export import ExportError
     from mjx_grasp.media import MediaError
-    from mjx_grasp.rundir import RunDirError
+    from mjx_grasp.rundir import RunDirError, removed_if_failed
 
     command = {"reach": reach, "robustness": robustness, "experiments": experiments,
                "pick-place": pick_place, "replay": pick_place,
@@ -461,7 +461,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                "export": export}[args.cmd]
     try:
         raise_if_pending()  # a stop whose exception was lost while starting up
-        result = command(args)
+        with removed_if_failed():  # an output folder made for the command goes again if it fails before writing
+            result = command(args)
         raise_if_pending()  # one that a library swallowed while the command ran
     except (CliError, ConfigError, ExportError, MediaError, RunDirError, TrainingError, ValueError) as e:
         return error(str(e))

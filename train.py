@@ -108,7 +108,7 @@ def _train(args: argparse.Namespace) -> int:
     from mjx_grasp.config import ConfigError, preset, with_variant
     from mjx_grasp.distributed import state_checksum
     from mjx_grasp.errors import TrainingError
-    from mjx_grasp.rundir import RunDir, RunDirError, check_writable, read_config
+    from mjx_grasp.rundir import RunDir, RunDirError, check_writable, read_config, removed_if_failed
     from mjx_grasp.training import Interrupted, train
 
     run_dir = args.resume if args.resume is not None else args.run_dir
@@ -128,9 +128,10 @@ def _train(args: argparse.Namespace) -> int:
             cfg.validate()
             run_dir = args.run_dir or pathlib.Path("runs") / f"{args.preset}-{cfg.agent.algo}-s{cfg.seed}"
             resume = False
-        check_writable(run_dir, "the run directory")
-        raise_if_pending()  # a stop whose exception was lost while starting up
-        summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress, overwrite=args.overwrite)
+        with removed_if_failed():  # a run folder made here goes again if the run fails before writing to it
+            check_writable(run_dir, "the run directory")
+            raise_if_pending()  # a stop whose exception was lost while starting up
+            summary = train(cfg, run_dir, resume=resume, progress=not args.no_progress, overwrite=args.overwrite)
     except Interrupted as e:
         error(str(e))
         return e.exit_code

@@ -83,12 +83,42 @@ class RunDir:
 
 
 # --------------------------------------------------------------------------- the folder ----
+# the folders check_writable made, one list per open ``removed_if_failed`` (innermost last)
+_made_folders: list[list[pathlib.Path]] = []
+
+
+@contextlib.contextmanager
+def removed_if_failed() -> Iterator[None]:
+    """Folders that ``check_writable`` creates inside this block are removed again if the block
+    fails and they are still empty: a refused or failed command leaves no trace of itself."""
+    made: list[pathlib.Path] = []
+    _made_folders.append(made)
+    try:
+        yield
+    except BaseException:
+        for path in reversed(made):  # the deepest first
+            with contextlib.suppress(OSError):
+                path.rmdir()  # only an empty folder goes
+        raise
+    finally:
+        _made_folders.remove(made)
+
+
 def check_writable(folder: pathlib.Path, what: str) -> None:
-    """``folder`` exists (created if needed) and takes a new file; a RunDirError otherwise."""
+    """``folder`` exists (created if needed) and takes a new file; a RunDirError otherwise. The
+    folders it creates are removed again if that fails, or if a ``removed_if_failed`` block
+    around it fails while they are empty."""
+    missing = [p for p in (folder, *folder.parents) if not p.exists()][::-1]  # the outermost first
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        made = [p for p in missing if p.is_dir()]
+        if _made_folders:
+            _made_folders[-1].extend(made)
         tempfile.TemporaryFile(dir=folder).close()  # a new file can be created there
     except OSError as e:
+        for path in reversed([p for p in missing if p.is_dir()]):
+            with contextlib.suppress(OSError):
+                path.rmdir()
         raise RunDirError(f"{what} {folder} is not writable ({e.strerror or e})") from None
 
 

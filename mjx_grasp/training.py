@@ -315,7 +315,8 @@ def _train_locked(cfg: TrainConfig, run: RunDir, resume: bool, progress: bool, s
                                         succ_dual=last_eval.get("eval_dual_success", float("nan")), refresh=False)
                 if stop.at_once:
                     stop.stop_now()
-                stopping = stop.agreed()
+                # a stop asked for during the last iteration finds the run finished: it ends as one
+                stopping = stop.agreed() and it + 1 < n_iters
                 if (it + 1) % cfg.checkpoint_every_iters == 0 or it + 1 == n_iters or stopping:
                     with clock("checkpoint"):
                         checkpoint()

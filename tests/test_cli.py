@@ -135,6 +135,19 @@ def test_outputs_are_checked_before_any_work(policy_file, tmp_path, capsys):
     assert "not writable" in capsys.readouterr().err
 
 
+def test_a_run_folder_made_for_a_run_that_fails_before_writing_goes_again(tmp_path, capsys, monkeypatch):
+    from mjx_grasp import training
+
+    def disk_full(cfg, run_dir, **kwargs):
+        raise OSError(28, "No space left on device", str(pathlib.Path(run_dir) / "config.json"))
+
+    monkeypatch.setattr(training, "train", disk_full)
+    (tmp_path / "kept").mkdir()  # there before: stays
+    assert train_cli.main(["--preset", "smoke", "--run-dir", str(tmp_path / "kept" / "new" / "run"), "--no-progress"]) == 2
+    assert "No space left" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not any((tmp_path / "kept").iterdir())
+
+
 def test_a_finished_run_needs_resume_or_overwrite(tmp_path, capsys):
     (tmp_path / "config.json").write_text(to_json(TrainConfig()))
     (tmp_path / "metrics.csv").write_text("iteration\n1\n")

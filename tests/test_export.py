@@ -174,6 +174,10 @@ def test_export_command_line(trained, tmp_path, capsys):
     blocked.write_text("a file where a folder should be")
     assert eval_cli.main(["export", str(run), "--out", str(tmp_path / "s.npz"), "--onnx", str(blocked / "p.onnx")]) == 2
     assert "not writable" in capsys.readouterr().err and not (tmp_path / "s.npz").exists()
+    # ... and a folder made for --out goes again when the command then fails
+    assert eval_cli.main(["export", str(run), "--out", str(tmp_path / "new" / "s.npz"), "--onnx",
+                          str(blocked / "p.onnx")]) == 2
+    assert "not writable" in capsys.readouterr().err and not (tmp_path / "new").exists()
     # an exported file is a policy source too, and export checks it in full
     assert eval_cli.main(["export", str(tmp_path / "p.npz"), "--out", str(tmp_path / "t.npz")]) == 0
     assert (tmp_path / "t.npz").read_bytes() == (tmp_path / "p.npz").read_bytes()

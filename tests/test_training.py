@@ -384,6 +384,24 @@ def test_sigterm_in_the_middle_of_training_stops_at_the_boundary_with_143(cfg, t
     assert int(ckpt.iteration) == 2
 
 
+def test_a_stop_during_the_last_iteration_ends_the_run_as_finished(cfg, trainer, full_run, tmp_path, monkeypatch):
+    _, uninterrupted = full_run
+    real = trainer.iterate
+
+    def interrupted_at_the_end(ts):
+        out = real(ts)
+        if int(out[0].iteration) == cfg.iterations:
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C while the last iteration runs
+        return out
+
+    monkeypatch.setattr(trainer, "iterate", interrupted_at_the_end)
+    summary = training.train(cfg, tmp_path, progress=False, trainer=trainer)  # no Interrupted: nothing is left to do
+    assert summary["env_steps"] == uninterrupted["env_steps"]
+    for a, b in zip(_leaves(uninterrupted["state"]), _leaves(summary["state"])):
+        np.testing.assert_array_equal(a, b)
+    ckpt, _ = load_checkpoint(RunDir(tmp_path), trainer.init())
+    assert int(ckpt.iteration) == cfg.iterations
+
 
 @pytest.mark.parametrize("damage", ["cut", "deleted"])
 def test_a_damaged_metrics_file_is_repaired_on_resume(cfg, trainer, tmp_path, damage, capsys):
