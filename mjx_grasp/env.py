@@ -12,6 +12,8 @@ detection on the scene's filtered pairs; ``dynamic`` drives position actuators t
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -97,6 +99,14 @@ class ReachEnv:
         arm_of = self.index.geom_arm
         self.slot_agent = np.stack([(arm_of[slot_geoms[:, 0]] == a) | (arm_of[slot_geoms[:, 1]] == a)
                                     for a in range(N_AGENTS)])  # (2, ncon)
+
+    def truncated_at(self, steps: int) -> ReachEnv:
+        """This env with its episodes truncated after ``steps`` steps; the models and the home
+        pose's precomputed data are shared, not built again."""
+        out = copy.copy(self)
+        out.cfg = dataclasses.replace(self.cfg, episode_length=steps)
+        out.cfg.validate()
+        return out
 
     # ------------------------------------------------------------------------ physics ----
     def _read(self, data: mjx.Data) -> tuple[jax.Array, jax.Array, jax.Array]:

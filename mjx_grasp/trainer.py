@@ -91,7 +91,8 @@ class Trainer:
         # training draws only the config's disturbances (its evaluation: action noise alone), so
         # the estimator's identities for the others stay out of the step
         self.reach_env = ReachEnv(dataclasses.replace(cfg.env, estimator=cfg.env.estimator.needed(cfg.env.disturbance)))
-        self.env = AutoReset(self.reach_env)
+        # training's episodes may be shorter than the evaluation's (cfg.train_episode_length)
+        self.env = AutoReset(self.reach_env.truncated_at(cfg.training_episode_steps))
         buf_cls = PrioritizedReplay if cfg.agent.per else UniformReplay
         self.replay = buf_cls(cfg.replay_capacity // self.n_dev, alpha=cfg.agent.per_alpha, eps=cfg.agent.per_eps)
         self.local_batch = cfg.agent.batch_size // self.n_dev

@@ -285,3 +285,8 @@ def test_bad_config_values_are_refused():
         EnvConfig(p_primary=1.5).validate()
     with pytest.raises(ConfigError, match="physics"):
         EnvConfig(physics="warp").validate()
+    from mjx_grasp.config import TrainConfig
+
+    for steps in (-1, 257):  # a training episode no longer than the evaluation's 256
+        with pytest.raises(ConfigError, match="train_episode_length"):
+            TrainConfig(train_episode_length=steps).validate()

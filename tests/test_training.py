@@ -27,7 +27,8 @@ from mjx_grasp.trainer import Trainer, TrainingError, schedules
 def cfg():
     base = preset("smoke")
     return dataclasses.replace(base, total_env_steps=8 * base.env_steps_per_iter, warmup_env_steps=base.env_steps_per_iter,
-                               checkpoint_every_iters=4, eval_every_env_steps=4 * base.env_steps_per_iter, eval_episodes=4)
+                               checkpoint_every_iters=4, eval_every_env_steps=4 * base.env_steps_per_iter, eval_episodes=4,
+                               train_episode_length=2 * base.steps_per_iter)  # episodes end within the run
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +113,19 @@ def test_an_iteration_in_which_no_episode_ended_logs_no_return(full_run, cfg):
     for r in rows:
         ended = float(r["episodes"]) > 0
         assert all((r[k] != "") == ended for k in per_episode), r
+
+
+def test_training_episodes_end_at_their_own_length_and_the_evaluation_keeps_the_full_one(full_run, cfg, trainer):
+    run_dir, _ = full_run
+    rows = list(csv.DictReader((run_dir / RunDir.METRICS).open()))
+    length = cfg.train_episode_length
+    # every episode lasts at most `length` steps, so each env ended one at least every `length` steps
+    assert sum(float(r["episodes"]) for r in rows) >= cfg.num_envs * (cfg.iterations * cfg.steps_per_iter // length)
+    assert all(float(r["train_steps"]) <= length for r in rows if float(r["episodes"]) > 0)
+    assert length < cfg.env.episode_length == trainer.reach_env.cfg.episode_length  # what the evaluation runs
+    assert trainer.env.cfg.episode_length == length
+    older = written_before(json.loads(to_json(cfg)), "train_episode_length")
+    assert migrate(older).data["train_episode_length"] == 0  # those runs trained on the evaluation's length
 
 
 def test_the_run_ends_with_a_summary_for_a_person(full_run, cfg):

@@ -29,28 +29,30 @@ def preset(name: str) -> TrainConfig:
     targets (tau 2e-3) and learning rates (1e-3), less exploration noise, the finer step size
     from 40 k env steps on, the schedules over 400 k env steps and 200 k more at their final
     values (where the policy keeps gaining under noise), the Polyak-averaged actor as the
-    tested and kept policy, evaluated every 12,800 env steps (about 3 s), and more single-arm
+    tested and kept policy, evaluated every 12,800 env steps (about 3 s), more single-arm
     tasks in the training mix (p_dual 0.3: a lone arm's targets are the harder ones and the
-    last to pass the bar).
+    last to pass the bar), and training episodes of 32 steps (the evaluation keeps 256: an arm
+    reaches its point in about 7 steps, so 8 times as many targets per env step).
     conveyor: an earlier cpu schedule (16 updates per iteration, tau 5e-3, p_dual 0.5, the
-    schedules over the whole run: its policy was found and measured on it) on a moving belt:
-    each episode's belt runs at a speed drawn from [0, top], the top rising from 0 to
-    CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run; the policy sees the target's
-    velocity; a target carried out of reach ends that arm's task, unpaid (docs/moving_belt.md says
-    why, and how the top speed was found).
+    schedules over the whole run, training episodes of 256 steps: its policy was found and
+    measured on it) on a moving belt: each episode's belt runs at a speed drawn from [0, top],
+    the top rising from 0 to CONVEYOR_MAX_SPEED over CONVEYOR_RAMP of a longer run; the policy
+    sees the target's velocity; a target carried out of reach ends that arm's task, unpaid
+    (docs/moving_belt.md says why, and how the top speed was found).
     paper: Table 2's schedule, one environment, 600 episodes of 256 steps, one update per step.
     smoke: about a minute, for tests and CI: small networks and an easier hold (5 steps within
     5 cm); the task, reward terms and algorithm are otherwise the real ones."""
     if name == "cpu":
         return TrainConfig(total_env_steps=600_000, schedule_env_steps=400_000, updates_per_iter=8,
                            replay_capacity=200_000, explore_noise=(0.3, 0.1), step_size_switch=0.1,
-                           eval_every_env_steps=12_800, eval_actor="target", env=EnvConfig(p_dual=0.3),
+                           eval_every_env_steps=12_800, eval_actor="target", train_episode_length=32,
+                           env=EnvConfig(p_dual=0.3),
                            agent=AgentConfig(tau=0.002, actor_lr=1e-3, critic_lr=1e-3))
     if name == "conveyor":
         cpu = preset("cpu")
         moving = dataclasses.replace(cpu.env, belt_speed=(0.0, CONVEYOR_MAX_SPEED), observe_belt=True, p_dual=0.5)
         return dataclasses.replace(cpu, env=moving, total_env_steps=CONVEYOR_ENV_STEPS, belt_ramp=CONVEYOR_RAMP,
-                                   schedule_env_steps=0, updates_per_iter=16,
+                                   schedule_env_steps=0, updates_per_iter=16, train_episode_length=0,
                                    agent=dataclasses.replace(cpu.agent, tau=0.005))
     if name == "paper":
         return TrainConfig(total_env_steps=600 * 256, num_envs=1, steps_per_iter=256, updates_per_iter=256,

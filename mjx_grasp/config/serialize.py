@@ -94,6 +94,7 @@ FIELD_HISTORY: tuple[dict[str, Any], ...] = (
     {"env.estimator": {"filter_camera": False, "predict_latency": False}},  # raw sensors
     {"select_noise": 0.0},  # before the tie-break: the first of the best evaluations
     {"schedule_env_steps": 0},  # before it: the schedules spanned the whole run
+    {"train_episode_length": 0},  # before it: training's episodes were as long as the evaluation's
 )
 # Fields whose value changes what a trained policy does when it runs: never filled in on a guess.
 BEHAVIOUR_FIELDS = ("env.estimator", "env.belt_lead_time", "env.reward.completion_rule")

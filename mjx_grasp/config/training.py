@@ -54,6 +54,10 @@ class TrainConfig:
     updates_per_iter: int = 16  # gradient updates per iteration (the update-to-data ratio)
     replay_capacity: int = 20_000  # transitions (the total over devices)
     warmup_env_steps: int = 5_000  # uniform random actions first, no updates
+    # steps after which a training episode is truncated (0: env.episode_length, which every
+    # evaluation keeps). A policy reaches its point in about 7 steps and hovers there for the
+    # rest of an episode, so shorter training episodes show the learner more targets per env step.
+    train_episode_length: int = 0
     explore_noise: tuple[float, float] = (0.5, 0.2)  # exploration sigma, linear decay over the schedule
     step_size_schedule: tuple[float, float] = (0.2, 0.1)  # rad per unit action, before and after the switch
     step_size_switch: float = 0.5  # fraction of the schedule (the paper: episode 300 of 600)
@@ -100,6 +104,9 @@ class TrainConfig:
                f"train.replay_capacity ({self.replay_capacity}) must hold one iteration's "
                f"{self.num_envs * self.steps_per_iter} transitions")
         check(0 <= self.step_size_switch <= 1, "train.step_size_switch must be in [0, 1]")
+        check(0 <= self.train_episode_length <= self.env.episode_length,
+               f"train.train_episode_length must be in [0, env.episode_length = {self.env.episode_length}], "
+               f"got {self.train_episode_length}")
         check(self.schedule_env_steps >= 0, f"train.schedule_env_steps must be >= 0, got {self.schedule_env_steps}")
         check(0 <= self.disturbance_start <= 1, "train.disturbance_start must be in [0, 1]")
         check(0 <= self.belt_ramp[0] <= self.belt_ramp[1] <= 1,
@@ -120,6 +127,11 @@ class TrainConfig:
     @property
     def env_steps_per_iter(self) -> int:
         return self.num_envs * self.steps_per_iter
+
+    @property
+    def training_episode_steps(self) -> int:
+        """The length of a training episode (``train_episode_length``, or the env's)."""
+        return self.train_episode_length or self.env.episode_length
 
     @property
     def schedule_steps(self) -> int:
