@@ -20,16 +20,22 @@ from typing import Any
 import jax
 
 CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
+# A program that runs once per process (the training state's initialisation) compiles at LLVM
+# level 0: in half the time (1.0 s against 1.9 s for the initial state), and its 2-4 times
+# slower run is tens of milliseconds.
+ONCE_CPU_COMPILER_OPTIONS: dict[str, Any] = {**CPU_COMPILER_OPTIONS, "xla_backend_optimization_level": 0}
 
 
-def compiler_options() -> dict[str, Any] | None:
-    """The options for the default backend, less those ``$XLA_FLAGS`` names (None: XLA's own)."""
+def compiler_options(once: bool = False) -> dict[str, Any] | None:
+    """The options for the default backend, less those ``$XLA_FLAGS`` names (None: XLA's own);
+    ``once``: those of a program that runs once."""
     if jax.default_backend() != "cpu":
         return None
     flags = os.environ.get("XLA_FLAGS", "")
-    return {k: v for k, v in CPU_COMPILER_OPTIONS.items() if f"--{k}" not in flags} or None
+    chosen = ONCE_CPU_COMPILER_OPTIONS if once else CPU_COMPILER_OPTIONS
+    return {k: v for k, v in chosen.items() if f"--{k}" not in flags} or None
 
 
-def jit(fn: Callable[..., Any], **kwargs: Any) -> Any:
-    """``jax.jit(fn, **kwargs)`` compiling with ``compiler_options()``."""
-    return jax.jit(fn, compiler_options=compiler_options(), **kwargs)
+def jit(fn: Callable[..., Any], once: bool = False, **kwargs: Any) -> Any:
+    """``jax.jit(fn, **kwargs)`` compiling with ``compiler_options(once)``."""
+    return jax.jit(fn, compiler_options=compiler_options(once), **kwargs)

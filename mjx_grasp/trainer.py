@@ -26,7 +26,7 @@ from mjx_grasp import compiling, program_cache
 from mjx_grasp.agents import AgentState, MultiAgentTD3, Transition
 from mjx_grasp.config import TrainConfig
 from mjx_grasp.distributed import DATA_AXIS, commit, place, to_host
-from mjx_grasp.env import ReachEnv
+from mjx_grasp.env import ReachEnv, carried_only
 from mjx_grasp.errors import TrainingError  # noqa: F401 - raised here, re-exported
 from mjx_grasp.evaluation import evaluate_actor
 from mjx_grasp.modes import Mode
@@ -125,7 +125,7 @@ class Trainer:
         self._parts = {"collect": jit_part(self._collect), "learn": jit_part(self._learn)}
         self._evaluate_at = compiling.jit(self._evaluate)
         # the initial state in one program: run eagerly, each of its primitives compiles on its own
-        self._initial_at = compiling.jit(self._initial)
+        self._initial_at = compiling.jit(self._initial, once=True)
         self._compiled: dict[Any, Any] = {}
         self._compile_lock = threading.Lock()
         self._iteration_programs: dict[str, concurrent.futures.Future] = {}
@@ -347,7 +347,7 @@ class Trainer:
             a = self.agent.act(ts.agent.actor, s.obs)
             a = jnp.clip(a + sigma * jax.random.normal(k_n, a.shape), -1.0, 1.0)
             a = jnp.where(warm, jax.random.uniform(k_u, a.shape, minval=-1.0, maxval=1.0), a)
-            nxt = jax.vmap(self.env.step)(s, a)
+            nxt = carried_only(jax.vmap(self.env.step)(s, a), s)
             return nxt, (to_transition(s, a, nxt), nxt.metrics)
 
         env_state, (trs, mets) = jax.lax.scan(env_step, env_state, jax.random.split(k_roll, cfg.steps_per_iter))

@@ -10,7 +10,7 @@ import pytest
 from mjx_grasp import compiling, kinematics, reach, reach_tasks
 from mjx_grasp import reward as reward_lib
 from mjx_grasp.config import EnvConfig, RewardConfig, SceneConfig
-from mjx_grasp.env import ReachEnv, contact_slot_geoms, traced_slot_geoms
+from mjx_grasp.env import CARRIED_DATA_FIELDS, ReachEnv, carried_only, contact_slot_geoms, traced_slot_geoms
 from mjx_grasp.modes import Mode
 from mjx_grasp.twin import ClassicReachEnv
 from mjx_grasp.wrappers import AutoReset
@@ -233,6 +233,28 @@ def test_vmap_of_64_envs_equals_64_single_runs(env, fns):
         np.testing.assert_allclose(np.asarray(sb.obs[i]), np.asarray(singles[i].obs), atol=1e-6)
         np.testing.assert_allclose(np.asarray(sb.reward[i]), np.asarray(singles[i].reward), atol=1e-6)
     np.testing.assert_allclose(np.asarray(sb.obs), np.stack([np.asarray(s.obs) for s in singles]), atol=1e-6)
+
+
+def test_a_rollout_that_carries_only_the_data_fields_a_step_reads_computes_the_same(env):
+    auto = AutoReset(env.truncated_at(5))  # episodes end and restart inside the rollout
+    acts = jax.random.uniform(jax.random.PRNGKey(7), (12, 16, 2, 6), minval=-1, maxval=1)
+
+    def rollout(lean: bool):
+        def body(s, a):
+            nxt = jax.vmap(auto.step)(s, a)
+            return (carried_only(nxt, s) if lean else nxt), nxt.replace(data=None)
+        return compiling.jit(lambda s: jax.lax.scan(body, s, acts))
+
+    start = compiling.jit(jax.vmap(auto.reset))(jax.random.split(jax.random.PRNGKey(8), 16))
+    (full_end, full), (lean_end, lean) = rollout(False)(start), rollout(True)(start)
+    assert np.asarray(full.truncated).sum() == 2 * 16  # two episode ends per env
+    for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(lean)):  # every step's state
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for name in CARRIED_DATA_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(full_end.data, name)), np.asarray(getattr(lean_end.data, name)))
+    # the derived fields are the start's (stale), where the full rollout's are the last pose's
+    np.testing.assert_array_equal(np.asarray(lean_end.data.site_xpos), np.asarray(start.data.site_xpos))
+    assert not np.array_equal(np.asarray(full_end.data.site_xpos), np.asarray(start.data.site_xpos))
 
 
 @pytest.mark.parametrize("mode", [Mode.SINGLE, Mode.DUAL])
