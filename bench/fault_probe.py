@@ -353,6 +353,19 @@ def _prepare(case: Case, probe: Probe) -> None:
 
 
 def run_case(case: Case, probe: Probe) -> dict:
+    """One case; a signal case whose command ended before its moment came runs again with a
+    moment inside the time the command took (else it would test nothing)."""
+    result = _run_case_once(case, probe, case.signal[1:] if case.signal is not None else None)
+    if case.signal is not None and result["signal_at_s"] is None and result["ok"]:
+        lo = case.signal[1]
+        result = _run_case_once(case, probe, (lo, max(lo, 0.8 * result["wall_s"])))
+        if result["signal_at_s"] is None:
+            result["ok"] = False
+            result["problems"].append("the command ended before its signal, twice: the case tested nothing")
+    return result
+
+
+def _run_case_once(case: Case, probe: Probe, window: tuple[float, float] | None) -> dict:
     try:
         _prepare(case, probe)
     except (OSError, subprocess.SubprocessError) as e:
@@ -366,7 +379,7 @@ def run_case(case: Case, probe: Probe) -> dict:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     sent = None
     if case.signal is not None:
-        sig, lo, hi = case.signal
+        sig, (lo, hi) = case.signal[0], window
         try:
             proc.wait(timeout=probe.rng.uniform(lo, hi))
         except subprocess.TimeoutExpired:
