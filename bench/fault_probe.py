@@ -146,10 +146,16 @@ def _copy_run(probe: Probe, name: str) -> pathlib.Path:
     return dest
 
 
-def _resumes_to_the_end(probe: Probe, run: pathlib.Path) -> None:
-    done = subprocess.run([sys.executable, *_train("--resume", str(run), "--no-progress", "--json")], cwd=probe.work,
-                          env=probe.env, capture_output=True, text=True, timeout=900)
-    assert done.returncode == 0, f"the resume failed: {done.stderr.strip().splitlines()[-1:]}"
+def _resumes_to_the_end(probe: Probe, run: pathlib.Path, again: tuple[str, ...] | None = None) -> None:
+    """``--resume`` trains ``run`` to its end; a run stopped before it began (no config.json yet)
+    is started with ``again``, the same command, as its message says."""
+    if again is not None and not (run / "config.json").exists():
+        command, what = [*again, "--json"], "the same command"
+    else:
+        command, what = _train("--resume", str(run), "--no-progress", "--json"), "the resume"
+    done = subprocess.run([sys.executable, *command], cwd=probe.work, env=probe.env, capture_output=True, text=True,
+                          timeout=900)
+    assert done.returncode == 0, f"{what} failed: {done.stderr.strip().splitlines()[-1:]}"
     rows = (run / "metrics.csv").read_text().strip().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == list(range(1, len(rows) + 1)), "metrics.csv has gaps"
     assert json.loads(done.stdout.strip().splitlines()[-1])["env_steps"] >= RUN_STEPS
@@ -295,11 +301,11 @@ def _cases() -> list[Case]:
     # signals at random moments
     for sig in (signal.SIGINT, signal.SIGTERM):
         code = 128 + sig
-        add(Case(f"train.py, {SIGNAL_NAMES[sig]} at a random moment",
-                 lambda p: _train("--preset", "smoke", "--total-env-steps", str(RUN_STEPS), "--run-dir", "sig-run",
-                                  "--no-progress"),
-                 (0, code), "the run resumes to its end", named=("sig-run",), signal=(sig, 1.0, 45.0),
-                 check=lambda p, rc, err: _resumes_to_the_end(p, p.work / "sig-run") if rc != 0 else None))
+        sig_run = _train("--preset", "smoke", "--total-env-steps", str(RUN_STEPS), "--run-dir", "sig-run", "--no-progress")
+        add(Case(f"train.py, {SIGNAL_NAMES[sig]} at a random moment", lambda p, c=sig_run: c, (0, code),
+                 "the run resumes to its end (stopped before it began: the same command trains it)", named=("sig-run",),
+                 signal=(sig, 1.0, 45.0),
+                 check=lambda p, rc, err, c=sig_run: _resumes_to_the_end(p, p.work / "sig-run", c) if rc != 0 else None))
         add(Case(f"eval.py conveyor --video, {SIGNAL_NAMES[sig]} at a random moment",
                  lambda p: _eval("conveyor", "policy.npz", "--minutes", "1", "--video", "cell.mp4", "--json"),
                  (0, code), "no video unless finished", named=("cell.mp4",), signal=(sig, 3.0, 20.0),
@@ -353,15 +359,20 @@ def _prepare(case: Case, probe: Probe) -> None:
 
 
 def run_case(case: Case, probe: Probe) -> dict:
-    """One case; a signal case whose command ended before its moment came runs again with a
-    moment inside the time the command took (else it would test nothing)."""
+    """One case; a signal case whose command ended before its moment came runs again, up to
+    twice, with a moment inside the time it last took (else it would test nothing; a second
+    run may be quicker, its programs compiled)."""
     result = _run_case_once(case, probe, case.signal[1:] if case.signal is not None else None)
-    if case.signal is not None and result["signal_at_s"] is None and result["ok"]:
+    if case.signal is None:
+        return result
+    for _ in range(2):
+        if result["signal_at_s"] is not None or not result["ok"]:
+            return result
         lo = case.signal[1]
         result = _run_case_once(case, probe, (lo, max(lo, 0.8 * result["wall_s"])))
-        if result["signal_at_s"] is None:
-            result["ok"] = False
-            result["problems"].append("the command ended before its signal, twice: the case tested nothing")
+    if result["signal_at_s"] is None and result["ok"]:
+        result["ok"] = False
+        result["problems"].append("the command ended before its signal three times: the case tested nothing")
     return result
 
 

@@ -70,10 +70,22 @@ def exit_process(code: int) -> None:
     """End the process with ``code``. After a stop the interpreter is not torn down
     (``os._exit``, once stdout and stderr are flushed): a compile that XLA's threads are still
     running when the stop arrives can crash the teardown (exit 139 instead of 130 / 143), and
-    every file a command writes is whole or gone by the time its main returns."""
+    every file a command writes is whole or gone by the time its main returns. Otherwise the
+    command has finished: a stop that arrives while the interpreter is torn down (where Python
+    puts the default handlers back, and SIGTERM killed the process, exit -15) is ignored."""
     if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
         os._exit(code)
+    if threading.current_thread() is threading.main_thread():
+        try:
+            _ignore_stops()
+        except KeyboardInterrupt:  # one that came just before: the command is done all the same
+            _ignore_stops()
     sys.exit(code)
+
+
+def _ignore_stops() -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)

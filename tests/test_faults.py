@@ -401,6 +401,29 @@ def test_a_stop_whose_exception_python_dropped_prints_no_traceback():
     assert "ValueError: a real bug" in p.stderr, p.stderr
 
 
+def test_a_signal_after_the_command_finished_does_not_change_its_exit_code():
+    """SIGTERM while a finished command's interpreter is torn down (its results printed, its
+    files whole): Python puts the default handlers back there, and SIGTERM killed it (-15)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = """if True:
+        import atexit, time
+        from mjx_grasp import signals
+        signals.stop_on_signals()
+        atexit.register(lambda: (print("tearing down", flush=True), time.sleep(0.3)))
+        signals.exit_process(0)
+    """
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "tearing down"
+    while p.poll() is None:  # a scheduler's SIGTERM, again and again, until the process is gone
+        p.send_signal(signal.SIGTERM)
+        time.sleep(0.002)
+    assert p.returncode == 0, p.stderr.read()
+
+
 def test_a_signal_whose_exception_is_lost_still_stops_the_command(monkeypatch):
     import signal
 
