@@ -21,8 +21,8 @@ import jax
 
 CPU_COMPILER_OPTIONS: dict[str, Any] = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
 # A program that runs once per process (the training state's initialisation) compiles at LLVM
-# level 0: in half the time (1.0 s against 1.9 s for the initial state), and its 2-4 times
-# slower run is tens of milliseconds.
+# level 0: it compiles in about half the time, and a slower single run costs next to nothing
+# (docs/benchmarks.md, "Start-up").
 ONCE_CPU_COMPILER_OPTIONS: dict[str, Any] = {**CPU_COMPILER_OPTIONS, "xla_backend_optimization_level": 0}
 
 

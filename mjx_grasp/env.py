@@ -37,7 +37,8 @@ def carried_only(new: State, old: State) -> State:
     """``new`` whose MJX data keeps, of ``new``, only the fields the next step reads
     (``CARRIED_DATA_FIELDS``) and the rest, derived and recomputed by every step, as in ``old``.
     In a scan that carries the state, XLA then drops what no step reads (most of the contacts'
-    fields, the bodies' frames): a rollout's program is 30 % smaller, the same bits otherwise.
+    fields, the bodies' frames): a smaller program to compile and run, the same bits otherwise
+    (docs/benchmarks.md, "Start-up").
     The derived fields of the result are stale: read them from a state ``step`` returned."""
     return new.replace(data=old.data.replace(**{k: getattr(new.data, k) for k in CARRIED_DATA_FIELDS}))
 

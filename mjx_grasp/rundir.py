@@ -87,6 +87,13 @@ class RunDir:
 _made_folders: list[list[pathlib.Path]] = []
 
 
+def _remove_empty(folders: list[pathlib.Path]) -> None:
+    """Remove those of ``folders`` (outermost first) that are empty, the deepest first."""
+    for path in reversed(folders):
+        with contextlib.suppress(OSError):
+            path.rmdir()  # only an empty folder goes
+
+
 @contextlib.contextmanager
 def removed_if_failed() -> Iterator[None]:
     """Folders that ``check_writable`` creates inside this block are removed again if the block
@@ -96,9 +103,7 @@ def removed_if_failed() -> Iterator[None]:
     try:
         yield
     except BaseException:
-        for path in reversed(made):  # the deepest first
-            with contextlib.suppress(OSError):
-                path.rmdir()  # only an empty folder goes
+        _remove_empty(made)
         raise
     finally:
         _made_folders.remove(made)
@@ -111,15 +116,12 @@ def check_writable(folder: pathlib.Path, what: str) -> None:
     missing = [p for p in (folder, *folder.parents) if not p.exists()][::-1]  # the outermost first
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        made = [p for p in missing if p.is_dir()]
-        if _made_folders:
-            _made_folders[-1].extend(made)
         tempfile.TemporaryFile(dir=folder).close()  # a new file can be created there
     except OSError as e:
-        for path in reversed([p for p in missing if p.is_dir()]):
-            with contextlib.suppress(OSError):
-                path.rmdir()
+        _remove_empty([p for p in missing if p.is_dir()])
         raise RunDirError(f"{what} {folder} is not writable ({e.strerror or e})") from None
+    if _made_folders:
+        _made_folders[-1].extend(missing)
 
 
 def check_inside(run: RunDir) -> None:
