@@ -464,9 +464,10 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
 
 
 @pytest.mark.long
-def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_to_the_table(conveyor_policy):
+def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(conveyor_policy):
     """With chutes, each block is let go over its arm's chute, a short swing from the belt
-    (the table is half a turn away), and lands inside it; a rod still goes to the table."""
+    (the table is half a turn away), and lands inside it; a rod is let go into the trough in
+    front of the platform by a short move of both arms."""
     require_rendering()
     from mjx_grasp.cell import Cell
     from mjx_grasp.cell.report import summarize
@@ -491,7 +492,9 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_to_the_table(convey
     assert all(len(a.arms) == 1 for a in blocks) and records[1].attempts[-1].arms == (0, 1)
     for a in blocks:  # a swing of about 70 degrees: well under the 2 s of the half turn to the table
         assert a.phase_time["transfer"] < 1.5, a.phase_time
+    assert records[1].attempts[-1].phase_time["transfer"] < 1.2  # towards the bases, not past them to the table
     assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
+    assert summary["pick_time_s"]["dual"]["phases_median"]["home"] < 1.5  # from the table: back along the carry, ~1.8 s
     assert summary["placement"] == "chute" and summary["reach_hold_steps"] is None
 
 
@@ -531,6 +534,87 @@ def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
     rod_view.task = copy.copy(task)
     rod_view.task.arms = (0, 1)
     assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # the table's rule: not there
+
+
+def _one_object_world(placed, cfg: CellConfig):
+    from mjx_grasp.cell.cell_world import CellWorld
+
+    stream = Stream(arrivals=[Arrival(index=0, time=0.0, placed=placed)], coal_meshes=[], coal=[], horizon=1.0)
+    return CellWorld(stream, cfg, SCENE, EnvConfig())
+
+
+def test_a_rod_let_go_over_the_trough_comes_to_rest_on_its_floor():
+    """The trough between the platform and the belt is a real bin: a rod let go along it,
+    just above the belt top, falls onto its floor inside its walls and the judge says so; the
+    same rod over the belt is inside no placement."""
+    import mujoco
+
+    from mjx_grasp.cell.cell_world import trough_inside
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place.outcome import placement_outcome
+    from mjx_grasp.pick_place.task import grasp_task
+
+    cfg = CellConfig(placement="chute", minutes=0.1)
+    placed = lay_on_belt(objects.make_rod(np.random.default_rng(6)), np.array([0.6, 0.0]), math.pi / 2, SCENE.belt_top)
+    world = _one_object_world(placed, cfg)
+    view = world.view(0, grasp_task(placed, (0, 1), SCENE, EnvConfig(), SequenceConfig(), check_reach=False), (0, 1))
+    world.feed(0)
+    mujoco.mj_forward(world.model, world.data)
+    assert not view.inside_placement(world.data)  # on the belt
+    (x0, _), (x1, _) = trough_inside(cfg, SCENE)
+    q = world.qpos_adr[0]
+    world.data.qpos[q: q + 3] = [(x0 + x1) / 2, 0.0, SCENE.belt_top + cfg.drop_height + 0.02]
+    world.data.qvel[world.dof_adr[0]: world.dof_adr[0] + 6] = 0.0
+    for _ in range(1000):  # 2 s: it falls past the rim onto the floor and settles
+        mujoco.mj_step(world.model, world.data)
+    assert view.placement_floor() == pytest.approx(SCENE.belt_top - cfg.trough_depth)
+    assert view.inside_placement(world.data, margin=0.01)
+    assert placement_outcome(view, SequenceConfig()) == ("success", "")
+
+
+def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the_bases_line():
+    """A rod lying askew far across the belt: the carry into the trough turns it along the
+    trough and moves it towards the bases, its TCPs never over the platform (let alone across
+    the bases' line, as the carry to the table does); where it lets go the rod's believed box
+    lies inside the trough, a drop height above its rim, and the carry takes much less time
+    than the one to the table."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.cell_world import trough_inside
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place import PHASES, make_carry_plan
+    from mjx_grasp.pick_place.task import grasp_task
+
+    seq, cfg = SequenceConfig(), CellConfig(placement="chute", minutes=0.1)
+    placed = lay_on_belt(objects.make_rod(np.random.default_rng(5)), np.array([0.75, 0.0]), math.pi / 2 + 0.3,
+                         SCENE.belt_top)
+    world = _one_object_world(placed, cfg)
+    task = grasp_task(placed, (0, 1), SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, (0, 1))
+    q = world.home_q.copy()
+    for a in (0, 1):
+        q[a], ok = kinematics.ik_near(task.grasp[a] - world.bases[a], world.home_q[a])
+        assert ok
+    grasp = world.tcp_points(q)
+    drop = view.drop_point(grasp)
+    lift = cfg.drop_height + cfg.drop_lower
+    plan = make_carry_plan(view, q, seq, lift=lift, drop=drop)
+    table = make_carry_plan(view, q, seq)
+    assert plan is not None and table is not None
+    assert plan.tcp[:, :, 0].min() > SCENE.platform_half[0]  # never over the platform
+    assert table.tcp[:, :, 0].min() < 0.0  # the table's carry crosses the bases' line
+    # the rod as the grippers carry it, rigidly: from the grasp TCPs to the release TCPs
+    release = int(np.flatnonzero(plan.phase == PHASES.index("release"))[0])
+    end = plan.tcp[release]
+    axis0, axis1 = grasp[1] - grasp[0], end[1] - end[0]
+    assert abs(axis1[0]) < 1e-6 and np.linalg.norm(axis1) == pytest.approx(np.linalg.norm(axis0))
+    turn = math.atan2(axis1[1], axis1[0]) - math.atan2(axis0[1], axis0[0])
+    rot = np.array([[math.cos(turn), -math.sin(turn), 0.0], [math.sin(turn), math.cos(turn), 0.0], [0.0, 0.0, 1.0]])
+    box = objects.posed(placed.obj.mesh.vertices, placed.rot, placed.pos)
+    carried = (box - grasp.mean(0)) @ rot.T + end.mean(0)
+    (x0, y0), (x1, y1) = trough_inside(cfg, SCENE)
+    assert x0 < carried[:, 0].min() and carried[:, 0].max() < x1 and y0 < carried[:, 1].min() and carried[:, 1].max() < y1
+    assert carried[:, 2].min() == pytest.approx(SCENE.belt_top + cfg.drop_height, abs=2e-3)
+    assert plan.duration.sum() < 0.5 * table.duration.sum()
 
 
 def test_a_shorter_hold_shortens_the_dispatchers_leads():

@@ -62,6 +62,38 @@ def _add_chutes(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> No
             g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
 
 
+def trough_inside(cell: CellConfig, scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The inside of the slender objects' trough in x and y: low and high corners (2,) each.
+    It fills the gap between the platform's front and the belt's near edge, as long as the
+    platform; the platform's face is its near wall, the belt slab's side and a wall under it
+    its far one."""
+    return (np.array([scene.platform_half[0], -scene.platform_half[1]]),
+            np.array([scene.belt_x[0], scene.platform_half[1]]))
+
+
+def _add_trough(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> None:
+    """The trough for rods and long wood (see ``trough_inside``): its floor ``trough_depth``
+    below the belt top and its walls no higher than the belt top, so that nothing of it stands
+    where an arm moves (no arm goes below the belt top's plane)."""
+    (x0, y0), (x1, y1) = trough_inside(cell, scene)
+    t = CHUTE_WALL
+    floor = scene.belt_top - cell.trough_depth
+    under_belt = scene.belt_top - scene.belt_thickness  # the far wall rises to the slab's underside
+    cx = (x0 + x1) / 2
+    body = spec.worldbody.add_body(name="trough", pos=[0.0, 0.0, 0.0])
+    parts = [("floor", ((x1 - x0) / 2 + t, (y1 - y0) / 2 + 2 * t, t), (cx + t, 0.0, floor - t), scene_lib.CARRIER_BIT),
+             ("wall_far", (t, (y1 - y0) / 2 + 2 * t, (under_belt - floor) / 2), (x1 + t, 0.0, (under_belt + floor) / 2),
+              scene_lib.WORLD_BIT),
+             ("wall_left", ((x1 - x0) / 2, t, cell.trough_depth / 2), (cx, y0 - t, floor + cell.trough_depth / 2),
+              scene_lib.WORLD_BIT),
+             ("wall_right", ((x1 - x0) / 2, t, cell.trough_depth / 2), (cx, y1 + t, floor + cell.trough_depth / 2),
+              scene_lib.WORLD_BIT)]
+    for name, half, pos, bits in parts:
+        g = body.add_geom(name=f"trough_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
+                          rgba=[0.55, 0.4, 0.15, 1.0])
+        g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
+
+
 def object_name(i: int) -> str:
     return f"obj{i}"
 
@@ -85,6 +117,7 @@ class CellWorld(PickPlaceWorld):
         add_camera(spec, cell.camera)
         if cell.placement == "chute":
             _add_chutes(spec, cell, scene)
+            _add_trough(spec, cell, scene)
         key = spec.keys[0]
         qpos0, ctrl0 = list(key.qpos) + [0.0], list(key.ctrl) + [self.belt_speed]
         for a in stream.arrivals:
@@ -131,19 +164,46 @@ class CellWorld(PickPlaceWorld):
         centre, half = np.asarray(self.cell.chute_centres[arm], float), np.asarray(self.cell.chute_inner, float) / 2
         return centre - half, centre + half
 
-    def drops_into_chute(self) -> bool:
-        """Whether this view's object goes into a chute (a block, with the cell's chutes)."""
-        return self.cell.placement == "chute" and self.task is not None and not self.task.dual
+    def drops(self) -> bool:
+        """Whether this view's object is let go over a bin (with the cell's chutes: a block
+        into its arm's chute, a slender object into the trough) rather than placed on the table."""
+        return self.cell.placement == "chute" and self.task is not None
+
+    def drop_point(self, grasp: np.ndarray) -> np.ndarray | None:
+        """Where a carry from the grasp points ``grasp`` (2, 3) lets its object go, or None
+        (the table). A block: its arm's TCP over the middle of its chute, high enough that the
+        block's bottom (at the belt top at the grip) clears the walls by ``drop_height``. A
+        slender object: the centre of both TCPs over the middle of the trough, the object
+        turned along it and moved along it as far as its length needs to fit, its bottom
+        ``drop_height`` above the trough's rim (the belt top)."""
+        if not self.drops():
+            return None
+        cell, arms = self.cell, self.task.arms
+        if not self.task.dual:
+            x, y = cell.chute_centres[arms[0]]
+            return np.array([x, y, grasp[arms[0], 2] + cell.chute_wall_height + cell.drop_height])
+        low, high = trough_inside(cell, self.scene)
+        centre = grasp[list(arms)].mean(0)
+        half = float(np.max(self.task.target.obj.mbb.extents)) / 2 + cell.drop_height
+        y = float(np.clip(centre[1], low[1] + half, max(high[1] - half, low[1] + half)))
+        return np.array([(low[0] + high[0]) / 2, y, centre[2] + cell.drop_height])
+
+    def placement_floor(self) -> float:
+        """The height a placed object rests at: the trough's floor for a slender object let go
+        into it, else the belt top's (the table and the chutes)."""
+        if self.drops() and self.task.dual:
+            return self.scene.belt_top - self.cell.trough_depth
+        return super().placement_floor()
 
     def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj=None) -> bool:
-        """With chutes, a block's hull inside its arm's chute walls by ``margin`` (footprint
-        only); else the placement table's rule."""
-        if not self.drops_into_chute():
+        """With chutes, the object's hull inside its bin (a block's arm's chute, a slender
+        object's trough) by ``margin`` (footprint only); else the placement table's rule."""
+        if not self.drops():
             return super().inside_placement(d, margin, obj)
         rot = d.xmat[self.object_body].reshape(3, 3)
         mesh = (obj if obj is not None else self.task.target.obj).mesh
         xy = objects.posed(mesh.vertices, rot, d.xpos[self.object_body])[:, :2]
-        low, high = self.chute_of(self.task.arms[0])
+        low, high = trough_inside(self.cell, self.scene) if self.task.dual else self.chute_of(self.task.arms[0])
         return bool(np.all(xy.min(0) >= low + margin) and np.all(xy.max(0) <= high - margin))
 
     def view(self, i: int, task, arms: tuple[int, ...]) -> PickPlaceWorld:

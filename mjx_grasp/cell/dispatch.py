@@ -127,7 +127,7 @@ class Candidate:
 
 def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
     """Seconds a pick holds its arms, from its start until they are home again."""
-    return cell.rod_busy if len(arms) == 2 else cell.block_busy_s
+    return cell.rod_busy_s if len(arms) == 2 else cell.block_busy_s
 
 
 def lead(arms: tuple[int, ...], cell: CellConfig) -> float:

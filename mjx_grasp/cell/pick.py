@@ -29,6 +29,7 @@ sees the cell only through ``PickHost``.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
@@ -37,6 +38,7 @@ from typing import Protocol
 import numpy as np
 
 from mjx_grasp import objects
+from mjx_grasp.cell.cell_world import CellWorld
 from mjx_grasp.config import CellConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place import (
@@ -57,6 +59,7 @@ from mjx_grasp.pick_place import (
     step_durations,
     transfer_turns,
 )
+from mjx_grasp.pick_place.outcome import placement_outcome
 from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, servo_command
 
 PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
@@ -98,7 +101,7 @@ class CellPick(Episode):
     # margin (a two-arm pick's fence stop is immediate, as in the pick and place)
     parts_arms = False
 
-    def __init__(self, cell: PickHost, world: PickPlaceWorld, index: int, arms: tuple[int, ...], planned_at: float,
+    def __init__(self, cell: PickHost, world: CellWorld, index: int, arms: tuple[int, ...], planned_at: float,
                  policy, seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
                  meet_at: float | None = None) -> None:
         super().__init__(world, policy, seq, noise, rng)
@@ -122,6 +125,7 @@ class CellPick(Episode):
         self._to_pick, self._to_cell = threading.Semaphore(0), threading.Semaphore(0)
         self._thread = threading.Thread(target=self._main, daemon=True)
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
+        self.dropped_at: float | None = None  # s: when the object was let go over a bin
 
     # -- the coroutine ----------------------------------------------------------------------
     def start(self) -> None:
@@ -165,6 +169,8 @@ class CellPick(Episode):
                 self._go_home()
             except FenceStop as e:
                 self.stuck = f"return home: {e}"
+            if self.dropped_at is not None and self.result.outcome == "success":
+                self._judge_drop()
         except Cancelled:
             return
         except BaseException as e:  # noqa: BLE001 - handed to the cell's loop, which raises it
@@ -299,11 +305,12 @@ class CellPick(Episode):
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         grasp = np.array([self.world.tcp_of(a, self.q_cmd[a]) for a in range(N_AGENTS)])
-        drop = self._drop()
+        drop = self._drop(grasp)
         options = list(carry_options(self.world, grasp, self.seq))
-        if drop is not None:  # one landing, the chute: only the lifts and the ways round differ,
-            # and first a lift just over the walls (the chute lies beyond the platform's end)
-            low = self.cfg.chute_wall_height + self.cfg.drop_height + self.cfg.drop_lower
+        if drop is not None:  # one landing, the bin: only the lifts and the ways round differ,
+            # and first a lift just over the walls (a chute's; the trough's rim is the belt top)
+            walls = 0.0 if self.world.task.dual else self.cfg.chute_wall_height
+            low = walls + self.cfg.drop_height + self.cfg.drop_lower
             options = list(dict.fromkeys([(low, 0.0, turn) for _, _, turn in options]
                                          + [(lift, 0.0, turn) for lift, _, turn in options]))
         for lift, offset, turn in options:
@@ -314,28 +321,31 @@ class CellPick(Episode):
                 return plan
         return None
 
-    def _drop(self) -> np.ndarray | None:
-        """With chutes, where a block is let go: its arm's TCP over the middle of its chute,
-        high enough that the block's bottom (at the belt top at the grip) clears the walls by
-        ``CellConfig.drop_height``; None where the object goes to the table."""
+    def _drop(self, grasp: np.ndarray | None = None) -> np.ndarray | None:
+        """With chutes, where the object is let go from the grasp points ``grasp`` (2, 3;
+        default the task's): ``CellWorld.drop_point``; None where it goes to the table."""
         w = self.world
-        if not getattr(w, "drops_into_chute", lambda: False)():
-            return None
-        a = w.task.arms[0]
-        x, y = self.cfg.chute_centres[a]
-        return np.array([x, y, w.task.grasp[a, 2] + self.cfg.chute_wall_height + self.cfg.drop_height])
+        return w.drop_point(w.task.grasp if grasp is None else grasp)
 
     def judge_placement(self, obj=None) -> tuple[str, str]:
-        """Judged on the object's true hull (the scoring, not the controller). A block dropped
-        into a chute may still be rolling on its floor: the arm waits over it (in steps of 0.1
-        s, up to ``CellConfig.chute_rest_wait``) until it rests."""
-        outcome = super().judge_placement(self.cell.true_object(self.index))
-        waited = 0.0
-        while outcome[0] == "not_at_rest" and self._drop() is not None and waited < self.cfg.chute_rest_wait - 1e-9:
+        """Judged on the object's true hull (the scoring, not the controller). An object let go
+        over a bin is still falling: it is judged once the arm has left (``_judge_drop``), and
+        the episode ends as a success until then."""
+        if self._drop() is not None:
+            self.dropped_at = float(self.world.data.time)
+            return "success", ""
+        return super().judge_placement(self.cell.true_object(self.index))
+
+    def _judge_drop(self) -> None:
+        """The dropped object judged where it has come to rest (inside its bin, on its floor,
+        still): after the way home, and if it is still moving then, after waits of 0.1 s at
+        home until ``CellConfig.chute_rest_wait`` has passed since the release."""
+        w = self.world
+        outcome = placement_outcome(w, self.seq, self.cell.true_object(self.index))
+        while outcome[0] != "success" and float(w.data.time) - self.dropped_at < self.cfg.chute_rest_wait - 1e-9:
             self._hold(0.1)
-            waited += 0.1
-            outcome = super().judge_placement(self.cell.true_object(self.index))
-        return outcome
+            outcome = placement_outcome(w, self.seq, self.cell.true_object(self.index))
+        self.result = dataclasses.replace(self.result, outcome=outcome[0], detail=outcome[1])
 
     # -- after the episode ------------------------------------------------------------------
     def _go_home(self) -> None:
@@ -503,7 +513,7 @@ class Homing(CellPick):
 
     parts_arms = True  # two arms stuck close together go home by moves that part them
 
-    def __init__(self, cell: PickHost, world: PickPlaceWorld, arms: tuple[int, ...], seq: SequenceConfig) -> None:
+    def __init__(self, cell: PickHost, world: CellWorld, arms: tuple[int, ...], seq: SequenceConfig) -> None:
         super().__init__(cell, world, -1, arms, float(world.data.time), None, seq, np.random.default_rng(0))
 
     def _episode(self) -> None:

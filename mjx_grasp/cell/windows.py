@@ -92,9 +92,10 @@ class WindowPlanner:
         ``arms``, from the detection ``det`` (computed once per view the object is planned from).
 
         A block's window is when its pre-grasp point is in the arm's area. For a rod the
-        lock-step carry also limits where along the belt it can be gripped (the TCPs' straight
-        transfer passes each arm's base at the distance of its grasp point from the base's line,
-        and too near it there is no tool-down pose); each listed grasp separation is tried over
+        carry also limits where along the belt it can be gripped (to the table, the TCPs'
+        straight transfer passes each arm's base at the distance of its grasp point from the
+        base's line, and too near it there is no tool-down pose; into the trough, the turn along
+        it must stay in reach); each listed grasp separation is tried over
         the belt's travel (``CellConfig.rod_band_step``) for a whole feasible sequence from the
         pre-grasp poses, the widest band is kept, and the rod's window is the part of its reach
         window from which a pick, ``rod_reach_lead`` seconds to the grip, grips inside that band.
@@ -169,9 +170,9 @@ class WindowPlanner:
                 ok &= reachable
                 q[a] = q_a if reachable else q[a]
             if ok:
-                box = moved.target
-                ok = make_plan(w.view(i, moved, task.arms), q, self.seq,
-                               footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos)) is not None
+                box, view = moved.target, w.view(i, moved, task.arms)
+                ok = make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos),
+                               drop=view.drop_point(moved.grasp)) is not None
             feasible.append(bool(ok))
         run = dispatch.first_run(np.array(feasible, bool))
         return None if run is None else (start + run[0] * step, start + run[1] * step)

@@ -63,16 +63,20 @@ class CellConfig:
     # s from a rod's pick start to its grip: both arms' reach and hold, then the align, descent
     # and grip; a rod's window is the band of belt where its whole sequence exists, so the grip must fall in it
     rod_reach_lead: float = 5.5
-    # where a block goes: "table", the placement area behind the arms (the paper's), or "chute",
-    # a bin beside the belt for each arm, a quarter turn from its pick area (rods: the table)
+    # where objects go: "table", the placement area behind the arms (the paper's), or "chute": a
+    # bin beside the belt for each arm, a quarter turn from its pick area, for blocks, and a
+    # trough between the platform and the belt for slender objects, which both arms reach by a
+    # short move towards their bases (no crossing of the bases' line)
     placement: str = "table"
     chute_centres: tuple[tuple[float, float], ...] = ((0.15, -0.97), (0.15, 0.97))  # m, x y of arm 1's and arm 2's
     chute_inner: tuple[float, float] = (0.34, 0.3)  # m inside the walls, x and y (the longest block, wood, is 0.18 m)
     chute_wall_height: float = 0.1  # m above its floor, the belt top's level
     drop_height: float = 0.03  # m: a block is let go with its bottom this far above the chute's walls
     drop_lower: float = 0.03  # m the block is lowered over the chute before it is let go
-    chute_rest_wait: float = 1.0  # s the arm waits over its chute, at most, for a dropped block to come to rest
+    chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
     chute_block_busy: float = 8.5  # s: block_busy with the chutes (measured: 7.6 s median, 8.5 s p90 at 4 a minute)
+    trough_depth: float = 0.1  # m: the slender objects' trough's floor below the belt top (its rim is the belt top)
+    chute_rod_busy: float = 9.0  # s: rod_busy with the trough
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
@@ -110,6 +114,11 @@ class CellConfig:
         """The dispatcher's estimate of a block's pick, start to home, for this placement."""
         return self.chute_block_busy if self.placement == "chute" else self.block_busy
 
+    @property
+    def rod_busy_s(self) -> float:
+        """The dispatcher's estimate of a two-arm pick, start to home, for this placement."""
+        return self.chute_rod_busy if self.placement == "chute" else self.rod_busy
+
     def validate(self) -> None:
         check(self.belt_speed > 0, f"cell.belt_speed must be > 0 m/s, got {self.belt_speed}")
         check(self.rate > 0, f"cell.rate must be > 0 objects per minute, got {self.rate}")
@@ -136,7 +145,8 @@ class CellConfig:
               f"cell.chute_centres must give x, y for each of the two arms, got {self.chute_centres}")
         check(len(self.chute_inner) == 2 and min(self.chute_inner) > 0,
               f"cell.chute_inner must be two sizes > 0 m, got {self.chute_inner}")
-        for name in ("chute_wall_height", "drop_height", "drop_lower", "chute_rest_wait", "chute_block_busy"):
+        for name in ("chute_wall_height", "drop_height", "drop_lower", "chute_rest_wait", "chute_block_busy",
+                     "trough_depth", "chute_rod_busy"):
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         check(len(self.held_step_s) == 2 and min(self.held_step_s) >= 0,
               f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")

@@ -96,14 +96,15 @@ def placement_outcome(world: PickPlaceWorld, seq: SequenceConfig,
                       obj: objects.ForeignObject | None = None) -> tuple[str, str]:
     """Outcome and detail of a finished placement: inside the placement area's rim, resting on
     its table, and still (the hull of ``obj``, by default the task's object)."""
-    d, scene = world.data, world.scene
+    d = world.data
     obj = obj if obj is not None else world.task.target.obj
     rot = d.xmat[world.object_body].reshape(3, 3)
     v = objects.posed(obj.mesh.vertices, rot, d.xpos[world.object_body])
     if not world.inside_placement(d, margin=-1e-3, obj=obj):
         return "missed_placement", f"object at {np.round(d.xpos[world.object_body], 3).tolist()}"
-    if abs(v[:, 2].min() - scene.belt_top) > 0.01:
-        return "missed_placement", f"object bottom {v[:, 2].min():.3f} m, table top {scene.belt_top:.3f} m"
+    floor = world.placement_floor()
+    if abs(v[:, 2].min() - floor) > 0.01:
+        return "missed_placement", f"object bottom {v[:, 2].min():.3f} m, floor {floor:.3f} m"
     speed = float(np.linalg.norm(d.cvel[world.object_body][3:]))
     if speed > seq.rest_speed:
         return "not_at_rest", f"object still moving at {speed:.3f} m/s"

@@ -31,7 +31,7 @@ from mjx_grasp.pick_place.script import PHASES, Plan, Script
 from mjx_grasp.pick_place.sweep import plan_is_clear
 from mjx_grasp.pick_place.task import PickPlaceTask, grip_width
 from mjx_grasp.pick_place.trajectory import Unreachable, ik_path, lerp, raised, ramp, step_durations, wrist3_branches
-from mjx_grasp.pick_place.transfer import TURNS, add_transfer, transfer_turns
+from mjx_grasp.pick_place.transfer import TURNS, add_drop_turn, add_transfer, transfer_turns
 from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PickPlaceWorld
 
 # the conveyor cell imports the planner's vocabulary from here
@@ -130,7 +130,8 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
     transfer (to the mirror point, moved ``place_shift`` in x and y, one arm turning ``turn``
     round), place, release, retreat and settle; returns the first step after the release.
     With ``drop`` (3,), one arm swings to that TCP point and lowers to its height instead (over
-    a chute: the release lets the object fall)."""
+    a chute: the release lets the object fall, and the plan ends with it); two arms turn the
+    object along the trough and bring their TCPs' centre there (``add_drop_turn``)."""
     n = seq.interp_steps
     lift = seq.lift_height if lift is None else lift
     top = raised(grasp, lift)
@@ -138,14 +139,20 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
     # proportionally fewer steps (each step takes at least ``seq.script_min_step``)
     scaled = (lambda metres: n) if drop is None else (lambda metres: max(4, math.ceil(n * metres / seq.lift_height)))
     script.line("lift", grasp, top, scaled(lift), FINGERS_CLOSED, yaw)
-    if drop is not None:  # the base rotation's end moved from the mirror point to over the drop point
-        a = script.arms[0]
-        rel = top[a] - script.world.bases[a]
-        to = np.asarray(drop, float) - script.world.bases[a]
-        place_shift = (float(to[0] + rel[0]), float(to[1] - rel[1]))
-    ends = add_transfer(script, top, yaw, n, place_shift, turn)
+    if drop is not None and script.world.task.dual:  # turned along the trough, towards the bases
+        ends = add_drop_turn(script, top, yaw, n, drop)
+    else:
+        if drop is not None:  # the base rotation's end moved from the mirror point to over the drop point
+            a = script.arms[0]
+            rel = top[a] - script.world.bases[a]
+            to = np.asarray(drop, float) - script.world.bases[a]
+            place_shift = (float(to[0] + rel[0]), float(to[1] - rel[1]))
+        ends = add_transfer(script, top, yaw, n, place_shift, turn)
     low = ends.copy()
-    low[:, 2] = grasp[:, 2] + seq.place_clearance if drop is None else drop[2]
+    if drop is None:
+        low[:, 2] = grasp[:, 2] + seq.place_clearance
+    else:  # the drop point's height for its TCP (two arms: for their centre, each kept at its own)
+        low[:, 2] = drop[2] + grasp[:, 2] - grasp[list(script.arms), 2].mean()
     # a base rotation turned the fingers with it: keep their yaw from here on
     place_yaw = {a: kinematics.finger_yaw(script.last(a)) for a in script.arms}
     script.line("place", ends, low, scaled(float(np.max(ends[:, 2] - low[:, 2]))), FINGERS_CLOSED, place_yaw)
@@ -154,8 +161,9 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
     held, around = finger_openings(script.world.task, seq)
     script.hold("release", seq.open_steps, ramp(held, around, seq.open_steps), fingers_from=held)
     attached_until = script.steps
-    script.line("retreat", low, raised(low, seq.retreat_height), seq.retreat_steps, around, place_yaw)
-    script.hold("settle", seq.settle_steps, around)
+    if drop is None:  # a placed object is let settle under the raised gripper; a dropped one falls away from it
+        script.line("retreat", low, raised(low, seq.retreat_height), seq.retreat_steps, around, place_yaw)
+        script.hold("settle", seq.settle_steps, around)
     return attached_until
 
 

@@ -4,6 +4,9 @@ One arm: a base rotation at constant height (the radius changing linearly if the
 moves), the shorter way round if that is clear, else away from the other arm (``TURNS``).
 Two arms: both TCPs moved in lock step along -x at constant y and height (Eq. 34-41), so the
 grasp points keep their distance, crossing the bases' line where both arms keep a tool-down pose.
+Two arms that let their object go into a trough in front of the platform (the conveyor cell's
+chutes, ``add_drop_turn``) move it as one rigid body instead: turned along the trough and carried
+towards the bases, never across their line.
 """
 
 from __future__ import annotations
@@ -73,6 +76,37 @@ def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
     script.add("transfer", {a: ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
     ends = top.copy()
     ends[a] = path[-1]
+    return ends
+
+
+# share of a two-arm drop move over which the object turns (it is turned well before it nears
+# the platform's face, which its ends would otherwise swing into)
+TURN_SHARE = 0.5
+
+
+def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int, centre: np.ndarray) -> np.ndarray:
+    """Two arms: carry the held object in n steps as one rigid body from above the belt (TCPs
+    ``top`` (2, 3)) until the TCPs' centre is over ``centre`` (x, y; height kept) with the
+    line between the grasp points along y (the object turned the shorter way, about the
+    centre, over the first ``TURN_SHARE`` of the move); each gripper turns with it. Returns
+    where the TCPs end (2, 3)."""
+    arms = list(script.arms)
+    c0 = top[arms].mean(0)
+    axis = top[arms[1]] - top[arms[0]]
+    psi = math.atan2(axis[1], axis[0])
+    turn = (math.pi / 2 - psi + math.pi / 2) % math.pi - math.pi / 2  # to +y or -y, whichever is nearer
+    s = np.arange(1, n + 1) / n
+    angle = turn * np.minimum(1.0, s / TURN_SHARE)
+    c1 = np.array([centre[0], centre[1], c0[2]])
+    centres = c0 + s[:, None] * (c1 - c0)
+    cos, sin = np.cos(angle), np.sin(angle)
+    moves, ends = {}, top.copy()
+    for a in arms:
+        r = top[a] - c0
+        path = centres + np.stack([cos * r[0] - sin * r[1], sin * r[0] + cos * r[1], np.full(n, r[2])], -1)
+        moves[a] = ik_path(path, script.world.bases[a], script.last(a), yaw[a] + angle)
+        ends[a] = path[-1]
+    script.add("transfer", moves, FINGERS_CLOSED)
     return ends
 
 

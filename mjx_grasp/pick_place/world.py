@@ -205,6 +205,10 @@ class PickPlaceWorld:
         rows, cols = np.nonzero((diff * diff).sum(-1) < reach * reach)
         return np.stack([first[rows], second[cols]], -1)
 
+    def placement_floor(self) -> float:
+        """The height a placed object rests at (the placement table's top)."""
+        return self.scene.belt_top
+
     def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj: objects.ForeignObject | None = None) -> bool:
         """The object's hull (``obj``'s, by default the task's) lies within the placement
         area's rim (footprint only)."""
