@@ -499,9 +499,9 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(con
 
 
 def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
-    """The chutes are real bins: a block let go over arm 1's chute falls onto its floor (the
-    belt top's level) inside its walls, and the placement judge says so; the same block on
-    the belt is inside no placement, and a rod's view keeps the table's rule."""
+    """The chutes are real bins: a block let go over arm 1's chute falls onto its floor (sunk
+    below the belt top) inside its walls, and the placement judge says so; the same block on
+    the belt is inside no placement, nor in a rod's bin (the trough)."""
     import copy
 
     import mujoco
@@ -524,7 +524,7 @@ def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
     assert not view.inside_placement(world.data)  # on the belt
     (x0, y0), (x1, y1) = world.chute_of(0)
     q = world.qpos_adr[0]
-    world.data.qpos[q: q + 3] = [(x0 + x1) / 2, (y0 + y1) / 2, SCENE.belt_top + cfg.chute_wall_height + 0.08]
+    world.data.qpos[q: q + 3] = [(x0 + x1) / 2, (y0 + y1) / 2, SCENE.belt_top + 0.05]
     world.data.qvel[world.dof_adr[0]: world.dof_adr[0] + 6] = 0.0
     for _ in range(1000):  # 2 s: it falls 0.1 m past the walls and settles
         mujoco.mj_step(world.model, world.data)
@@ -533,7 +533,7 @@ def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
     rod_view = copy.copy(view)
     rod_view.task = copy.copy(task)
     rod_view.task.arms = (0, 1)
-    assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # the table's rule: not there
+    assert rod_view.task.dual and not rod_view.inside_placement(world.data)  # not in the trough
 
 
 def _one_object_world(placed, cfg: CellConfig):
@@ -567,9 +567,34 @@ def test_a_rod_let_go_over_the_trough_comes_to_rest_on_its_floor():
     world.data.qvel[world.dof_adr[0]: world.dof_adr[0] + 6] = 0.0
     for _ in range(1000):  # 2 s: it falls past the rim onto the floor and settles
         mujoco.mj_step(world.model, world.data)
-    assert view.placement_floor() == pytest.approx(SCENE.belt_top - cfg.trough_depth)
+    assert view.placement_floor() == pytest.approx(SCENE.belt_top - cfg.chute_depth)
     assert view.inside_placement(world.data, margin=0.01)
     assert placement_outcome(view, SequenceConfig()) == ("success", "")
+
+
+def test_a_rod_hanging_over_the_belts_edge_rides_past_a_chute():
+    """Nothing of the bins stands above the belt top: a rod that a failed pick left askew on
+    the belt, hanging over its near edge above arm 2's chute, rides past the chute at the
+    belt's speed (a chute wall at the belt's side would catch it, and the jammed rod would
+    brake the belt)."""
+    import mujoco
+
+    cfg = CellConfig(placement="chute", minutes=0.1)
+    rod = objects.make_rod(np.random.default_rng(7))
+    half = float(rod.mbb.extents[0]) / 2
+    overhang = 0.1  # m past the belt's near edge, over the chute's inside
+    centre_x = SCENE.belt_x[0] - overhang + half * math.sin(0.45)
+    placed = lay_on_belt(rod, np.array([centre_x, 0.55]), math.pi / 2 - 0.45, SCENE.belt_top)
+    world = _one_object_world(placed, cfg)
+    world.feed(0)
+    y0 = float(world.pose(0)[0][1])
+    seconds = 6.0
+    for _ in range(int(seconds / world.model.opt.timestep)):
+        mujoco.mj_step(world.model, world.data)
+    p, _ = world.pose(0)
+    assert p[1] - y0 == pytest.approx(cfg.belt_speed * seconds, rel=0.05)  # past the chute (y 0.82-1.12)
+    assert p[2] > SCENE.belt_top  # still on the belt
+    assert world.data.qvel[world.belt_dof] == pytest.approx(cfg.belt_speed, rel=0.01)
 
 
 def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the_bases_line():
@@ -596,7 +621,7 @@ def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the
         assert ok
     grasp = world.tcp_points(q)
     drop = view.drop_point(grasp)
-    lift = cfg.drop_height + cfg.drop_lower
+    lift = cfg.drop_lifts[0]
     plan = make_carry_plan(view, q, seq, lift=lift, drop=drop)
     table = make_carry_plan(view, q, seq)
     assert plan is not None and table is not None

@@ -40,22 +40,27 @@ KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "
 
 
 CHUTE_WALL = 0.01  # m: half the thickness of a chute's walls and floor
+# m: the bins' walls end this far below the belt top, so that an object hanging over the belt's
+# edge slides past them instead of catching on their edges
+RIM_BELOW_BELT = 0.01
 
 
 def _add_chutes(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> None:
-    """A bin beside the belt for each arm: a floor at the belt top's level (objects rest on it
-    like on the placement table) and four walls ``chute_wall_height`` high. The walls are
-    obstacles for the arms' links as the platform is; objects land inside (a chute that
-    empties into a bunker: the cell clears what lands in it once its pick has ended)."""
-    (ix, iy), h, t = cell.chute_inner, cell.chute_wall_height, CHUTE_WALL
+    """A bin beside the belt for each arm, sunk ``chute_depth`` below the belt top: a floor and
+    four walls whose tops are just below the belt top's level (a chute that empties into a bunker: the
+    cell clears what lands in it once its pick has ended). Nothing of it rises above the belt
+    top, where no arm goes, so an arm never meets it and an object riding the belt past it,
+    even one that hangs over the belt's edge, slides by."""
+    (ix, iy), t = cell.chute_inner, CHUTE_WALL
+    h, top = cell.chute_depth - RIM_BELOW_BELT, -RIM_BELOW_BELT  # the walls' height and their tops
     rgba = [0.55, 0.4, 0.15, 1.0]
     for a, (cx, cy) in enumerate(cell.chute_centres):
         body = spec.worldbody.add_body(name=f"chute{a + 1}", pos=[cx, cy, scene.belt_top])
-        parts = [("floor", (ix / 2 + 2 * t, iy / 2 + 2 * t, t), (0.0, 0.0, -t), scene_lib.CARRIER_BIT),
-                 ("wall_near", (t, iy / 2 + 2 * t, h / 2), (-ix / 2 - t, 0.0, h / 2), scene_lib.WORLD_BIT),
-                 ("wall_far", (t, iy / 2 + 2 * t, h / 2), (ix / 2 + t, 0.0, h / 2), scene_lib.WORLD_BIT),
-                 ("wall_left", (ix / 2, t, h / 2), (0.0, -iy / 2 - t, h / 2), scene_lib.WORLD_BIT),
-                 ("wall_right", (ix / 2, t, h / 2), (0.0, iy / 2 + t, h / 2), scene_lib.WORLD_BIT)]
+        parts = [("floor", (ix / 2 + 2 * t, iy / 2 + 2 * t, t), (0.0, 0.0, -cell.chute_depth - t), scene_lib.CARRIER_BIT),
+                 ("wall_near", (t, iy / 2 + 2 * t, h / 2), (-ix / 2 - t, 0.0, top - h / 2), scene_lib.WORLD_BIT),
+                 ("wall_far", (t, iy / 2 + 2 * t, h / 2), (ix / 2 + t, 0.0, top - h / 2), scene_lib.WORLD_BIT),
+                 ("wall_left", (ix / 2, t, h / 2), (0.0, -iy / 2 - t, top - h / 2), scene_lib.WORLD_BIT),
+                 ("wall_right", (ix / 2, t, h / 2), (0.0, iy / 2 + t, top - h / 2), scene_lib.WORLD_BIT)]
         for name, half, pos, bits in parts:
             g = body.add_geom(name=f"chute{a + 1}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
                               rgba=rgba)
@@ -72,22 +77,20 @@ def trough_inside(cell: CellConfig, scene: SceneConfig) -> tuple[np.ndarray, np.
 
 
 def _add_trough(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> None:
-    """The trough for rods and long wood (see ``trough_inside``): its floor ``trough_depth``
-    below the belt top and its walls no higher than the belt top, so that nothing of it stands
-    where an arm moves (no arm goes below the belt top's plane)."""
+    """The trough for rods and long wood (see ``trough_inside``), sunk like the chutes: its
+    floor ``chute_depth`` below the belt top, its walls' tops just below the belt top."""
     (x0, y0), (x1, y1) = trough_inside(cell, scene)
     t = CHUTE_WALL
-    floor = scene.belt_top - cell.trough_depth
+    floor = scene.belt_top - cell.chute_depth
+    h = cell.chute_depth - RIM_BELOW_BELT  # the end walls' height
     under_belt = scene.belt_top - scene.belt_thickness  # the far wall rises to the slab's underside
     cx = (x0 + x1) / 2
     body = spec.worldbody.add_body(name="trough", pos=[0.0, 0.0, 0.0])
     parts = [("floor", ((x1 - x0) / 2 + t, (y1 - y0) / 2 + 2 * t, t), (cx + t, 0.0, floor - t), scene_lib.CARRIER_BIT),
              ("wall_far", (t, (y1 - y0) / 2 + 2 * t, (under_belt - floor) / 2), (x1 + t, 0.0, (under_belt + floor) / 2),
               scene_lib.WORLD_BIT),
-             ("wall_left", ((x1 - x0) / 2, t, cell.trough_depth / 2), (cx, y0 - t, floor + cell.trough_depth / 2),
-              scene_lib.WORLD_BIT),
-             ("wall_right", ((x1 - x0) / 2, t, cell.trough_depth / 2), (cx, y1 + t, floor + cell.trough_depth / 2),
-              scene_lib.WORLD_BIT)]
+             ("wall_left", ((x1 - x0) / 2, t, h / 2), (cx, y0 - t, floor + h / 2), scene_lib.WORLD_BIT),
+             ("wall_right", ((x1 - x0) / 2, t, h / 2), (cx, y1 + t, floor + h / 2), scene_lib.WORLD_BIT)]
     for name, half, pos, bits in parts:
         g = body.add_geom(name=f"trough_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
                           rgba=[0.55, 0.4, 0.15, 1.0])
@@ -171,17 +174,16 @@ class CellWorld(PickPlaceWorld):
 
     def drop_point(self, grasp: np.ndarray) -> np.ndarray | None:
         """Where a carry from the grasp points ``grasp`` (2, 3) lets its object go, or None
-        (the table). A block: its arm's TCP over the middle of its chute, high enough that the
-        block's bottom (at the belt top at the grip) clears the walls by ``drop_height``. A
-        slender object: the centre of both TCPs over the middle of the trough, the object
-        turned along it and moved along it as far as its length needs to fit, its bottom
-        ``drop_height`` above the trough's rim (the belt top)."""
+        (the table), its object's bottom (at the belt top at the grip) ``drop_height`` above the
+        bins' rims (the belt top). A block: its arm's TCP over the middle of its chute. A
+        slender object: the centre of both TCPs over the middle of the trough, the object turned
+        along it and moved along it as far as its length needs to fit."""
         if not self.drops():
             return None
         cell, arms = self.cell, self.task.arms
         if not self.task.dual:
             x, y = cell.chute_centres[arms[0]]
-            return np.array([x, y, grasp[arms[0], 2] + cell.chute_wall_height + cell.drop_height])
+            return np.array([x, y, grasp[arms[0], 2] + cell.drop_height])
         low, high = trough_inside(cell, self.scene)
         centre = grasp[list(arms)].mean(0)
         half = float(np.max(self.task.target.obj.mbb.extents)) / 2 + cell.drop_height
@@ -189,10 +191,10 @@ class CellWorld(PickPlaceWorld):
         return np.array([(low[0] + high[0]) / 2, y, centre[2] + cell.drop_height])
 
     def placement_floor(self) -> float:
-        """The height a placed object rests at: the trough's floor for a slender object let go
-        into it, else the belt top's (the table and the chutes)."""
-        if self.drops() and self.task.dual:
-            return self.scene.belt_top - self.cell.trough_depth
+        """The height a placed object rests at: a bin's floor for an object let go into it,
+        else the table's."""
+        if self.drops():
+            return self.scene.belt_top - self.cell.chute_depth
         return super().placement_floor()
 
     def inside_placement(self, d: mujoco.MjData, margin: float = 0.0, obj=None) -> bool:

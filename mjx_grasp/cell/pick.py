@@ -308,10 +308,8 @@ class CellPick(Episode):
         drop = self._drop(grasp)
         options = list(carry_options(self.world, grasp, self.seq))
         if drop is not None:  # one landing, the bin: only the lifts and the ways round differ,
-            # and first a lift just over the walls (a chute's; the trough's rim is the belt top)
-            walls = 0.0 if self.world.task.dual else self.cfg.chute_wall_height
-            low = walls + self.cfg.drop_height + self.cfg.drop_lower
-            options = list(dict.fromkeys([(low, 0.0, turn) for _, _, turn in options]
+            # and first the low lifts (the bins' rims are the belt top)
+            options = list(dict.fromkeys([(low, 0.0, turn) for low in self.cfg.drop_lifts for _, _, turn in options]
                                          + [(lift, 0.0, turn) for lift, _, turn in options]))
         for lift, offset, turn in options:
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
@@ -412,14 +410,16 @@ class CellPick(Episode):
 
     def _way_home(self, order: tuple[int, ...], fold: bool = False) -> list[np.ndarray]:
         """The moves (joint targets (K, 2, 6) each) that take the arms of ``order`` home one
-        after the other: each up first if its gripper is low, then a joint move (with
-        ``fold``: folded first, then its base turned home)."""
+        after the other: each up first if its gripper is low (``_straight_home`` aside), then
+        a joint move (with ``fold``: folded first, then its base turned home)."""
         w = self.world
         q = self.q_cmd.copy()
         parts = []
         for a in order:
-            p = w.tcp_of(a, q[a])
-            raised = self._raised(a, q) if p[2] < w.scene.belt_top + self.cfg.return_safe_height else None
+            home = q.copy()
+            home[a] = w.home_q[a]
+            low = w.tcp_of(a, q[a])[2] < w.scene.belt_top + self.cfg.return_safe_height
+            raised = self._raised(a, q) if low and not self._straight_home(q, home, fold) else None
             if raised is not None:  # else straight to the joint move
                 parts.append(raised)
                 q = raised[-1].copy()
@@ -433,6 +433,12 @@ class CellPick(Episode):
             q = home
         return parts
 
+    def _straight_home(self, q: np.ndarray, home: np.ndarray, fold: bool) -> bool:
+        """Whether a low gripper may go home by the joint move alone, not raised first: only
+        from over a bin it has just dropped into (elsewhere the rule of the raise stands), and
+        only where that move's sweep touches nothing."""
+        return self.dropped_at is not None and not fold and self._swept_clear(_joint_move(q, home, self.cfg))
+
     def _way_home_together(self, fold: bool = False) -> list[np.ndarray]:
         """Both arms home at once: each gripper that is low up first (both together), then one
         joint move of both (the moves ``_way_home`` makes one arm after the other; with
@@ -440,8 +446,9 @@ class CellPick(Episode):
         w = self.world
         q = self.q_cmd.copy()
         parts = []
-        raised = [self._raised(a, q) if w.tcp_of(a, q[a])[2] < w.scene.belt_top + self.cfg.return_safe_height else None
-                  for a in range(N_AGENTS)]
+        low = [w.tcp_of(a, q[a])[2] < w.scene.belt_top + self.cfg.return_safe_height for a in range(N_AGENTS)]
+        straight = any(low) and self._straight_home(q, w.home_q.copy(), fold)
+        raised = [self._raised(a, q) if low[a] and not straight else None for a in range(N_AGENTS)]
         if any(r is not None for r in raised):
             path = q[None].repeat(self.cfg.return_steps, 0)
             for a, r in enumerate(raised):

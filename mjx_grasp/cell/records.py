@@ -51,7 +51,9 @@ class ObjectRecord:
                 "arrival_s": round(self.arrival, 2), "first_seen_s": _r(self.first_seen),
                 "pick_start_s": _r(a.start) if a else None, "pick_end_s": _r(a.end) if a else None,
                 "cycle_time_s": _r(a.cycle_time) if a else None, "left_s": _r(self.left),
-                "centre_error_mm": _r(None if self.centre_error is None else 1000 * self.centre_error, 1)}
+                "centre_error_mm": _r(None if self.centre_error is None else 1000 * self.centre_error, 1),
+                "picks": [{"arms": [x + 1 for x in t.arms], "start_s": _r(t.start), "outcome": t.outcome,
+                           "detail": t.detail} for t in self.attempts]}
 
 
 def _r(x: float | None, n: int = 2) -> float | None:

@@ -70,13 +70,16 @@ class CellConfig:
     placement: str = "table"
     chute_centres: tuple[tuple[float, float], ...] = ((0.15, -0.97), (0.15, 0.97))  # m, x y of arm 1's and arm 2's
     chute_inner: tuple[float, float] = (0.34, 0.3)  # m inside the walls, x and y (the longest block, wood, is 0.18 m)
-    chute_wall_height: float = 0.1  # m above its floor, the belt top's level
+    # m: the chutes' and the trough's floors below the belt top; their rims are at the belt top's
+    # level, so nothing of them stands in an arm's way or in that of an object riding the belt
+    chute_depth: float = 0.1
     drop_height: float = 0.03  # m: a block is let go with its bottom this far above the chute's walls
-    drop_lower: float = 0.03  # m the block is lowered over the chute before it is let go
+    # m above the grasp: the lifts a carry into a bin tries first (the low one just clears the
+    # rims, the next the platform's end), before the pick and place's lift heights
+    drop_lifts: tuple[float, ...] = (0.06, 0.16)
     chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
-    chute_block_busy: float = 8.5  # s: block_busy with the chutes (measured: 7.6 s median, 8.5 s p90 at 4 a minute)
-    trough_depth: float = 0.1  # m: the slender objects' trough's floor below the belt top (its rim is the belt top)
-    chute_rod_busy: float = 9.0  # s: rod_busy with the trough
+    chute_block_busy: float = 7.0  # s: block_busy with the chutes (measured: 5.8 s median, 6.6 s p90 at 4 a minute)
+    chute_rod_busy: float = 8.0  # s: rod_busy with the trough (measured: 5.8 s median, 7.7 s p90 at 4 a minute)
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
@@ -145,11 +148,12 @@ class CellConfig:
               f"cell.chute_centres must give x, y for each of the two arms, got {self.chute_centres}")
         check(len(self.chute_inner) == 2 and min(self.chute_inner) > 0,
               f"cell.chute_inner must be two sizes > 0 m, got {self.chute_inner}")
-        for name in ("chute_wall_height", "drop_height", "drop_lower", "chute_rest_wait", "chute_block_busy",
-                     "trough_depth", "chute_rod_busy"):
+        for name in ("chute_depth", "drop_height", "chute_rest_wait", "chute_block_busy", "chute_rod_busy"):
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         check(len(self.held_step_s) == 2 and min(self.held_step_s) >= 0,
               f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")
+        check(len(self.drop_lifts) >= 1 and min(self.drop_lifts) > self.drop_height,
+              f"cell.drop_lifts must be heights > drop_height ({self.drop_height} m), got {self.drop_lifts}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")

@@ -79,16 +79,11 @@ def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
     return ends
 
 
-# share of a two-arm drop move over which the object turns (it is turned well before it nears
-# the platform's face, which its ends would otherwise swing into)
-TURN_SHARE = 0.5
-
-
 def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int, centre: np.ndarray) -> np.ndarray:
     """Two arms: carry the held object in n steps as one rigid body from above the belt (TCPs
     ``top`` (2, 3)) until the TCPs' centre is over ``centre`` (x, y; height kept) with the
     line between the grasp points along y (the object turned the shorter way, about the
-    centre, over the first ``TURN_SHARE`` of the move); each gripper turns with it. Returns
+    centre, evenly along the move: the grip bears the least torque); each gripper turns with it. Returns
     where the TCPs end (2, 3)."""
     arms = list(script.arms)
     c0 = top[arms].mean(0)
@@ -96,7 +91,7 @@ def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int
     psi = math.atan2(axis[1], axis[0])
     turn = (math.pi / 2 - psi + math.pi / 2) % math.pi - math.pi / 2  # to +y or -y, whichever is nearer
     s = np.arange(1, n + 1) / n
-    angle = turn * np.minimum(1.0, s / TURN_SHARE)
+    angle = turn * s
     c1 = np.array([centre[0], centre[1], c0[2]])
     centres = c0 + s[:, None] * (c1 - c0)
     cos, sin = np.cos(angle), np.sin(angle)
