@@ -597,6 +597,49 @@ def test_a_rod_hanging_over_the_belts_edge_rides_past_a_chute():
     assert world.data.qvel[world.belt_dof] == pytest.approx(cfg.belt_speed, rel=0.01)
 
 
+def test_a_carrys_sweep_sees_the_coal_move_on_with_the_belt():
+    """Once the object is off the belt the coal rides on under it: a block held 3 cm above the
+    belt for 4 s, a coal lump 0.25 m upstream, is clear of the lump in a still sweep and
+    meets it in the cell's sweep, which moves the belt's slab (and the coal on it) by the
+    belt's travel at each step; what rides the belt is the slab and the objects lying on it."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.cell.cell_world import CellWorld
+    from mjx_grasp.cell.stream import CoalLump
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place import Plan, plan_is_clear
+    from mjx_grasp.pick_place.task import grasp_task
+
+    cfg, seq = CellConfig(placement="chute", minutes=0.1), SequenceConfig()
+    rng = np.random.default_rng(8)
+    block = lay_on_belt(objects.make_gangue(rng), np.array([0.65, 0.0]), 0.0, SCENE.belt_top)
+    neighbour = lay_on_belt(objects.make_wood(rng), np.array([0.65, 0.5]), 0.0, SCENE.belt_top)
+    lump = objects.make_coal(rng)
+    stream = Stream(arrivals=[Arrival(index=0, time=0.0, placed=block), Arrival(index=1, time=0.0, placed=neighbour)],
+                    coal_meshes=[lump], coal=[CoalLump(mesh=0, placed=lay_on_belt(lump, np.array([0.65, -0.25]), 0.0,
+                                                                                    SCENE.belt_top))], horizon=1.0)
+    world = CellWorld(stream, cfg, SCENE, EnvConfig())
+    world.feed(0)
+    world.feed(1)
+    task = grasp_task(block, (0,), SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, (0,))
+    riders = view.belt_riders(world.data)
+    assert set(riders.tolist()) == {world.belt_qpos, world.qpos_adr[1] + 1}  # the slab and the neighbour, not its own
+    q = world.home_q.copy()
+    steps = []
+    for up in (0.0, 0.03):
+        q[0], ok = kinematics.ik_near(task.grasp[0] + np.array([0.0, 0.0, up]) - world.bases[0], world.home_q[0])
+        assert ok
+        steps.append(q.copy())
+    k = 40
+    path = np.stack([steps[0]] + [steps[1]] * (k - 1))
+    held = np.full((k, 2), 0.07)
+    hover = Plan(q=path, fingers=held, phase=np.full(k, 5), tcp=np.zeros((k, 2, 3)), attached_from=0,
+                 attached_until=k + 1, duration=np.full(k, 0.1))  # no landing within the plan
+    assert plan_is_clear(view, hover, fence_margin=seq.fence_margin)
+    assert not plan_is_clear(view, hover, fence_margin=seq.fence_margin, belt_speed=cfg.belt_speed)
+    assert world.data.qpos[world.belt_qpos] == 0.0  # the sweep works on a scratch copy
+
+
 def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the_bases_line():
     """A rod lying askew far across the belt: the carry into the trough turns it along the
     trough and moves it towards the bases, its TCPs never over the platform (let alone across

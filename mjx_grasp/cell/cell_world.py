@@ -39,6 +39,7 @@ KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "
              "rod": (0.45, 0.47, 0.5, 1.0)}
 
 
+RIDER_HEIGHT = 0.3  # m: a free body whose centre is this low over the belt lies on it (the tallest lies lower)
 CHUTE_WALL = 0.01  # m: half the thickness of a chute's walls and floor
 # m: the bins' walls end this far below the belt top, so that an object hanging over the belt's
 # edge slides past them instead of catching on their edges
@@ -166,6 +167,19 @@ class CellWorld(PickPlaceWorld):
         """The inside of arm ``arm``'s chute in x and y: its low and high corners (2,) each."""
         centre, half = np.asarray(self.cell.chute_centres[arm], float), np.asarray(self.cell.chute_inner, float) / 2
         return centre - half, centre + half
+
+    def belt_riders(self, d: mujoco.MjData) -> np.ndarray:
+        """The belt slab's joint (which carries the coal) and every stream object lying on the
+        belt in ``d``, but the view's own object and those a sweep leaves out: their y's qpos
+        addresses."""
+        on_belt = [self.belt_qpos]
+        lo, hi = self.scene.belt_x
+        for adr in self.qpos_adr:
+            x, _, z = d.qpos[adr: adr + 3]
+            if adr != self.object_qpos and adr not in self.sweep_hidden and lo <= x <= hi and \
+                    self.scene.belt_top < z < self.scene.belt_top + RIDER_HEIGHT:
+                on_belt.append(adr + 1)
+        return np.array(on_belt, int)
 
     def drops(self) -> bool:
         """Whether this view's object is let go over a bin (with the cell's chutes: a block

@@ -273,26 +273,31 @@ class CellPick(Episode):
 
     def _clear(self, plan) -> bool:
         """The plan swept with the detected box in the grippers: no arm touches anything else
-        (a neighbour on the belt, coal, the other arm), the box touches nothing on the way,
-        and it lands inside the placement area."""
+        (a neighbour on the belt, coal, the other arm), the box touches nothing on the way
+        (the coal and the neighbours moving on with the belt), and it lands inside the
+        placement area."""
         with self.cell.probing(self.world, self._believed()) as probe:
-            return plan_is_clear(probe, plan, fence_margin=self.seq.fence_margin)
+            return plan_is_clear(probe, plan, fence_margin=self.seq.fence_margin, belt_speed=self.world.belt_speed)
 
     def _first_plan(self):
         """As the pick and place's, with the landing kept inside the placement area for the detected
-        box (an object may lie anywhere across the belt), and swept with it. The carry is
+        box (an object may lie anywhere across the belt), and swept with it; the fingers turn
+        on the way down (``CellConfig.turn_descending``) where that plan is clear. The carry is
         planned again at the grip, where the belt will have taken the object, so where no
         whole sequence from here is clear the approach alone will do (swept; the carry's own
         sweep then comes at the grip)."""
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         drop = self._drop()
-        for turn in transfer_turns(self.world, self.world.task.grasp):
-            plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop)
-            if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
-                plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop)
-            if plan is not None and self._clear(plan):
-                return plan
+        for descending in dict.fromkeys((self.cfg.turn_descending, False)):  # the faster approach first
+            for turn in transfer_turns(self.world, self.world.task.grasp):
+                plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop,
+                                 turn_descending=descending)
+                if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
+                    plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
+                                     turn_descending=descending)
+                if plan is not None and self._clear(plan):
+                    return plan
         plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
         if plan is not None and not self._clear(plan):
             raise FenceStop("the approach from the reached pose would touch something (swept with the detected box)")

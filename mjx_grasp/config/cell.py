@@ -53,8 +53,9 @@ class CellConfig:
     # rule, the paper's 50); in operation a few steps show the arm has settled on its point
     reach_hold_steps: int | None = None
     # s each step of that hold adds to a block's / a rod's lead (the leads below are for the
-    # policy's own hold): 50 -> 5 steps shortened the reach by 0.9 s / 1.2 s (median, 4 a minute)
-    held_step_s: tuple[float, float] = (0.02, 0.027)
+    # policy's own hold): 50 -> 5 steps shortened a block's start to grip by 0.9 s and a rod's by
+    # 2.3 s (medians at 4 a minute: the arms met the object with no wait)
+    held_step_s: tuple[float, float] = (0.02, 0.05)
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
@@ -73,14 +74,17 @@ class CellConfig:
     # m: the chutes' and the trough's floors below the belt top; their rims are at the belt top's
     # level, so nothing of them stands in an arm's way or in that of an object riding the belt
     chute_depth: float = 0.1
-    drop_height: float = 0.03  # m: a block is let go with its bottom this far above the chute's walls
-    # m above the grasp: the lifts a carry into a bin tries first (the low one just clears the
-    # rims, the next the platform's end), before the pick and place's lift heights
+    drop_height: float = 0.06  # m: an object is let go with its bottom this far above its bin's rim (the belt top)
+    # m above the grasp: the lifts a carry into a bin tries first (the low one carries the object
+    # at its drop height, the next clears the platform's end), before the pick and place's lifts
     drop_lifts: tuple[float, ...] = (0.06, 0.16)
     chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
     chute_block_busy: float = 7.0  # s: block_busy with the chutes (measured: 5.8 s median, 6.6 s p90 at 4 a minute)
     chute_rod_busy: float = 8.0  # s: rod_busy with the trough (measured: 5.8 s median, 7.7 s p90 at 4 a minute)
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
+    # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
+    # by a joint move at the pre-grasp point first (the pick and place's, the paper's)
+    turn_descending: bool = True
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
     dispatch_period: float = 0.1  # s between the dispatcher's decisions
@@ -152,8 +156,8 @@ class CellConfig:
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
         check(len(self.held_step_s) == 2 and min(self.held_step_s) >= 0,
               f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")
-        check(len(self.drop_lifts) >= 1 and min(self.drop_lifts) > self.drop_height,
-              f"cell.drop_lifts must be heights > drop_height ({self.drop_height} m), got {self.drop_lifts}")
+        check(len(self.drop_lifts) >= 1 and min(self.drop_lifts) >= self.drop_height,
+              f"cell.drop_lifts must be heights >= drop_height ({self.drop_height} m), got {self.drop_lifts}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")

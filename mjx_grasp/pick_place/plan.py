@@ -78,7 +78,7 @@ def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: n
 
 def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
               footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True,
-              drop: np.ndarray | None = None) -> Plan | None:
+              drop: np.ndarray | None = None, turn_descending: bool = False) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
@@ -87,7 +87,10 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     the landing moves as ``landing_shift`` keeps them inside the placement area. ``turn``: the
     one-arm transfer's way round (``TURNS``). Without ``carry`` the plan ends with the grip
     (on a moving belt, where the carry is planned at the grip: ``make_carry_plan``). ``drop``
-    (3,): one arm's TCP point to let the object go from (over a chute) instead of a landing."""
+    (3,): one arm's TCP point to let the object go from (over a chute) instead of a landing.
+    ``turn_descending``: the fingers turn to the grasp yaw on the way down, over its upper
+    ``TURN_DESCENDING_SHARE``, instead of by a joint move at the pre-grasp point before it (the
+    conveyor cell's faster approach; the pick and place keeps the paper's align then descend)."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
@@ -96,7 +99,8 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     options = list(by_arm.values())
     for choice in itertools.product(*options):
         try:
-            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry, drop)
+            return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry, drop,
+                              turn_descending)
         except Unreachable:
             continue
     return None
@@ -104,15 +108,18 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
 
 def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
                shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True,
-               drop: np.ndarray | None = None) -> Plan:
+               drop: np.ndarray | None = None, turn_descending: bool = False) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
     script = Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
-    script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
-    # fully open on the way down: the object may lie a little otherwise than planned
-    script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
+    if turn_descending:
+        script.add("descend", _turning_descent(script, align_wrist3, seq.descend_steps), FINGERS_OPEN)
+    else:
+        script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
+        # fully open on the way down: the object may lie a little otherwise than planned
+        script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
     # the fingers close at finger_speed, then hold closed (shortest steps) until the timeout
     closing = abs(FINGERS_OPEN - FINGERS_CLOSED) / seq.finger_speed
     waiting = max(1, math.ceil((seq.grip_timeout - closing) / seq.script_min_step))
@@ -191,6 +198,32 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
     except Unreachable:
         return None
     return script.finish(0, attached_until)
+
+
+# share of a turning descent (from its top) over which the fingers turn to the grasp yaw: they
+# have turned while still well above the object
+TURN_DESCENDING_SHARE = 0.4
+
+
+def _turning_descent(script: Script, wrist3: dict[int, float], n: int) -> dict[int, np.ndarray]:
+    """Joint targets in n steps from the reached pose straight down to the grasp point, the
+    fingers turning from their reached yaw to the grasp yaw (on the wrist3 branch of
+    ``wrist3[arm]``) over the descent's upper ``TURN_DESCENDING_SHARE``, fully open."""
+    task, moves = script.world.task, {}
+    s = np.arange(1, n + 1) / n
+    share = np.minimum(1.0, s / TURN_DESCENDING_SHARE)[:, None]
+    for a in script.arms:
+        q0 = script.last(a)
+        start = script.world.tcp_of(a, q0)
+        q_branch = q0.copy()
+        q_branch[5] = wrist3[a]
+        turned = ik_path(lerp(start, task.grasp[a], n), script.world.bases[a], q_branch, task.finger_yaw)
+        kept = turned.copy()  # the reached finger yaw held: wrist3 follows the base's turn
+        kept[:, 5] = q0[5] + (turned[:, 0] - q0[0])
+        moves[a] = kept + share * (turned - kept)
+        if np.any(moves[a] < kinematics.JOINT_LIMITS[:, 0]) or np.any(moves[a] > kinematics.JOINT_LIMITS[:, 1]):
+            raise Unreachable("the turning descent leaves the joint limits")
+    return moves
 
 
 def _align(script: Script, wrist3: dict[int, float], n: int) -> dict[int, np.ndarray]:

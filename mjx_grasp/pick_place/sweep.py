@@ -15,14 +15,17 @@ SWEEP_HIDDEN_AT = (0.0, 0.0, -50.0)  # where a sweep puts the bodies it leaves o
 
 def plan_is_clear(world: PickPlaceWorld, plan: Plan, attached_pose: mujoco.MjData | None = None,
                   attach: bool = True, fence_margin: float = SequenceConfig.fence_margin,
-                  placement_margin: float = SequenceConfig.placement_plan_margin) -> bool:
+                  placement_margin: float = SequenceConfig.placement_plan_margin, belt_speed: float = 0.0) -> bool:
     """Kinematic sweep of the scripted part with the object attached to the gripper:
     no arm contact with anything but the held object, the arms never closer than the fence's
     ``fence_margin`` (the run would stop there), no object contact with the platform,
     the coal or the placement rim on the way, and a landing ``placement_margin`` inside the
     placement area. The object sits in the gripper as the task places it, or as it is in
     ``attached_pose`` (the data of a grip already made). Without ``attach`` only the arms are
-    swept (the object stays where it is; its landing is the caller's to check)."""
+    swept (the object stays where it is; its landing is the caller's to check). With
+    ``belt_speed`` (m/s) what rides the belt (``world.belt_riders``) moves on under the carry:
+    from the lift on, each step sees it where the belt will have taken it by then (before the
+    lift the gripper follows the belt, so nothing moves relative to it)."""
     m, d, index = world.model, world.scratch, world.index
     t = world.task.target
     lead = world.task.arms[0]
@@ -41,8 +44,12 @@ def plan_is_clear(world: PickPlaceWorld, plan: Plan, attached_pose: mujoco.MjDat
         obj0[:3, 3] = attached_pose.xpos[world.object_body]
     rel = np.linalg.inv(tcp0) @ obj0
     qpos = index.arm_qpos.ravel()
+    riders = world.belt_riders(d) if belt_speed else np.zeros(0, int)  # qpos addresses of their y
+    ridden = d.qpos[riders].copy()
+    travel = belt_speed * np.cumsum(np.where(np.arange(len(plan.q)) >= plan.attached_from, plan.duration, 0.0))
     for k in range(len(plan.q)):
         d.qpos[qpos] = plan.q[k].ravel()
+        d.qpos[riders] = ridden + travel[k]
         d.qpos[index.finger_qpos] = plan.fingers[k][:, None]
         if attach and plan.attached_from <= k < plan.attached_until:
             mujoco.mj_kinematics(m, d)

@@ -205,6 +205,11 @@ class PickPlaceWorld:
         rows, cols = np.nonzero((diff * diff).sum(-1) < reach * reach)
         return np.stack([first[rows], second[cols]], -1)
 
+    def belt_riders(self, d: mujoco.MjData) -> np.ndarray:
+        """The qpos addresses of the y coordinates that ride the belt in ``d`` (a plan's sweep
+        moves them on: ``sweep.plan_is_clear``): none here (the pick and place sweeps a still scene)."""
+        return np.zeros(0, int)
+
     def placement_floor(self) -> float:
         """The height a placed object rests at (the placement table's top)."""
         return self.scene.belt_top
