@@ -417,11 +417,16 @@ def parser() -> argparse.ArgumentParser:
 def _add_cell_options(p: argparse.ArgumentParser) -> None:
     """The cell's placement and the reach's hold, for ``conveyor`` and ``conveyor-sweep``."""
     from mjx_grasp import cli
+    from mjx_grasp.config import PLACEMENTS, CellConfig
 
-    p.add_argument("--placement", choices=("table", "chute"), default="table",
-                   help="where blocks go: the table behind the arms (default) or a chute beside the belt for each arm")
-    p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=None, metavar="STEPS",
-                   help="steps the reach holds its point before the approach (default: the policy's own, 50)")
+    default = CellConfig()
+    p.add_argument("--placement", choices=PLACEMENTS, default=default.placement,
+                   help="where objects go: chute (default), a chute beside the belt for each arm's blocks and a trough "
+                        "in front of the platform for slender objects; table, the placement area behind the arms "
+                        "(the paper's)")
+    p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
+                   metavar="STEPS", help=f"steps the reach holds its point before the approach (default "
+                                         f"{default.reach_hold_steps}; the policy's own: 50)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,16 +1,18 @@
 """The conveyor cell's capacity: the most objects any dispatcher could remove, against arrivals.
 
     python bench/cell_capacity.py POLICY [--rates 1 2 4] [--seeds 101 102 ...] [--minutes 10]
-        [--belt-speed 0.1] [--busy 11/13 8/10 6/8 4/5]
+        [--belt-speed 0.1] [--placement chute|table] [--reach-hold STEPS] [--busy 7/8 6/7 5/6 4/5]
 
 For each rate and stream seed, every arrival's pick windows are planned from its true box as it
 lands (``Cell.true_windows``: a perfect camera; the picks are not run), and the exact best
 schedule (``capacity.best_schedule``) is found for each pair of busy times (block / rod, seconds
-an arm is held from a pick's start until it is home; the cell's dispatcher assumes
-``CellConfig.block_busy`` / ``rod_busy``, and docs/conveyor_cell.md has the measured pick
-times). One JSON line per rate and seed, then one summary line per rate:
-the bound's share of the arrivals over all seeds, at each busy pair. This says what a rate asks
-of the cell before any pick runs (docs/conveyor_cell.md, "Capacity").
+an arm is held from a pick's start until it is free again; the first pair by default is what the
+cell's dispatcher assumes for the placement, ``CellConfig.block_busy_s`` / ``rod_busy_s``, and
+docs/conveyor_cell.md has the measured pick times). The placement and the reach's hold shape the
+windows (a rod's band depends on where it is carried; the leads on the hold). One JSON line per
+rate and seed, then one summary line per rate: the bound's share of the arrivals over all seeds,
+at each busy pair. This says what a rate asks of the cell before any pick runs
+(docs/conveyor_cell.md, "Capacity").
 """
 
 from __future__ import annotations
@@ -33,15 +35,24 @@ def main() -> None:
     p.add_argument("--seeds", type=cli.seed, nargs="+", default=list(range(101, 109)))
     p.add_argument("--minutes", type=cli.minutes, default=10.0)
     p.add_argument("--belt-speed", type=cli.moving_belt_speed, default=0.1)
-    p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=[(11.0, 13.0), (8.0, 10.0), (6.0, 8.0), (4.0, 5.0)],
-                   help="block/rod busy seconds; the first pair is CellConfig's block_busy / rod_busy")
+    from mjx_grasp.config import PLACEMENTS, CellConfig
+
+    default = CellConfig()
+    p.add_argument("--placement", choices=PLACEMENTS, default=default.placement)
+    p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
+                   metavar="STEPS")
+    p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=None,
+                   help="block/rod busy seconds (default: the dispatcher's for the placement, then 6/7 5/6 4/5)")
     args = p.parse_args()
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_grasp.cell import Cell, capacity
-    from mjx_grasp.config import CellConfig, ConfigError
+    from mjx_grasp.config import ConfigError
     from mjx_grasp.rundir import RunDirError, load_trained
+
+    placed = CellConfig(placement=args.placement, reach_hold_steps=args.reach_hold)
+    busy = args.busy or [(placed.block_busy_s, placed.rod_busy_s), (6.0, 7.0), (5.0, 6.0), (4.0, 5.0)]
 
     try:
         policy, trained = load_trained(args.policy)
@@ -49,10 +60,11 @@ def main() -> None:
     except (cli.CliError, ConfigError, RunDirError, ValueError) as e:
         sys.exit(cli.error(str(e)))
     for rate in args.rates:
-        total = {f"{b:g}/{r:g}": 0 for b, r in args.busy}
+        total = {f"{b:g}/{r:g}": 0 for b, r in busy}
         arrived = 0
         for seed in args.seeds:
-            cfg = CellConfig(belt_speed=args.belt_speed, rate=rate, minutes=args.minutes)
+            cfg = CellConfig(belt_speed=args.belt_speed, rate=rate, minutes=args.minutes, placement=args.placement,
+                             reach_hold_steps=args.reach_hold)
             cell = Cell(policy, cfg, seed, trained.env)
             try:
                 windows = cell.true_windows()
@@ -61,13 +73,14 @@ def main() -> None:
             recs = cell.records
             row = {"rate_per_minute": rate, "seed": seed, "objects": len(recs),
                    "slender": sum(r.true_mode == "dual" for r in recs), "with_a_window": len(windows)}
-            for block, rod in args.busy:
-                most = capacity.best_schedule(windows, CellConfig(block_busy=block, rod_busy=rod)).most
+            for block, rod in busy:
+                most = capacity.best_schedule(windows, cell.cfg.with_busy(block, rod)).most  # its leads: the hold's
                 row[f"most_removable_{block:g}/{rod:g}"] = most
                 total[f"{block:g}/{rod:g}"] += most if most is not None else 0
             arrived += len(recs)
             print(json.dumps(row), flush=True)
         print(json.dumps({"rate_per_minute": rate, "belt_speed": args.belt_speed, "minutes": args.minutes,
+                          "placement": args.placement, "reach_hold_steps": args.reach_hold,
                           "seeds": args.seeds, "objects": arrived,
                           "most_removable_share": {k: round(v / arrived, 4) for k, v in total.items()}}), flush=True)
 

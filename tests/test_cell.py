@@ -222,7 +222,7 @@ def test_box_of_points_stands_on_the_belt():
 
 
 # --------------------------------------------------------------------------- dispatcher -----
-CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, block_busy=11.0, rod_busy=14.0)
+CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, placement="table", block_busy=11.0, rod_busy=14.0)
 
 
 def _c(key: int, arms: tuple[int, ...], opens: float, closes: float) -> dispatch.Candidate:
@@ -420,7 +420,7 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
 
     policy, trained = conveyor_policy
     rng = np.random.default_rng(11)
-    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0)
+    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0, placement="table", reach_hold_steps=None)  # the paper's
     kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_rod, 0.65, math.pi / 2), (objects.make_wood, 0.7, -0.5)]
     arrivals = []
     for i, (make, x, yaw) in enumerate(kinds):
@@ -474,7 +474,7 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(con
 
     policy, trained = conveyor_policy
     rng = np.random.default_rng(11)
-    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0, placement="chute")
+    cell_cfg = CellConfig(minutes=0.5, coal_per_metre=2.0)  # the defaults: chutes, a 5-step hold
     # the stream of the table's short run (test_a_short_run_removes_well_spaced_blocks_and_a_rod)
     kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_rod, 0.65, math.pi / 2), (objects.make_wood, 0.7, -0.5)]
     arrivals = [Arrival(index=i, time=1.0 + 16.0 * i, placed=lay_on_belt(make(rng), np.array([x, cell_cfg.feed_y]), yaw,
@@ -495,7 +495,7 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(con
     assert records[1].attempts[-1].phase_time["transfer"] < 1.2  # towards the bases, not past them to the table
     assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
     assert summary["pick_time_s"]["dual"]["phases_median"]["home"] < 1.5  # from the table: back along the carry, ~1.8 s
-    assert summary["placement"] == "chute" and summary["reach_hold_steps"] is None
+    assert summary["placement"] == "chute" and summary["reach_hold_steps"] == 5
 
 
 def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():

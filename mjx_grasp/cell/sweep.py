@@ -8,7 +8,7 @@ import json
 import pathlib
 from typing import Any
 
-from mjx_grasp.config import BELT_REACHES
+from mjx_grasp.config import BELT_REACHES, CellConfig
 from mjx_grasp.files import atomic_write, worker_pool
 
 SWEEP_FILES = ("conveyor_sweep.json", "conveyor_sweep.md", "conveyor_sweep.png")
@@ -16,7 +16,7 @@ GOOD_REMOVAL = 0.9  # the sweep reports the largest rate that removes at least t
 
 
 def _run(policy_path: str, rate: float, minutes: float, belt_speed: float, seed: int, belt_reach: str,
-         placement: str = "table", reach_hold: int | None = None) -> dict[str, Any]:
+         placement: str, reach_hold: int | None) -> dict[str, Any]:
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -31,8 +31,9 @@ def _run(policy_path: str, rate: float, minutes: float, belt_speed: float, seed:
 
 
 def conveyor_sweep(policy_path: pathlib.Path, rates: list[float], minutes: float, belt_speed: float, seed: int,
-                   workers: int = 1, progress: bool = False, belt_reach: str = BELT_REACHES[0], placement: str = "table",
-                   reach_hold: int | None = None) -> dict[str, Any]:
+                   workers: int = 1, progress: bool = False, belt_reach: str = BELT_REACHES[0],
+                   placement: str = CellConfig.placement, reach_hold: int | None = CellConfig.reach_hold_steps
+                   ) -> dict[str, Any]:
     jobs = [(str(policy_path), float(r), minutes, belt_speed, seed, belt_reach, placement, reach_hold)
             for r in sorted(set(rates))]
     bar = None
@@ -102,7 +103,7 @@ def plot_sweep(result: dict[str, Any], path: pathlib.Path) -> pathlib.Path:
     ax2.set_ylabel("picks per minute (both arms)", color="tab:orange")
     placement = result.get("placement", "table")
     hold = result.get("reach_hold_steps")
-    extra = ("" if placement == "table" else f", blocks into {placement}s") + ("" if hold is None else f", hold {hold}")
+    extra = ("" if placement == "table" else ", into chutes and the trough") + ("" if hold is None else f", hold {hold}")
     ax.set_title(f"belt {result['belt_speed']} m/s, {result['minutes']:g} simulated minutes per rate, seed {result['seed']}"
                  + extra, fontsize=10)
     fig.tight_layout()

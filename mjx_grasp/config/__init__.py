@@ -21,7 +21,7 @@ from mjx_grasp.config.base import (
     SERVO_CYCLE,
     ConfigError,
 )
-from mjx_grasp.config.cell import CameraConfig, CellConfig
+from mjx_grasp.config.cell import PLACEMENTS, CameraConfig, CellConfig
 from mjx_grasp.config.presets import (
     CONVEYOR_ENV_STEPS,
     CONVEYOR_MAX_SPEED,
@@ -38,7 +38,7 @@ from mjx_grasp.config.training import AgentConfig, TrainConfig
 
 __all__ = [
     "BELT_REACHES", "COMPLETION_RULES", "CONVEYOR_ENV_STEPS", "CONVEYOR_MAX_SPEED", "CONVEYOR_RAMP", "EVAL_ACTORS",
-    "FOREIGN_KINDS", "ROBUSTNESS_NOISES",
+    "FOREIGN_KINDS", "PLACEMENTS", "ROBUSTNESS_NOISES",
     "PRESETS", "SERVO_CYCLE", "TRAINING_DISTURBANCE",
     "AgentConfig", "CameraConfig", "CellConfig", "ConfigError", "DisturbanceConfig", "EnvConfig", "EstimatorConfig",
     "RewardConfig", "SceneConfig", "SequenceConfig", "TrainConfig",

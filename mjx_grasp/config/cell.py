@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from mjx_grasp.config.base import FOREIGN_KINDS, check
@@ -51,7 +52,7 @@ class CellConfig:
     fence_wait: float = 3.0  # s an arm waits for the virtual fence before its pick is given up
     # steps the reach must hold the done radius before the approach starts (None: the policy's own
     # rule, the paper's 50); in operation a few steps show the arm has settled on its point
-    reach_hold_steps: int | None = None
+    reach_hold_steps: int | None = 5
     # s each step of that hold adds to a block's / a rod's lead (the leads below are for the
     # policy's own hold): 50 -> 5 steps shortened a block's start to grip by 0.9 s and a rod's by
     # 2.3 s (medians at 4 a minute: the arms met the object with no wait)
@@ -68,7 +69,7 @@ class CellConfig:
     # bin beside the belt for each arm, a quarter turn from its pick area, for blocks, and a
     # trough between the platform and the belt for slender objects, which both arms reach by a
     # short move towards their bases (no crossing of the bases' line)
-    placement: str = "table"
+    placement: str = "chute"
     chute_centres: tuple[tuple[float, float], ...] = ((0.15, -0.97), (0.15, 0.97))  # m, x y of arm 1's and arm 2's
     chute_inner: tuple[float, float] = (0.34, 0.3)  # m inside the walls, x and y (the longest block, wood, is 0.18 m)
     # m: the chutes' and the trough's floors below the belt top; their rims are at the belt top's
@@ -79,8 +80,8 @@ class CellConfig:
     # at its drop height, the next clears the platform's end), before the pick and place's lifts
     drop_lifts: tuple[float, ...] = (0.06, 0.16)
     chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
-    chute_block_busy: float = 7.0  # s: block_busy with the chutes (measured: 5.8 s median, 6.6 s p90 at 4 a minute)
-    chute_rod_busy: float = 8.0  # s: rod_busy with the trough (measured: 5.8 s median, 7.7 s p90 at 4 a minute)
+    chute_block_busy: float = 6.0  # s: block_busy with the chutes (measured: 4.8-5.0 s median, 6.0-6.3 s p90 at 4 a minute)
+    chute_rod_busy: float = 7.0  # s: rod_busy with the trough (measured: 4.8-5.7 s median, 6.3-7.0 s p90 at 4 a minute)
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
     # by a joint move at the pre-grasp point first (the pick and place's, the paper's)
@@ -120,6 +121,12 @@ class CellConfig:
     def block_busy_s(self) -> float:
         """The dispatcher's estimate of a block's pick, start to home, for this placement."""
         return self.chute_block_busy if self.placement == "chute" else self.block_busy
+
+    def with_busy(self, block: float, rod: float) -> CellConfig:
+        """This config with the dispatcher's busy estimates of its placement set to ``block`` / ``rod`` s."""
+        if self.placement == "chute":
+            return dataclasses.replace(self, chute_block_busy=block, chute_rod_busy=rod)
+        return dataclasses.replace(self, block_busy=block, rod_busy=rod)
 
     @property
     def rod_busy_s(self) -> float:
