@@ -54,10 +54,9 @@ class CellConfig:
     # rule, the paper's 50); in operation a few steps show the arm has settled on its point
     reach_hold_steps: int | None = 5
     # s each step of that hold adds to a block's / a rod's lead (the leads below are for the
-    # policy's own hold): 50 -> 5 steps shortened the reach by 0.9 s / 1.2 s (median, 4 a minute;
-    # a rod's arms then wait about 1 s at the meeting point, and a shorter lead only moved that
-    # second into a longer reach)
-    held_step_s: tuple[float, float] = (0.02, 0.027)
+    # policy's own hold): 50 -> 5 steps shortened a block's start to grip by 0.9 s and a rod's by
+    # 2.3 s (medians at 4 a minute: the arms met the object with no wait)
+    held_step_s: tuple[float, float] = (0.02, 0.05)
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
