@@ -292,7 +292,7 @@ class CellPick(Episode):
         for descending in dict.fromkeys((self.cfg.turn_descending, False)):  # the faster approach first
             for turn in transfer_turns(self.world, self.world.task.grasp):
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop,
-                                 turn_descending=descending)
+                                 turn_descending=descending, lift=None if drop is None else self.cfg.drop_lifts[0])
                 if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                     plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
                                      turn_descending=descending)

@@ -171,8 +171,9 @@ class WindowPlanner:
                 q[a] = q_a if reachable else q[a]
             if ok:
                 box, view = moved.target, w.view(i, moved, task.arms)
+                drop = view.drop_point(moved.grasp)  # into the trough: at the low lift the pick tries first
                 ok = make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos),
-                               drop=view.drop_point(moved.grasp)) is not None
+                               drop=drop, lift=None if drop is None else self.cfg.drop_lifts[0]) is not None
             feasible.append(bool(ok))
         run = dispatch.first_run(np.array(feasible, bool))
         return None if run is None else (start + run[0] * step, start + run[1] * step)

@@ -78,7 +78,7 @@ def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: n
 
 def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
               footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True,
-              drop: np.ndarray | None = None, turn_descending: bool = False) -> Plan | None:
+              drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
@@ -90,7 +90,8 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     (3,): one arm's TCP point to let the object go from (over a chute) instead of a landing.
     ``turn_descending``: the fingers turn to the grasp yaw on the way down, over its upper
     ``TURN_DESCENDING_SHARE``, instead of by a joint move at the pre-grasp point before it (the
-    conveyor cell's faster approach; the pick and place keeps the paper's align then descend)."""
+    conveyor cell's faster approach; the pick and place keeps the paper's align then descend).
+    ``lift``: the carry's lift height (default ``seq.lift_height``)."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
@@ -100,7 +101,7 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     for choice in itertools.product(*options):
         try:
             return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry, drop,
-                              turn_descending)
+                              turn_descending, lift)
         except Unreachable:
             continue
     return None
@@ -108,7 +109,7 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
 
 def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
                shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True,
-               drop: np.ndarray | None = None, turn_descending: bool = False) -> Plan:
+               drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
@@ -126,7 +127,7 @@ def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig
     script.hold("grip", seq.grip_close_steps + waiting,
                 np.r_[ramp(FINGERS_OPEN, FINGERS_CLOSED, seq.grip_close_steps), np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn, drop=drop) if carry else attached_from
+    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn, lift, drop) if carry else attached_from
     return script.finish(attached_from, attached_until)
 
 
