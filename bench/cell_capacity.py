@@ -1,7 +1,7 @@
 """The conveyor cell's capacity: the most objects any dispatcher could remove, against arrivals.
 
     python bench/cell_capacity.py POLICY [--rates 1 2 4] [--seeds 101 102 ...] [--minutes 10]
-        [--belt-speed 0.1] [--placement chute|table] [--reach-hold STEPS] [--busy 7/8 6/7 5/6 4/5]
+        [--belt-speed 0.1] [--placement chute|table] [--reach-hold STEPS] [--busy 6/7 5/6 4/5]
 
 For each rate and stream seed, every arrival's pick windows are planned from its true box as it
 lands (``Cell.true_windows``: a perfect camera; the picks are not run), and the exact best
@@ -42,7 +42,7 @@ def main() -> None:
     p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
                    metavar="STEPS")
     p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=None,
-                   help="block/rod busy seconds (default: the dispatcher's for the placement, then 6/7 5/6 4/5)")
+                   help="block/rod busy seconds (default: the dispatcher's for the placement, then 5/6 4/5)")
     args = p.parse_args()
     import os
 
@@ -52,7 +52,7 @@ def main() -> None:
     from mjx_grasp.rundir import RunDirError, load_trained
 
     placed = CellConfig(placement=args.placement, reach_hold_steps=args.reach_hold)
-    busy = args.busy or [(placed.block_busy_s, placed.rod_busy_s), (6.0, 7.0), (5.0, 6.0), (4.0, 5.0)]
+    busy = list(dict.fromkeys(args.busy or [(placed.block_busy_s, placed.rod_busy_s), (5.0, 6.0), (4.0, 5.0)]))
 
     try:
         policy, trained = load_trained(args.policy)
