@@ -19,7 +19,8 @@ moves reach the servos:
   ``CellConfig.fence_wait`` seconds before the pick is given up; a two-arm pick's own fence
   stop is immediate, as in the replay.
 - **Back home.** After its episode the arm returns to the home pose (the reach's start), raised
-  first if it is low, at the CR5's limits (two arms that carried a rod: back along the carry
+  first if it is low (from over a bin it has just dropped into: straight, where that is clear),
+  at the CR5's limits (two arms that carried a rod: back along the carry
   only as far as a clear joint move home needs, ``CellPick._go_home``).
 
 **One interface each way.** The loop drives a pick by ``start``, ``servo_targets`` (its arms'
@@ -289,13 +290,14 @@ class CellPick(Episode):
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         drop = self._drop()
+        lift = None if drop is None else self.cfg.drop_lifts[0]  # into a bin: the low lift the carry tries first
         for descending in dict.fromkeys((self.cfg.turn_descending, False)):  # the faster approach first
             for turn in transfer_turns(self.world, self.world.task.grasp):
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop,
-                                 turn_descending=descending, lift=None if drop is None else self.cfg.drop_lifts[0])
+                                 turn_descending=descending, lift=lift)
                 if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                     plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
-                                     turn_descending=descending)
+                                     turn_descending=descending, lift=lift)
                 if plan is not None and self._clear(plan):
                     return plan
         plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
