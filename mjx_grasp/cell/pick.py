@@ -297,7 +297,7 @@ class CellPick(Episode):
                                  turn_descending=descending, lift=lift)
                 if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                     plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
-                                     turn_descending=descending, lift=lift)
+                                     turn_descending=descending)
                 if plan is not None and self._clear(plan):
                     return plan
         plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
