@@ -640,6 +640,43 @@ def test_a_carrys_sweep_sees_the_coal_move_on_with_the_belt():
     assert world.data.qpos[world.belt_qpos] == 0.0  # the sweep works on a scratch copy
 
 
+def test_the_cells_approach_turns_the_fingers_on_the_way_down_and_grips_where_the_papers_does():
+    """The turning descent (the cell's approach): no align move, the fingers at the grasp yaw by
+    the descent's upper 40 %, the grip pose the one the paper's align then descend reaches, in
+    less time; the TCP goes straight down from the reached point."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place import PHASES, make_plan
+    from mjx_grasp.pick_place.plan import TURN_DESCENDING_SHARE
+    from mjx_grasp.pick_place.task import grasp_task
+
+    seq = SequenceConfig()
+    placed = lay_on_belt(objects.make_wood(np.random.default_rng(9)), np.array([0.6, -0.45]), 0.9, SCENE.belt_top)
+    world = _one_object_world(placed, CellConfig(minutes=0.1))
+    task = grasp_task(placed, (0,), SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, (0,))
+    q = world.home_q.copy()
+    q[0], ok = kinematics.ik_near(task.pregrasp[0] - world.bases[0], world.home_q[0])
+    assert ok
+    paper = make_plan(view, q, seq, carry=False)
+    turning = make_plan(view, q, seq, carry=False, turn_descending=True)
+    phases = [PHASES[i] for i in turning.phase]
+    assert "align" not in phases and "align" in [PHASES[i] for i in paper.phase]
+    down = turning.phase == PHASES.index("descend")
+    grip = int(np.flatnonzero(turning.phase == PHASES.index("grip"))[0])
+    assert np.allclose(turning.q[grip - 1, 0], paper.q[int(np.flatnonzero(paper.phase == PHASES.index("grip"))[0]) - 1, 0],
+                       atol=1e-6)
+    tcp = turning.tcp[down, 0]
+    assert np.allclose(tcp[:, :2], task.pregrasp[0, :2], atol=2e-3) and np.all(np.diff(tcp[:, 2]) < 0)
+    yaws = np.array([kinematics.finger_yaw(qk) for qk in turning.q[down, 0]])
+    turned = int(np.ceil(TURN_DESCENDING_SHARE * down.sum())) - 1
+    off = np.abs((yaws - task.finger_yaw + math.pi / 2) % math.pi - math.pi / 2)
+    assert off[0] > 0.2  # the reached pose's fingers lie otherwise: there is a turn to make
+    assert off[turned:].max() < 1e-6  # at the grasp yaw (either way round) from 40 % down on
+    paper_approach = paper.duration[np.isin(paper.phase, [PHASES.index("align"), PHASES.index("descend")])].sum()
+    assert turning.duration[down].sum() < paper_approach
+
+
 def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the_bases_line():
     """A rod lying askew far across the belt: the carry into the trough turns it along the
     trough and moves it towards the bases, its TCPs never over the platform (let alone across
