@@ -369,7 +369,7 @@ def parser() -> argparse.ArgumentParser:
     belt_reach(cv)
     cv.add_argument("--json", action="store_true", help="one JSON line per object, then the summary")
     cv.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (it shows with --json too)")
-    _add_cell_options(cv)
+    cli.add_cell_options(cv)
     cv.add_argument("--plots", type=cli.folder, default=None, help="folder for the timeline and throughput PNGs")
     cv.add_argument("--video", type=cli.file_path, default=None,
                     help="MP4 of the overhead and side views, 4 times faster than the cell (needs EGL or OSMesa)")
@@ -384,7 +384,7 @@ def parser() -> argparse.ArgumentParser:
     cs.add_argument("--workers", type=cli.bounded_int(1, 256, "the worker count"), default=1)
     cs.add_argument("--out", type=cli.folder, required=True, help="folder for conveyor_sweep.{json,md,png}")
     cs.add_argument("--overwrite", action="store_true", help="replace the sweep files already in --out")
-    _add_cell_options(cs)
+    cli.add_cell_options(cs)
     belt_reach(cs)
     cs.add_argument("--json", action="store_true", help="print only the JSON line")
     rb = sub.add_parser("robustness", help="the paper's Table 3: success under action noise, both modes")
@@ -412,21 +412,6 @@ def parser() -> argparse.ArgumentParser:
     x.add_argument("--onnx", type=cli.file_path, default=None)
     x.add_argument("--overwrite", action="store_true", help="replace policy files already there")
     return p
-
-
-def _add_cell_options(p: argparse.ArgumentParser) -> None:
-    """The cell's placement and the reach's hold, for ``conveyor`` and ``conveyor-sweep``."""
-    from mjx_grasp import cli
-    from mjx_grasp.config import PLACEMENTS, CellConfig
-
-    default = CellConfig()
-    p.add_argument("--placement", choices=PLACEMENTS, default=default.placement,
-                   help="where objects go: chute (default), a chute beside the belt for each arm's blocks and a trough "
-                        "in front of the platform for slender objects; table, the placement area behind the arms "
-                        "(the paper's)")
-    p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
-                   metavar="STEPS", help=f"steps the reach holds its point before the approach (default "
-                                         f"{default.reach_hold_steps}; the policy's own: 50)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,12 +35,7 @@ def main() -> None:
     p.add_argument("--seeds", type=cli.seed, nargs="+", default=list(range(101, 109)))
     p.add_argument("--minutes", type=cli.minutes, default=10.0)
     p.add_argument("--belt-speed", type=cli.moving_belt_speed, default=0.1)
-    from mjx_grasp.config import PLACEMENTS, CellConfig
-
-    default = CellConfig()
-    p.add_argument("--placement", choices=PLACEMENTS, default=default.placement)
-    p.add_argument("--reach-hold", type=cli.bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
-                   metavar="STEPS")
+    cli.add_cell_options(p)
     p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=None,
                    help="block/rod busy seconds (default: the dispatcher's for the placement, then 5/6 4/5)")
     args = p.parse_args()
@@ -48,7 +43,7 @@ def main() -> None:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from mjx_grasp.cell import Cell, capacity
-    from mjx_grasp.config import ConfigError
+    from mjx_grasp.config import CellConfig, ConfigError
     from mjx_grasp.rundir import RunDirError, load_trained
 
     placed = CellConfig(placement=args.placement, reach_hold_steps=args.reach_hold)

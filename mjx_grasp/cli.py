@@ -80,6 +80,21 @@ def busy_pair(text: str) -> tuple[float, float]:
     return block, rod
 
 
+def add_cell_options(p: argparse.ArgumentParser) -> None:
+    """The conveyor cell's placement and reach hold flags, with ``CellConfig``'s defaults
+    (``eval.py conveyor`` and ``conveyor-sweep``, ``bench/cell_capacity.py``)."""
+    from mjx_grasp.config import PLACEMENTS, CellConfig
+
+    default = CellConfig()
+    p.add_argument("--placement", choices=PLACEMENTS, default=default.placement,
+                   help="where objects go: chute (default), a chute beside the belt for each arm's blocks and a trough "
+                        "in front of the platform for slender objects; table, the placement area behind the arms "
+                        "(the paper's)")
+    p.add_argument("--reach-hold", type=bounded_int(1, 1000, "--reach-hold"), default=default.reach_hold_steps,
+                   metavar="STEPS", help=f"steps the reach holds its point before the approach (default "
+                                         f"{default.reach_hold_steps}; the policy's own: 50)")
+
+
 def check_sees_belt(source: pathlib.Path, cfg: Any, what: str) -> None:
     """A moving belt needs a policy that observes it (the conveyor preset's)."""
     if not cfg.env.observe_belt:

@@ -40,6 +40,7 @@ KIND_RGBA = {"gangue": (0.55, 0.5, 0.45, 1.0), "wood": (0.6, 0.42, 0.22, 1.0), "
 
 
 RIDER_HEIGHT = 0.3  # m: a free body whose centre is this low over the belt lies on it (the tallest lies lower)
+BIN_RGBA = (0.55, 0.4, 0.15, 1.0)
 CHUTE_WALL = 0.01  # m: half the thickness of a chute's walls and floor
 # m: the bins' walls end this far below the belt top, so that an object hanging over the belt's
 # edge slides past them instead of catching on their edges
@@ -54,7 +55,6 @@ def _add_chutes(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> No
     even one that hangs over the belt's edge, slides by."""
     (ix, iy), t = cell.chute_inner, CHUTE_WALL
     h, top = cell.chute_depth - RIM_BELOW_BELT, -RIM_BELOW_BELT  # the walls' height and their tops
-    rgba = [0.55, 0.4, 0.15, 1.0]
     for a, (cx, cy) in enumerate(cell.chute_centres):
         body = spec.worldbody.add_body(name=f"chute{a + 1}", pos=[cx, cy, scene.belt_top])
         parts = [("floor", (ix / 2 + 2 * t, iy / 2 + 2 * t, t), (0.0, 0.0, -cell.chute_depth - t), scene_lib.CARRIER_BIT),
@@ -62,10 +62,16 @@ def _add_chutes(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> No
                  ("wall_far", (t, iy / 2 + 2 * t, h / 2), (ix / 2 + t, 0.0, top - h / 2), scene_lib.WORLD_BIT),
                  ("wall_left", (ix / 2, t, h / 2), (0.0, -iy / 2 - t, top - h / 2), scene_lib.WORLD_BIT),
                  ("wall_right", (ix / 2, t, h / 2), (0.0, iy / 2 + t, top - h / 2), scene_lib.WORLD_BIT)]
-        for name, half, pos, bits in parts:
-            g = body.add_geom(name=f"chute{a + 1}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
-                              rgba=rgba)
-            g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
+        _add_bin_boxes(body, f"chute{a + 1}", parts)
+
+
+def _add_bin_boxes(body: mujoco.MjsBody, prefix: str, parts) -> None:
+    """A bin's boxes on ``body``: (name, half sizes, position, contact bits) each, named
+    ``prefix_name``; objects touch them, arms never go below the belt top where they are."""
+    for name, half, pos, bits in parts:
+        g = body.add_geom(name=f"{prefix}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
+                          rgba=list(BIN_RGBA))
+        g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
 
 
 def trough_inside(cell: CellConfig, scene: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -92,10 +98,7 @@ def _add_trough(spec: mujoco.MjSpec, cell: CellConfig, scene: SceneConfig) -> No
               scene_lib.WORLD_BIT),
              ("wall_left", ((x1 - x0) / 2, t, h / 2), (cx, y0 - t, floor + h / 2), scene_lib.WORLD_BIT),
              ("wall_right", ((x1 - x0) / 2, t, h / 2), (cx, y1 + t, floor + h / 2), scene_lib.WORLD_BIT)]
-    for name, half, pos, bits in parts:
-        g = body.add_geom(name=f"trough_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), pos=list(pos),
-                          rgba=[0.55, 0.4, 0.15, 1.0])
-        g.contype, g.conaffinity = bits, scene_lib.OBJECT_BIT
+    _add_bin_boxes(body, "trough", parts)
 
 
 def object_name(i: int) -> str:
@@ -172,14 +175,13 @@ class CellWorld(PickPlaceWorld):
         """The belt slab's joint (which carries the coal) and every stream object lying on the
         belt in ``d``, but the view's own object and those a sweep leaves out: their y's qpos
         addresses."""
-        on_belt = [self.belt_qpos]
+        adr = self.qpos_adr
+        x, z = d.qpos[adr], d.qpos[adr + 2]
         lo, hi = self.scene.belt_x
-        for adr in self.qpos_adr:
-            x, _, z = d.qpos[adr: adr + 3]
-            if adr != self.object_qpos and adr not in self.sweep_hidden and lo <= x <= hi and \
-                    self.scene.belt_top < z < self.scene.belt_top + RIDER_HEIGHT:
-                on_belt.append(adr + 1)
-        return np.array(on_belt, int)
+        top = self.scene.belt_top
+        riding = (lo <= x) & (x <= hi) & (top < z) & (z < top + RIDER_HEIGHT) & ~np.isin(
+            adr, (self.object_qpos, *self.sweep_hidden))
+        return np.r_[self.belt_qpos, adr[riding] + 1].astype(int)
 
     def drops(self) -> bool:
         """Whether this view's object is let go over a bin (with the cell's chutes: a block

@@ -54,8 +54,8 @@ class CellConfig:
     # rule, the paper's 50); in operation a few steps show the arm has settled on its point
     reach_hold_steps: int | None = 5
     # s each step of that hold adds to a block's / a rod's lead (the leads below are for the
-    # policy's own hold): 50 -> 5 steps shortened a block's start to grip by 0.9 s and a rod's by
-    # 2.3 s (medians at 4 a minute: the arms met the object with no wait)
+    # policy's own hold), so that with a shorter hold the arms meet the object with no wait at the
+    # meeting point (measured: docs/conveyor_cell.md, "The dispatcher")
     held_step_s: tuple[float, float] = (0.02, 0.05)
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
@@ -80,8 +80,10 @@ class CellConfig:
     # at its drop height, the next clears the platform's end), before the pick and place's lifts
     drop_lifts: tuple[float, ...] = (0.06, 0.16)
     chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
-    chute_block_busy: float = 6.0  # s: block_busy with the chutes (measured: 4.8-5.0 s median, 6.0-6.3 s p90 at 4 a minute)
-    chute_rod_busy: float = 7.0  # s: rod_busy with the trough (measured: 4.8-5.7 s median, 6.3-7.0 s p90 at 4 a minute)
+    # s: block_busy and rod_busy with the chutes and the trough, the 90th percentiles of their
+    # picks at 4 a minute (docs/conveyor_cell.md, "Measured: the cell at pace")
+    chute_block_busy: float = 6.0
+    chute_rod_busy: float = 7.0
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
     # by a joint move at the pre-grasp point first (the pick and place's, the paper's)
