@@ -597,6 +597,45 @@ def test_a_rod_hanging_over_the_belts_edge_rides_past_a_chute():
     assert world.data.qvel[world.belt_dof] == pytest.approx(cfg.belt_speed, rel=0.01)
 
 
+def test_objects_waiting_off_the_scene_sleep_until_the_feeder_lays_them_on_the_belt():
+    """The stream's objects wait in the model from the start: at rest there they sleep
+    (MuJoCo leaves them out of a step), the one laid on the belt wakes and rides it, and one
+    taken out falls asleep again; what is awake moves as it would with nothing asleep."""
+    import mujoco
+
+    from mjx_grasp.cell.cell_world import CellWorld
+
+    cfg = CellConfig(placement="chute", minutes=0.1)
+    rng = np.random.default_rng(8)
+    arrivals = [Arrival(index=i, time=0.0, placed=lay_on_belt(objects.make_gangue(rng), np.array([0.6, y]), 0.3,
+                                                               SCENE.belt_top))
+                for i, y in enumerate((-0.6, 0.0, 0.6))]
+    stream = Stream(arrivals=arrivals, coal_meshes=[], coal=[], horizon=1.0)
+    world, awake = CellWorld(stream, cfg, SCENE, EnvConfig()), CellWorld(stream, cfg, SCENE, EnvConfig())
+    awake.model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # the same cell, nothing sleeps
+    m, d = world.model, world.data
+    trees = m.body_treeid[world.bodies]
+
+    def step(n: int) -> None:
+        for w in (world, awake):
+            for _ in range(n):
+                mujoco.mj_step(w.model, w.data)
+
+    step(50)
+    assert np.all(d.tree_asleep[trees] >= 0)  # all three asleep off the scene
+    assert np.all(awake.data.tree_asleep[trees] < 0)
+    world.feed(1)
+    awake.feed(1)
+    y0 = float(world.pose(1)[0][1])
+    step(1000)  # 2 s on the belt
+    assert d.tree_asleep[trees[1]] < 0 and np.all(d.tree_asleep[trees[[0, 2]]] >= 0)
+    assert world.pose(1)[0][1] - y0 == pytest.approx(cfg.belt_speed * 2.0, rel=0.05)
+    np.testing.assert_allclose(world.pose(1)[0], awake.pose(1)[0], atol=1e-9)  # as if nothing slept
+    world.remove(1)
+    step(50)
+    assert d.tree_asleep[trees[1]] >= 0
+
+
 def test_a_carrys_sweep_sees_the_coal_move_on_with_the_belt():
     """Once the object is off the belt the coal rides on under it: a block held 3 cm above the
     belt for 4 s, a coal lump 0.25 m upstream, is clear of the lump in a still sweep and

@@ -119,6 +119,11 @@ class CellWorld(PickPlaceWorld):
         spec = scene_lib.build_spec(scene, env)
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.noslip_iterations = NOSLIP_ITERATIONS
+        # trees at rest and touching nothing awake sleep (MuJoCo skips them in every stage of a
+        # step): the stream's objects waiting off the scene, dozens in a long run, cost nothing
+        # until the feeder lays them on the belt (setting their pose wakes them); what rides the
+        # belt touches the driven slab, which never sleeps
+        spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
         upstream = (scene.belt_y[0] - cell.feed_y) + self.belt_speed * stream.horizon + 1.0
         slab = _driven_belt(spec, scene, upstream=upstream, segment=BELT_SEGMENT)
         add_camera(spec, cell.camera)
