@@ -327,7 +327,7 @@ def _most_by_brute_force(windows: dict[int, list[dispatch.Candidate]], cell: Cel
                     ready, ok = [-math.inf, -math.inf], True
                     for c in choice:
                         start = max([c.window.opens, *(ready[a] for a in c.arms)])
-                        if start > c.window.closes - dispatch.lead(c.arms, cell):
+                        if start > dispatch.last_start(c, cell):
                             ok = False
                             break
                         for a in c.arms:

@@ -44,7 +44,7 @@ def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig
     arms can take, each pick inside its window and holding its arms ``dispatch.busy``."""
     jobs = []
     for options in windows.values():
-        usable = tuple((c.arms, c.window.opens, c.window.closes - dispatch.lead(c.arms, cell), dispatch.busy(c.arms, cell))
+        usable = tuple((c.arms, c.window.opens, dispatch.last_start(c, cell), dispatch.busy(c.arms, cell))
                        for c in options)
         usable = tuple(u for u in usable if u[2] >= u[1])
         if usable:

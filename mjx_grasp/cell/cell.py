@@ -146,7 +146,7 @@ class Cell:
         found = self.planner.candidates(self.tracks, {j.index for j in self.jobs.values()})
         now = float(self.world.data.time)
         for c, _, _ in found:
-            if c.window.startable(now, dispatch.lead(c.arms, self.cfg)):
+            if c.window.opens <= now <= dispatch.last_start(c, self.cfg):
                 self.records[c.key].had_window = True
                 if not any(a in self.out_of_service for a in c.arms):
                     self.records[c.key].had_window_in_service = True
@@ -188,7 +188,8 @@ class Cell:
             now = float(self.world.data.time)
             meet_at = win.meeting_time(now, dispatch.lead(arms, self.cfg) - self.seq.approach_lead_time)
         pick = CellPick(self, view, i, arms, det.time, self.policy, self.seq,
-                        np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at)
+                        np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at,
+                        grip_by=win.closes)
         self.records[i].attempts.append(Attempt(arms=arms, start=float(self.world.data.time)))
         self.tracks.pop(i, None)
         self._launch(pick)

@@ -4,8 +4,8 @@ Each detected object becomes a job for one arm (a block) or both (a rod-like obj
 detected class. A job can start only inside its ``Window``: from when its arms may set off
 (its points are in their reachable areas, or, with an intercept, will be a reach later) until
 its grip, ``lead`` seconds after the start (a block's ``reach_lead``, a rod's
-``rod_reach_lead``), would fall after the points leave those areas; computed from the detected
-position and the belt's speed.
+``rod_reach_lead``), would fall after the points leave those areas, less the room for one late
+meeting (``last_start``); computed from the detected position and the belt's speed.
 
 The rule: **plan the queue, start what the best plan starts now.** Every dispatch looks
 ahead over the waiting jobs: for each order of the (at most ``CellConfig.plan_jobs``) most
@@ -135,6 +135,13 @@ def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
     return cell.rod_reach_lead if len(arms) == 2 else cell.reach_lead
 
 
+def last_start(c: Candidate, cell: CellConfig) -> float:
+    """The latest start of job ``c``: its grip a ``lead`` later, with room left for one late
+    meeting (``CellConfig.meet_again``: an object that came before its arms held its
+    meeting points is met again that much later) before its window closes."""
+    return c.window.closes - lead(c.arms, cell) - (cell.meet_again or 0.0)
+
+
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,
            busy_until: dict[int, float] | None = None, running: tuple[tuple[int, tuple[int, ...], float], ...] = (),
            clash: Clash | None = None) -> list[tuple[int, tuple[int, ...]]]:
@@ -145,7 +152,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     ``clash`` judges the waiting blocks against (None: no pair clashes)."""
     options: dict[int, list[Candidate]] = {}
     for c in candidates:
-        if c.window.closes - lead(c.arms, cell) >= now:  # it can still start, now or later
+        if last_start(c, cell) >= now:  # it can still start, now or later
             options.setdefault(c.key, []).append(c)
     if not options or not free:
         return []
@@ -153,7 +160,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     ready = {a: now if a in free else max(busy_until.get(a, now + cell.block_busy_s), now) for a in range(N_AGENTS)}
 
     def deadline(key: int) -> float:
-        return max(c.window.closes - lead(c.arms, cell) for c in options[key])
+        return max(last_start(c, cell) for c in options[key])
 
     keys = sorted(options, key=deadline)
     head, tail = keys[:cell.plan_jobs], keys[cell.plan_jobs:]
@@ -181,7 +188,7 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
             start = max([c.window.opens, *(ready[a] for a in c.arms)])
             if clash is not None and len(c.arms) == 1:
                 start = _after_clashes(c, start, [*running, *taken], cell, clash)
-            if start > c.window.closes - lead(c.arms, cell):
+            if start > last_start(c, cell):
                 continue
             # the arm that can start it first; of two at once, the one it has longer left with
             # (the object deeper in that arm's area: at the near end of the other's, the other

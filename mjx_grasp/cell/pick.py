@@ -50,6 +50,7 @@ from mjx_grasp.pick_place import (
     PickPlaceWorld,
     Placed,
     Plan,
+    TooLate,
     Unreachable,
     carry_options,
     ik_path,
@@ -104,9 +105,10 @@ class CellPick(Episode):
 
     def __init__(self, cell: PickHost, world: CellWorld, index: int, arms: tuple[int, ...], planned_at: float,
                  policy, seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
-                 meet_at: float | None = None) -> None:
+                 meet_at: float | None = None, grip_by: float | None = None) -> None:
         super().__init__(world, policy, seq, noise, rng)
         self.meet_at = meet_at  # s: with an intercept, when the arms meet the object (``dispatch.Window``)
+        self.grip_by = grip_by  # s: the last moment its window allows the grip (``dispatch.Window.closes``)
         self.cell, self.index, self.arms, self.reach_mode = cell, index, tuple(arms), reach
         self.cfg = cell.cfg
         self.others = [a for a in range(N_AGENTS) if a not in self.arms]
@@ -262,6 +264,21 @@ class CellPick(Episode):
         task.pregrasp, task.grasp = self._on_object(task.pregrasp), self._on_object(task.grasp)
         task.target.pos = self._on_object(task.target.pos[None])[0]
         self.planned_at = float(self.world.data.time)
+
+    def _meet_again(self) -> float | None:
+        """The object came before the arms held its meeting points: they meet it again
+        ``CellConfig.meet_again`` s of belt further on, still (a policy settles on a still
+        point sooner than it catches a moving one), or track it where that is None. Where
+        the grip after that meeting (the approach's lead later) would fall after the window
+        closes the pick is given up now: the object is lost either way, and the arms are free
+        the sooner."""
+        if self.cfg.meet_again is None:
+            return None
+        now = float(self.world.data.time)
+        if self.grip_by is not None and now + self.cfg.meet_again + self.seq.approach_lead_time > self.grip_by:
+            raise TooLate(f"the arms would meet it again too late for a grip inside its window (by {self.grip_by:.1f} s)")
+        self.met_again += 1
+        return self.world.belt_speed * self.cfg.meet_again
 
     def _grasp_as_settled(self) -> None:
         """The cell plans from its camera's detection, never from the true pose: the grasp

@@ -60,6 +60,7 @@ def pick_times(cell) -> dict[str, Any]:
         t = np.asarray(totals)
         out[label] = {"n": len(picks), "median": round(float(np.median(t)), 2), "p90": round(float(np.percentile(t, 90)), 2),
                       "max": round(float(t.max()), 2), "meeting_wait_median": round(float(np.median(waits)), 2),
+                      "met_again": int(sum(p.met_again > 0 for p in picks)),  # picks whose object came before the arms held
                       "phases_median": {k: round(float(np.median(v)), 2) for k, v in phases.items()
                                         if np.any(np.asarray(v) > 1e-9)}}
     return out

@@ -57,6 +57,10 @@ class CellConfig:
     # policy's own hold), so that with a shorter hold the arms meet the object with no wait at the
     # meeting point (measured: docs/conveyor_cell.md, "The dispatcher")
     held_step_s: tuple[float, float] = (0.02, 0.05)
+    # s: an object that reaches its meeting points before the arms hold them is met again this
+    # much belt travel further on, the arms holding still points again (None: they track its
+    # moving points, the pick and place's rule)
+    meet_again: float | None = 0.5
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
@@ -167,6 +171,8 @@ class CellConfig:
               f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")
         check(len(self.drop_lifts) >= 1 and min(self.drop_lifts) >= self.drop_height,
               f"cell.drop_lifts must be heights >= drop_height ({self.drop_height} m), got {self.drop_lifts}")
+        check(self.meet_again is None or self.meet_again > 0,
+              f"cell.meet_again must be > 0 s (or None), got {self.meet_again}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")

@@ -4,8 +4,10 @@ and on a moving belt the intercept: the arms wait where the object will be, or t
 
 ``ReachPhase`` is a base class of ``episode.Episode`` and runs on the episode's state: its
 world, sequence config, policy and disturbances, the commands ``q_cmd`` and ``finger_cmd``,
-the reach's report (``missed``, ``reach_end``, ``meet_wait``), and its hooks ``control`` (one
-commanded step) and ``_on_object`` (where given points are now), which a subclass may override.
+the reach's report (``missed``, ``reach_end``, ``meet_wait``, ``met_again``), and its hooks
+``control`` (one commanded step), ``_on_object`` (where given points are now) and
+``_meet_again`` (what the arms do when the object comes before they hold), which a subclass
+may override.
 """
 
 from __future__ import annotations
@@ -24,6 +26,11 @@ from mjx_grasp.pick_place.trajectory import lerp
 from mjx_grasp.pick_place.world import PickPlaceWorld
 
 
+class TooLate(Exception):
+    """The object came before the arms held its meeting points, and meeting it again further on
+    would grip it too late (``ReachPhase._meet_again``): the pick is given up at once."""
+
+
 class ReachPhase:
     """The episode's reach (see the module); ``Episode`` supplies the state and the hooks."""
 
@@ -37,6 +44,7 @@ class ReachPhase:
     rng: np.random.Generator
     meet: np.ndarray | None
     meet_wait: float
+    met_again: int
     reach_end: str
     missed: bool
     q_cmd: np.ndarray
@@ -59,7 +67,8 @@ class ReachPhase:
 
         On a moving belt with an intercept (``meet``) the targets are the meeting points, still,
         and the policy sees a stopped belt; arms that hold them wait there for the object, and
-        if it arrives first the targets become its moving points, tracked, from then on."""
+        if it arrives first the targets become its moving points, tracked, from then on (or,
+        where ``_meet_again`` says so, still points further along the belt)."""
         w, d, env = self.world, self.world.data, self.world.env
         has_target = np.zeros(N_AGENTS, bool)
         has_target[list(w.task.arms)] = True
@@ -98,14 +107,18 @@ class ReachPhase:
             self.control(q, self.finger_cmd, "reach", ride=has_target if tracking and not meeting else None)
             out_of_area = None
             if meeting and self._arrived():  # the object is here before the arms hold
-                meeting = False
                 now = self._on_object(w.task.pregrasp)
                 gap = np.linalg.norm(d.site_xpos[w.index.tcp_site] - now, axis=-1)[list(w.task.arms)]
                 if np.all(gap < env.reward.done_radius):  # the arms are on its points: the approach starts
                     self.reach_end = "arrived"
                     return True, k + 1
-                self.reach_end = "tracked"  # else the arms track its moving points from now on
-                state = state.replace(belt=belt)
+                ahead = self._meet_again()
+                if ahead is None:  # the arms track its moving points from now on
+                    meeting = False
+                    self.reach_end = "tracked"
+                    state = state.replace(belt=belt)
+                else:  # or meet it again, still, that much further along the belt
+                    self.meet = self.meet + np.array([0.0, ahead, 0.0])
             if w.belt_speed > 0:  # the targets are where the belt took the object (or will take it)
                 points = self._meeting_points() if meeting else self._on_object(w.task.pregrasp)
                 targets = np.where(has_target[:, None], points, tcp)
@@ -122,6 +135,13 @@ class ReachPhase:
                     self._wait_for_object()
                 return not self.missed, k + 1
         return False, env.episode_length
+
+    def _meet_again(self) -> float | None:
+        """Where the object reached the meeting points before the arms held them: None, the
+        arms track its moving points from there (the pick and place's rule); a distance (m),
+        the meeting points move that far along the belt and the arms hold them, still, again;
+        or ``TooLate`` raised where meeting it again comes too late for its grip."""
+        return None
 
     def _meeting_points(self) -> np.ndarray:
         """The object's pre-grasp points as they are now, carried along the belt to the meeting
