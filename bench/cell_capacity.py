@@ -5,13 +5,15 @@
 
 For each rate and stream seed, every arrival's pick windows are planned from its true box as it
 lands (``Cell.true_windows``: a perfect camera; the picks are not run), and the exact best
-schedule (``capacity.best_schedule``) is found for each pair of busy times (block / rod, seconds
-an arm is held from a pick's start until it is free again; the first pair by default is what the
-cell's dispatcher assumes for the placement, ``CellConfig.block_busy_s`` / ``rod_busy_s``, and
-docs/conveyor_cell.md has the measured pick times). The placement and the reach's hold shape the
+schedule (``capacity.best_schedule``) is found with the busy times the dispatcher predicts
+from each pick's planned motion ("predicted": ``dispatch.free_at``, where objects are dropped
+into bins) and for each pair of constant busy times (block / rod, seconds an arm is held from a
+pick's start until it is free again; by default the dispatcher's constants for the placement,
+``CellConfig.block_busy_s`` / ``rod_busy_s``, then 5/6 and 4/5; docs/conveyor_cell.md has the
+measured pick times). The placement and the reach's hold shape the
 windows (a rod's band depends on where it is carried; the leads on the hold). One JSON line per
 rate and seed, then one summary line per rate: the bound's share of the arrivals over all seeds,
-at each busy pair. This says what a rate asks of the cell before any pick runs
+predicted and at each busy pair. This says what a rate asks of the cell before any pick runs
 (docs/conveyor_cell.md, "Capacity").
 """
 
@@ -37,7 +39,8 @@ def main() -> None:
     p.add_argument("--belt-speed", type=cli.moving_belt_speed, default=0.1)
     cli.add_cell_options(p)
     p.add_argument("--busy", type=cli.busy_pair, nargs="+", default=None,
-                   help="block/rod busy seconds (default: the dispatcher's for the placement, then 5/6 4/5)")
+                   help="constant block/rod busy seconds to compare with the predicted "
+                        "(default: the dispatcher's constants for the placement, then 5/6 4/5)")
     args = p.parse_args()
     import os
 
@@ -55,7 +58,7 @@ def main() -> None:
     except (cli.CliError, ConfigError, RunDirError, ValueError) as e:
         sys.exit(cli.error(str(e)))
     for rate in args.rates:
-        total = {f"{b:g}/{r:g}": 0 for b, r in busy}
+        total = {"predicted": 0, **{f"{b:g}/{r:g}": 0 for b, r in busy}}
         arrived = 0
         for seed in args.seeds:
             cfg = CellConfig(belt_speed=args.belt_speed, rate=rate, minutes=args.minutes, placement=args.placement,
@@ -68,10 +71,11 @@ def main() -> None:
             recs = cell.records
             row = {"rate_per_minute": rate, "seed": seed, "objects": len(recs),
                    "slender": sum(r.true_mode == "dual" for r in recs), "with_a_window": len(windows)}
-            for block, rod in busy:
-                most = capacity.best_schedule(windows, cell.cfg.with_busy(block, rod)).most  # its leads: the hold's
-                row[f"most_removable_{block:g}/{rod:g}"] = most
-                total[f"{block:g}/{rod:g}"] += most if most is not None else 0
+            configs = {"predicted": cell.cfg, **{f"{b:g}/{r:g}": cell.cfg.with_busy(b, r) for b, r in busy}}
+            for name, busy_cfg in configs.items():  # cell.cfg: its leads are the hold's
+                most = capacity.best_schedule(windows, busy_cfg).most
+                row[f"most_removable_{name}"] = most
+                total[name] += most if most is not None else 0
             arrived += len(recs)
             print(json.dumps(row), flush=True)
         print(json.dumps({"rate_per_minute": rate, "belt_speed": args.belt_speed, "minutes": args.minutes,

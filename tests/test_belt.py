@@ -546,3 +546,35 @@ def test_the_belt_sweep_writes_its_table_and_plot_and_keeps_what_is_there(tmp_pa
     before = (out / "belt_sweep.json").read_bytes()
     assert eval_cli.main(argv) == 2  # a second sweep into the same folder is refused
     assert "--overwrite" in capsys.readouterr().err and (out / "belt_sweep.json").read_bytes() == before
+
+
+def test_an_object_that_arrives_before_the_arms_hold_may_be_met_again_further_on(monkeypatch):
+    """Where the episode's hook says so (the conveyor cell's rule), arms that do not hold the
+    meeting points when the object comes are given still points further along the belt
+    instead of its moving ones: they do not ride the belt, and each time the object reaches the
+    new points they move on again; a hook that finds that too late ends the pick at once."""
+    from mjx_grasp import pick_place
+
+    speed, env = 0.1, dataclasses.replace(BELT, episode_length=400)
+    times = []
+
+    def again(self) -> float:
+        times.append(float(self.world.data.time))
+        return 0.05
+
+    monkeypatch.setattr(pick_place.Episode, "_meet_again", again)
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
+    assert result.reach_end == "" and result.outcome == "reach_timeout"  # never held, never tracked
+    assert len(times) >= 3 and times[0] > 0.9 * BELT.belt_lead_time
+    np.testing.assert_allclose(np.diff(times), 0.05 / speed, atol=0.05)  # each time the belt brought it there
+    log = result.log.arrays()
+    tcp = log["tcp"][log["phase"] == pick_place.PHASES.index("reach")]
+    assert np.abs(tcp - tcp[0]).max() < 2e-3  # still all along
+
+    def too_late(self) -> float:
+        raise pick_place.TooLate("too late for its window")
+
+    monkeypatch.setattr(pick_place.Episode, "_meet_again", too_late)
+    result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
+    assert (result.outcome, result.detail) == ("missed", "reach: too late for its window")
+    assert result.sim_time < times[0] + 0.5  # given up when the object first came

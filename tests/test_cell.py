@@ -1,6 +1,7 @@
 """Conveyor operation: the stream's arrivals, the camera's detections against the truth on
 rendered frames, the dispatcher's choices on hand-made queues, and short runs of the cell."""
 
+import dataclasses
 import json
 import math
 import os
@@ -237,6 +238,33 @@ def test_an_object_about_to_leave_goes_first():
 def test_a_block_whose_window_has_too_little_left_is_not_started():
     queue = [_c(1, (0,), 0.0, 2.5), _c(2, (0,), 4.0, 9.0)]  # 1.5 s left < reach_lead; the other not open yet
     assert dispatch.choose(queue, (0,), now=1.0, cell=CELL) == []
+
+
+def test_a_job_starts_only_with_room_for_one_late_meeting():
+    """An object that comes before its arms hold its meeting points is met again
+    ``meet_again`` later: a job starts only while its grip, a lead after the start, and one
+    such late meeting still fit its window."""
+    job = _c(1, (0,), 0.0, 3.4)  # started now (1.0): the grip by 3.0, a late meeting's by 3.5
+    assert dispatch.last_start(job, CELL) == pytest.approx(3.4 - CELL.reach_lead - CELL.meet_again)
+    assert dispatch.choose([job], (0,), now=1.0, cell=CELL) == []
+    assert dispatch.choose([job], (0,), now=1.0, cell=dataclasses.replace(CELL, meet_again=None)) == [(1, (0,))]
+
+
+def test_the_dispatcher_expects_an_arm_back_when_its_planned_motion_says():
+    """With a predicted carry and way home (``Candidate.work``) an arm is expected back that
+    long after its grip: a lead after the start, or the window's earliest grip where the arm
+    would wait for the object at the meeting point, never earlier for a later start; without
+    a prediction, or with constants asked for, the constant busy time holds; and the schedule
+    starts the arm's next job when its expected return comes."""
+    cell = CellConfig(placement="chute", reach_lead=2.0)
+    job = dispatch.Candidate(key=1, arms=(0,), window=dispatch.Window(0.0, 20.0, meets=3.0), work=2.5, grips_from=4.4)
+    assert dispatch.free_at(job, 1.0, cell) == pytest.approx(4.4 + 2.5)  # it waits for the object
+    assert dispatch.free_at(job, 5.0, cell) == pytest.approx(5.0 + 2.0 + 2.5)
+    assert np.all(np.diff([dispatch.free_at(job, t, cell) for t in np.linspace(0.0, 15.0, 61)]) >= 0)
+    assert dispatch.free_at(_c(1, (0,), 0.0, 20.0), 1.0, cell) == pytest.approx(1.0 + cell.block_busy_s)
+    assert dispatch.free_at(job, 1.0, cell.with_busy(6.0, 7.0)) == pytest.approx(7.0)
+    taken = dispatch.schedule([1, 2], {1: [job], 2: [_c(2, (0,), 0.0, 30.0)]}, {0: 1.0, 1: 1.0}, cell)
+    assert taken == [(1, (0,), 1.0), (2, (0,), pytest.approx(6.9))]
 
 
 def test_a_rod_takes_both_arms_and_blocks_wait_for_it():
@@ -496,6 +524,10 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(con
     assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
     assert summary["pick_time_s"]["dual"]["phases_median"]["home"] < 1.5  # from the table: back along the carry, ~1.8 s
     assert summary["placement"] == "chute" and summary["reach_hold_steps"] == 5
+    # the dispatcher expected each arm home when its planned motion said: within a second of it
+    for pick in cell.finished_jobs:
+        assert math.isfinite(pick.free_at) and abs(pick.finished - pick.free_at) < 1.0, (pick.arms, pick.free_at,
+                                                                                          pick.finished)
 
 
 def test_a_block_let_go_over_its_arms_chute_comes_to_rest_inside_it():
@@ -941,11 +973,11 @@ def test_the_way_home_is_judged_at_waypoints_close_enough_for_the_fence():
     cfg = CellConfig()
     q0, q1 = np.zeros((2, 6)), np.zeros((2, 6))
     q1[0, 0], q1[1, 2] = math.pi, -0.3
-    path = pick._joint_move(q0, q1, cfg)
+    path = pick.joint_move(q0, q1, cfg)
     assert np.allclose(path[-1], q1) and not np.allclose(path[0], q0)
     steps = np.abs(np.diff(np.concatenate([q0[None], path]), axis=0)).max(axis=(1, 2))
     assert steps.max() <= cfg.return_step_rad + 1e-12 and len(path) > cfg.return_steps
-    assert len(pick._joint_move(q0, q1 * 0.01, cfg)) == cfg.return_steps
+    assert len(pick.joint_move(q0, q1 * 0.01, cfg)) == cfg.return_steps
 
 
 def test_the_fence_counts_where_the_other_arm_is_as_well_as_where_it_is_commanded(conveyor_policy):
@@ -1078,7 +1110,7 @@ def test_two_arms_stuck_behind_the_bases_go_home_folded(conveyor_policy):
     turned) sweeps past the other: the cell brings both back into service without a contact."""
     require_rendering()
     from mjx_grasp.cell import Cell
-    from mjx_grasp.cell.pick import _joint_move
+    from mjx_grasp.cell.pick import joint_move
     from mjx_grasp.config import SequenceConfig
 
     policy, trained = conveyor_policy
@@ -1087,7 +1119,7 @@ def test_two_arms_stuck_behind_the_bases_go_home_folded(conveyor_policy):
     w = cell.world
     q = np.array(STUCK_BEHIND)
     assert w.arm_distance(q, margin) >= margin  # apart now ...
-    straight = _joint_move(q, w.home_q, CellConfig())  # ... but not on the joint move home
+    straight = joint_move(q, w.home_q, CellConfig())  # ... but not on the joint move home
     assert min(w.arm_distance(p, margin) for p in straight) < margin
     _both_arms_stuck_at(cell, q)
     cell.run(until=8.0)

@@ -2,7 +2,8 @@
 
 A missed object is either the dispatcher's loss or the cell's: with the windows the camera gave
 (``dispatch.Window``: when each job could start) and the time a pick holds its arms
-(``dispatch.busy``), some sets of jobs cannot all be done by two arms, however they are ordered
+(``dispatch.free_at``: predicted from its planned motion, or a constant), some sets of jobs
+cannot all be done by two arms, however they are ordered
 (two rods a second apart on the belt, each holding both arms for 13 s, in windows of 8 s).
 ``best_schedule`` finds the largest set that can: an exact search over every order, each job
 as early as its window and arms allow, knowing every arrival in advance (no real dispatcher
@@ -41,11 +42,10 @@ class _Budget(Exception):
 
 def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig) -> Bound:
     """The most objects of ``windows`` (object -> its candidates, one per arm option) that two
-    arms can take, each pick inside its window and holding its arms ``dispatch.busy``."""
+    arms can take, each pick inside its window and holding its arms until ``dispatch.free_at``."""
     jobs = []
     for options in windows.values():
-        usable = tuple((c.arms, c.window.opens, dispatch.last_start(c, cell), dispatch.busy(c.arms, cell))
-                       for c in options)
+        usable = tuple((c.arms, c.window.opens, dispatch.last_start(c, cell), c) for c in options)
         usable = tuple(u for u in usable if u[2] >= u[1])
         if usable:
             jobs.append(usable)
@@ -62,13 +62,13 @@ def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig
         for k, job in enumerate(jobs):
             if k in done or latest[k] < last:
                 continue
-            for arms, opens, last_start, busy in job:
+            for arms, opens, last_start, c in job:
                 start = max(opens, last, *(ready[a] for a in arms))
                 if start > last_start:
                     continue
                 after = list(ready)
                 for a in arms:
-                    after[a] = round(start + busy, 3)
+                    after[a] = round(dispatch.free_at(c, start, cell), 3)
                 still = frozenset(j for j in done | {k} if latest[j] >= start)  # the rest can no longer start
                 best = max(best, 1 + most(start, tuple(after), still))
         memo[key] = best

@@ -136,7 +136,9 @@ class Cell:
         if any(a in self.jobs for a in range(N_AGENTS) if a not in stuck):
             return  # the other arm is at work: its moves would block the way or be blocked by it
         self._next_home_try = now + self.cfg.home_retry
-        self._launch(Homing(self, self._stuck_views[stuck[0]], stuck, self.seq))
+        homing = Homing(self, self._stuck_views[stuck[0]], stuck, self.seq)
+        homing.free_at = now + dispatch.busy(stuck, self.cfg)  # no planned motion to predict from: the constant
+        self._launch(homing)
 
     def _dispatch(self) -> None:
         if self.out_of_service:
@@ -154,12 +156,12 @@ class Cell:
         if not free:
             return
         busy_until = {a: math.inf for a in self.out_of_service}
-        for a, pick in self.jobs.items():  # expected home a pick's busy time after its start
-            busy_until[a] = pick.started + dispatch.busy(pick.arms, self.cfg)
+        for a, pick in self.jobs.items():  # when each pick under way is expected home
+            busy_until[a] = pick.free_at
         for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until, self.running(),
                                          self.planner.clash):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
-            self._start(key, arms, task, det, c.window)
+            self._start(c, task, det)
 
     def picked(self) -> set[int]:
         """The objects a pick holds (an arm on its way back into service holds none)."""
@@ -180,7 +182,8 @@ class Cell:
         picks = {id(p): p for p in self.jobs.values() if not isinstance(p, Homing)}.values()
         return tuple((p.index, p.arms, p.started) for p in picks)
 
-    def _start(self, i: int, arms: tuple[int, ...], task: PickPlaceTask, det: Detection, win: dispatch.Window) -> None:
+    def _start(self, c: dispatch.Candidate, task: PickPlaceTask, det: Detection) -> None:
+        i, arms, win = c.key, c.arms, c.window
         task = copy.deepcopy(task)  # the pick moves its points with the belt
         view = self.world.view(i, task, arms)
         meet_at = None
@@ -190,6 +193,7 @@ class Cell:
         pick = CellPick(self, view, i, arms, det.time, self.policy, self.seq,
                         np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at,
                         grip_by=win.closes)
+        pick.free_at = dispatch.free_at(c, float(self.world.data.time), self.cfg)  # for the dispatcher's plans
         self.records[i].attempts.append(Attempt(arms=arms, start=float(self.world.data.time)))
         self.tracks.pop(i, None)
         self._launch(pick)

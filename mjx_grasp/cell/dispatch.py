@@ -123,11 +123,30 @@ class Candidate:
     key: int  # the object's id in the cell
     arms: tuple[int, ...]  # (a,) for a block: the arm whose window this is; (0, 1) for a rod
     window: Window
+    # s from the grip until the arms are home: the planned carry and the joint move home (None:
+    # not predicted, the cell's constant busy time holds)
+    work: float | None = None
+    grips_from: float | None = None  # s: the earliest grip its window allows (its first meeting, then the approach)
 
 
 def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
     """Seconds a pick holds its arms, from its start until they are home again."""
     return cell.rod_busy_s if len(arms) == 2 else cell.block_busy_s
+
+
+def free_at(c: Candidate, start: float, cell: CellConfig) -> float:
+    """When job ``c``, started at ``start``, is expected to have its arms home again: from its
+    planned motion where the cell predicts it (``CellConfig.predicted_busy`` and a predicted
+    ``work``): the grip a ``lead`` after the start, or at the window's earliest grip if that is
+    later (arms that set off early wait at the meeting point), then the planned carry and the way
+    home; else ``busy`` seconds after the start. Never earlier for a later start, so the
+    capacity search's earliest starts stay exact."""
+    if c.work is None or not cell.predicted_busy:
+        return start + busy(c.arms, cell)
+    grip = start + lead(c.arms, cell)
+    if c.grips_from is not None:
+        grip = max(grip, c.grips_from)
+    return grip + c.work
 
 
 def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
@@ -199,7 +218,7 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
             continue
         c, start = pick
         for a in c.arms:
-            ready[a] = start + busy(c.arms, cell)
+            ready[a] = free_at(c, start, cell)
         taken.append((key, c.arms, start))
     return taken
 

@@ -31,6 +31,7 @@ sees the cell only through ``PickHost``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import AbstractContextManager
@@ -85,7 +86,7 @@ class PickHost(Protocol):
     def true_object(self, index: int) -> objects.ForeignObject: ...
 
 
-def _joint_move(q_from: np.ndarray, q_to: np.ndarray, cfg: CellConfig) -> np.ndarray:
+def joint_move(q_from: np.ndarray, q_to: np.ndarray, cfg: CellConfig) -> np.ndarray:
     """Joint targets (K, 2, 6) from ``q_from`` (exclusive) to ``q_to``: ``cfg.return_steps`` of
     them, or more, so that no joint moves more than ``cfg.return_step_rad`` between two."""
     steps = max(cfg.return_steps, int(np.ceil(np.abs(q_to - q_from).max() / cfg.return_step_rad)))
@@ -129,6 +130,7 @@ class CellPick(Episode):
         self._thread = threading.Thread(target=self._main, daemon=True)
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
         self.dropped_at: float | None = None  # s: when the object was let go over a bin
+        self.free_at = math.inf  # s: when the dispatcher expects this pick's arms home (``dispatch.free_at``)
 
     # -- the coroutine ----------------------------------------------------------------------
     def start(self) -> None:
@@ -391,9 +393,9 @@ class CellPick(Episode):
             # the arms go straight home, all in one move
             transfer = np.flatnonzero(self.carry.phase == PHASES.index("transfer"))
             back = self.carry.q[np.r_[transfer[::-1], transfer[0] - 1]]
-            back = np.concatenate([_joint_move(self.q_cmd, back[0], self.cfg), back[1:]])
+            back = np.concatenate([joint_move(self.q_cmd, back[0], self.cfg), back[1:]])
             for k in range(0, len(back), self.cfg.shortcut_stride):
-                home = _joint_move(back[k], w.home_q, self.cfg)
+                home = joint_move(back[k], w.home_q, self.cfg)
                 if self._swept_clear(home):
                     self._run_path(np.concatenate([back[: k + 1], home]), fingers)
                     self.return_time = float(w.data.time) - t0
@@ -449,11 +451,11 @@ class CellPick(Episode):
                 q = raised[-1].copy()
             if fold:
                 folded = self._folded(q, (a,))
-                parts.append(_joint_move(q, folded, self.cfg))
+                parts.append(joint_move(q, folded, self.cfg))
                 q = folded
             home = q.copy()
             home[a] = w.home_q[a]
-            parts.append(_joint_move(q, home, self.cfg))
+            parts.append(joint_move(q, home, self.cfg))
             q = home
         return parts
 
@@ -461,7 +463,7 @@ class CellPick(Episode):
         """Whether a low gripper may go home by the joint move alone, not raised first: only
         from over a bin it has just dropped into (elsewhere the rule of the raise stands), and
         only where that move's sweep touches nothing."""
-        return self.dropped_at is not None and not fold and self._swept_clear(_joint_move(q, home, self.cfg))
+        return self.dropped_at is not None and not fold and self._swept_clear(joint_move(q, home, self.cfg))
 
     def _way_home_together(self, fold: bool = False) -> list[np.ndarray]:
         """Both arms home at once: each gripper that is low up first (both together), then one
@@ -482,9 +484,9 @@ class CellPick(Episode):
             q = path[-1].copy()
         if fold:
             folded = self._folded(q, range(N_AGENTS))
-            parts.append(_joint_move(q, folded, self.cfg))
+            parts.append(joint_move(q, folded, self.cfg))
             q = folded
-        parts.append(_joint_move(q, w.home_q.copy(), self.cfg))
+        parts.append(joint_move(q, w.home_q.copy(), self.cfg))
         return parts
 
     def _swept_clear(self, path: np.ndarray) -> bool:

@@ -159,6 +159,9 @@ def capacity_summary(cell, removed: int) -> dict[str, Any]:
     return {"objects_with_a_window": bound.jobs, "most_removable": bound.most,
             "most_removable_rate": round(bound.most / n, 4) if bound.most is not None and n else None,
             "removed_of_most": round(removed / bound.most, 4) if bound.most else None,
+            # the dispatcher's busy times: predicted from each pick's planned motion where it
+            # drops into a bin (``dispatch.free_at``), else these constants
+            "busy_predicted": cell.cfg.predicted_busy and cell.cfg.placement == "chute",
             "busy_s": {"block": cell.cfg.block_busy_s, "rod": cell.cfg.rod_busy_s},
             "lead_s": {"block": round(cell.cfg.reach_lead, 3), "rod": round(cell.cfg.rod_reach_lead, 3)}}
 

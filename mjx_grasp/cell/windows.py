@@ -15,11 +15,12 @@ from mjx_grasp.cell import dispatch
 from mjx_grasp.cell.camera import Detection, true_box
 from mjx_grasp.cell.cell_world import CellWorld
 from mjx_grasp.cell.perception import detected_placed
+from mjx_grasp.cell.pick import joint_move
 from mjx_grasp.cell.stream import Arrival
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place import PickPlaceTask, grasp_task, make_plan, rod_separations
+from mjx_grasp.pick_place import FINGERS_OPEN, PHASES, PickPlaceTask, grasp_task, make_plan, rod_separations, step_durations
 from mjx_grasp.reach import in_reach_area as reach_area
 
 Basis = tuple[PickPlaceTask, dispatch.Window]  # a pick's task and its start window
@@ -28,6 +29,15 @@ Basis = tuple[PickPlaceTask, dispatch.Window]  # a pick's task and its start win
 def arm_options(mode: Mode) -> list[tuple[int, ...]]:
     """The arms that may take an object of class ``mode``: either arm alone for a block, both for a rod."""
     return [(a,) for a in range(N_AGENTS)] if mode == Mode.SINGLE else [(0, 1)]
+
+
+def _shifted(task: PickPlaceTask, shift: float) -> PickPlaceTask:
+    """A copy of ``task`` with its points and object ``shift`` m further down the belt."""
+    moved = copy.deepcopy(task)
+    dy = np.array([0.0, shift, 0.0])
+    moved.grasp, moved.pregrasp = task.grasp + dy, task.pregrasp + dy
+    moved.target.pos = task.target.pos + dy
+    return moved
 
 
 class WindowPlanner:
@@ -47,6 +57,7 @@ class WindowPlanner:
         # each block's pre-grasp and grasp point for an arm, and when the belt had them there
         self._points: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = {}
         self._clashes: dict[tuple, bool] = {}
+        self._predicted: dict[tuple, tuple[float | None, float]] = {}  # each basis' (work, earliest grip)
 
     def replan(self, i: int) -> None:
         """Object ``i``'s next pick is planned from a new view."""
@@ -65,11 +76,12 @@ class WindowPlanner:
                 basis = self.basis(i, det, arms)
                 if basis is not None:
                     task, win = basis
-                    self.windows.setdefault(i, {}).setdefault(arms, dispatch.Candidate(key=i, arms=arms, window=win))
+                    candidate = self._candidate(i, det, arms, win)
+                    self.windows.setdefault(i, {}).setdefault(arms, candidate)
                     if len(arms) == 1:
                         a = arms[0]
                         self._points[(i, a)] = (task.pregrasp[a].copy(), task.grasp[a].copy(), det.time)
-                    out.append((dispatch.Candidate(key=i, arms=arms, window=win), task, det))
+                    out.append((candidate, task, det))
         return out
 
     def true_windows(self, arrivals: list[Arrival]) -> dict[int, list[dispatch.Candidate]]:
@@ -84,7 +96,7 @@ class WindowPlanner:
             for arms in arm_options(det.mode):
                 basis = self.basis(a.index, det, arms)
                 if basis is not None:
-                    out.setdefault(a.index, []).append(dispatch.Candidate(key=a.index, arms=arms, window=basis[1]))
+                    out.setdefault(a.index, []).append(self._candidate(a.index, det, arms, basis[1]))
         return out
 
     def basis(self, i: int, det: Detection, arms: tuple[int, ...]) -> Basis | None:
@@ -150,6 +162,45 @@ class WindowPlanner:
         self._bases[key] = out
         return out
 
+    def _candidate(self, i: int, det: Detection, arms: tuple[int, ...], win: dispatch.Window) -> dispatch.Candidate:
+        """Object ``i``'s job for ``arms`` in window ``win`` (its ``basis`` from ``det``), with
+        its earliest grip and the time its carry and way home are planned to take from there."""
+        key = (i, det.time, arms)
+        if key not in self._predicted:
+            approach = self.seq.approach_lead_time if self.intercept else dispatch.lead(arms, self.cfg)
+            grips_from = (win.meets if win.meets is not None else win.opens) + approach
+            task = self._bases[key][0]
+            self._predicted[key] = (self._work(i, task, (grips_from - det.time) * self.cfg.belt_speed), grips_from)
+        work, grips_from = self._predicted[key]
+        return dispatch.Candidate(key=i, arms=arms, window=win, work=work, grips_from=grips_from)
+
+    def _work(self, i: int, task: PickPlaceTask, shift: float) -> float | None:
+        """Seconds from the grip until the arms are home, for ``task`` carried ``shift`` m down
+        the belt: the planned carry (the lift until the release over the bin, at the script's
+        time law) and the joint move home from its end (``pick.joint_move``, timed alike).
+        None where the object goes to the table (its guarded place is not planned ahead) or no
+        sequence exists there."""
+        w = self.world
+        moved = _shifted(task, shift)
+        view = w.view(i, moved, task.arms)
+        drop = view.drop_point(moved.grasp)
+        if drop is None:
+            return None
+        q = w.home_q.copy()
+        for a in task.arms:
+            q[a], reachable = kinematics.ik_near(moved.pregrasp[a] - w.bases[a], w.home_q[a])
+            if not reachable:
+                return None
+        box = moved.target
+        plan = make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos), drop=drop,
+                         lift=self.cfg.drop_lifts[0], turn_descending=self.cfg.turn_descending)
+        if plan is None:
+            return None
+        carry = float(plan.duration[plan.phase >= PHASES.index("lift")].sum())
+        home = joint_move(plan.q[-1], w.home_q, self.cfg)
+        fingers = np.full((len(home), N_AGENTS), FINGERS_OPEN)
+        return carry + float(step_durations(home, fingers, plan.q[-1], fingers[0], self.seq).sum())
+
     def _rod_band(self, i: int, task: PickPlaceTask, start: float, stop: float) -> tuple[float, float] | None:
         """The belt travel (m from the task's position, between ``start`` and ``stop``) over
         which a rod's whole sequence is feasible from its pre-grasp poses: the first run of
@@ -159,10 +210,7 @@ class WindowPlanner:
         for shift in np.arange(start, stop + 1e-9, step):
             if feasible and feasible[-1] is False and any(feasible):
                 break  # the first run has ended
-            moved = copy.deepcopy(task)
-            dy = np.array([0.0, shift, 0.0])
-            moved.grasp, moved.pregrasp = task.grasp + dy, task.pregrasp + dy
-            moved.target.pos = task.target.pos + dy
+            moved = _shifted(task, shift)
             q = w.home_q.copy()
             ok = True
             for a in task.arms:

@@ -88,6 +88,10 @@ class CellConfig:
     # picks at 4 a minute (docs/conveyor_cell.md, "Measured: the cell at pace")
     chute_block_busy: float = 6.0
     chute_rod_busy: float = 7.0
+    # the dispatcher's busy times from each pick's planned motion where it drops its object into a
+    # bin (``dispatch.free_at``: its grip, then the planned carry and the joint move home); False,
+    # or a placement on the table: the constants above
+    predicted_busy: bool = True
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
     # by a joint move at the pre-grasp point first (the pick and place's, the paper's)
@@ -129,10 +133,11 @@ class CellConfig:
         return self.chute_block_busy if self.placement == "chute" else self.block_busy
 
     def with_busy(self, block: float, rod: float) -> CellConfig:
-        """This config with the dispatcher's busy estimates of its placement set to ``block`` / ``rod`` s."""
+        """This config with the dispatcher's busy estimates of its placement set to ``block`` / ``rod`` s
+        (constants: not predicted from the planned motion)."""
         if self.placement == "chute":
-            return dataclasses.replace(self, chute_block_busy=block, chute_rod_busy=rod)
-        return dataclasses.replace(self, block_busy=block, rod_busy=rod)
+            return dataclasses.replace(self, chute_block_busy=block, chute_rod_busy=rod, predicted_busy=False)
+        return dataclasses.replace(self, block_busy=block, rod_busy=rod, predicted_busy=False)
 
     @property
     def rod_busy_s(self) -> float:
