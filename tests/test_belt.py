@@ -552,7 +552,7 @@ def test_an_object_that_arrives_before_the_arms_hold_may_be_met_again_further_on
     """Where the episode's hook says so (the conveyor cell's rule), arms that do not hold the
     meeting points when the object comes are given still points further along the belt
     instead of its moving ones: they do not ride the belt, and each time the object reaches the
-    new points they move on again; a hook that finds that too late ends the pick at once."""
+    new points they move on again."""
     from mjx_grasp import pick_place
 
     speed, env = 0.1, dataclasses.replace(BELT, episode_length=400)
@@ -571,10 +571,18 @@ def test_an_object_that_arrives_before_the_arms_hold_may_be_met_again_further_on
     tcp = log["tcp"][log["phase"] == pick_place.PHASES.index("reach")]
     assert np.abs(tcp - tcp[0]).max() < 2e-3  # still all along
 
-    def too_late(self) -> float:
-        raise pick_place.TooLate("too late for its window")
 
-    monkeypatch.setattr(pick_place.Episode, "_meet_again", too_late)
+def test_arms_inside_the_arrival_radius_when_the_object_comes_start_the_approach(monkeypatch):
+    """The approach is planned from the reached pose: where the episode's hook widens the
+    radius (the conveyor cell's ``arrival_radius``), arms that have not held their points yet
+    but are that near them when the object comes start it there, neither tracked nor met again."""
+    from mjx_grasp import pick_place
+
+    speed, env = 0.1, dataclasses.replace(BELT, episode_length=400)
+    monkeypatch.setattr(pick_place.Episode, "_arrival_radius", lambda self: 5.0)  # the still arms are near enough
+    monkeypatch.setattr(pick_place.Episode, "_meet_again", lambda self: pytest.fail("met again"))
     result = pick_place.run_episode(_StillPolicy(), "gangue", np.random.default_rng(4), env=env, belt_speed=speed)
-    assert (result.outcome, result.detail) == ("missed", "reach: too late for its window")
-    assert result.sim_time < times[0] + 0.5  # given up when the object first came
+    assert result.reach_end == "arrived"
+    log = result.log.arrays()
+    reach_time = log["time"][log["phase"] == pick_place.PHASES.index("reach")]
+    assert 0.9 * BELT.belt_lead_time < reach_time[-1] < 1.2 * BELT.belt_lead_time  # ended as the object came

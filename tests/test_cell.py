@@ -248,6 +248,9 @@ def test_a_job_starts_only_with_room_for_one_late_meeting():
     assert dispatch.last_start(job, CELL) == pytest.approx(3.4 - CELL.reach_lead - CELL.meet_again)
     assert dispatch.choose([job], (0,), now=1.0, cell=CELL) == []
     assert dispatch.choose([job], (0,), now=1.0, cell=dataclasses.replace(CELL, meet_again=None)) == [(1, (0,))]
+    # on a belt too fast to meet an object again (it would travel past meet_again_reach) the arms track it: no room kept
+    assert CELL.late_meeting_s == CELL.meet_again and dataclasses.replace(CELL, belt_speed=0.3).late_meeting_s is None
+    assert dispatch.last_start(job, dataclasses.replace(CELL, belt_speed=0.3)) == pytest.approx(3.4 - CELL.reach_lead)
 
 
 def test_the_dispatcher_expects_an_arm_back_when_its_planned_motion_says():

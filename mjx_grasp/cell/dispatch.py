@@ -156,9 +156,9 @@ def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
 
 def last_start(c: Candidate, cell: CellConfig) -> float:
     """The latest start of job ``c``: its grip a ``lead`` later, with room left for one late
-    meeting (``CellConfig.meet_again``: an object that came before its arms held its
+    meeting (``CellConfig.late_meeting_s``: an object that came before its arms held its
     meeting points is met again that much later) before its window closes."""
-    return c.window.closes - lead(c.arms, cell) - (cell.meet_again or 0.0)
+    return c.window.closes - lead(c.arms, cell) - (cell.late_meeting_s or 0.0)
 
 
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,

@@ -51,7 +51,6 @@ from mjx_grasp.pick_place import (
     PickPlaceWorld,
     Placed,
     Plan,
-    TooLate,
     Unreachable,
     carry_options,
     ik_path,
@@ -267,20 +266,24 @@ class CellPick(Episode):
         task.target.pos = self._on_object(task.target.pos[None])[0]
         self.planned_at = float(self.world.data.time)
 
+    def _arrival_radius(self) -> float:
+        """``CellConfig.arrival_radius``: the approach is planned from the reached pose, so arms
+        a little off their points when the object comes start it from there."""
+        return self.cfg.arrival_radius if self.cfg.arrival_radius is not None else super()._arrival_radius()
+
     def _meet_again(self) -> float | None:
         """The object came before the arms held its meeting points: they meet it again
-        ``CellConfig.meet_again`` s of belt further on, still (a policy settles on a still
-        point sooner than it catches a moving one), or track it where that is None. Where
-        the grip after that meeting (the approach's lead later) would fall after the window
-        closes the pick is given up now: the object is lost either way, and the arms are free
-        the sooner."""
-        if self.cfg.meet_again is None:
+        ``CellConfig.late_meeting_s`` of belt further on, still (a policy settles on a still
+        point sooner than it catches a moving one); they track its moving points where that is
+        None, or where the grip after that meeting (the approach's lead later) would fall after
+        its window closes (tracking grips as soon as the arms catch it)."""
+        later = self.cfg.late_meeting_s
+        if later is None:
             return None
-        now = float(self.world.data.time)
-        if self.grip_by is not None and now + self.cfg.meet_again + self.seq.approach_lead_time > self.grip_by:
-            raise TooLate(f"the arms would meet it again too late for a grip inside its window (by {self.grip_by:.1f} s)")
+        if self.grip_by is not None and float(self.world.data.time) + later + self.seq.approach_lead_time > self.grip_by:
+            return None
         self.met_again += 1
-        return self.world.belt_speed * self.cfg.meet_again
+        return self.world.belt_speed * later
 
     def _grasp_as_settled(self) -> None:
         """The cell plans from its camera's detection, never from the true pose: the grasp

@@ -59,8 +59,14 @@ class CellConfig:
     held_step_s: tuple[float, float] = (0.02, 0.05)
     # s: an object that reaches its meeting points before the arms hold them is met again this
     # much belt travel further on, the arms holding still points again (None: they track its
-    # moving points, the pick and place's rule)
+    # moving points, the pick and place's rule) ...
     meet_again: float | None = 0.5
+    # ... where the belt carries it no farther than this (m) in that time: on a faster belt the
+    # arms could not settle on points that far on before it comes, and track it
+    meet_again_reach: float = 0.05
+    # m: arms this near their points when the object reaches the meeting points start the approach
+    # from there, planned from the reached pose (None: the reach's done radius, the pick and place's)
+    arrival_radius: float | None = 0.03
     # the dispatcher's estimates (s), from the measured cycles (docs/conveyor_cell.md)
     # s an arm is taken by a block's / a rod's pick, from its start until it is home again
     block_busy: float = 11.0
@@ -140,6 +146,14 @@ class CellConfig:
         return dataclasses.replace(self, block_busy=block, rod_busy=rod, predicted_busy=False)
 
     @property
+    def late_meeting_s(self) -> float | None:
+        """s after which a late object is met again (``meet_again``), or None where the arms
+        track it instead (off, or the belt too fast for ``meet_again_reach``)."""
+        if self.meet_again is None or self.belt_speed * self.meet_again > self.meet_again_reach + 1e-9:
+            return None
+        return self.meet_again
+
+    @property
     def rod_busy_s(self) -> float:
         """The dispatcher's estimate of a two-arm pick, start to home, for this placement."""
         return self.chute_rod_busy if self.placement == "chute" else self.rod_busy
@@ -178,6 +192,9 @@ class CellConfig:
               f"cell.drop_lifts must be heights >= drop_height ({self.drop_height} m), got {self.drop_lifts}")
         check(self.meet_again is None or self.meet_again > 0,
               f"cell.meet_again must be > 0 s (or None), got {self.meet_again}")
+        check(self.meet_again_reach > 0, f"cell.meet_again_reach must be > 0 m, got {self.meet_again_reach}")
+        check(self.arrival_radius is None or self.arrival_radius > 0,
+              f"cell.arrival_radius must be > 0 m (or None), got {self.arrival_radius}")
         check(self.reach_hold_steps is None or self.reach_hold_steps >= 1,
               f"cell.reach_hold_steps must be >= 1 (or None), got {self.reach_hold_steps}")
         check(1 <= self.plan_jobs <= 8, f"cell.plan_jobs must be in [1, 8] (it tries plan_jobs! orders), got {self.plan_jobs}")

@@ -38,7 +38,7 @@ from mjx_grasp.pick_place.plan import (
     make_plan,
     release_fingers,
 )
-from mjx_grasp.pick_place.reach_phase import ReachPhase, TooLate
+from mjx_grasp.pick_place.reach_phase import ReachPhase
 from mjx_grasp.pick_place.sampling import NoFeasibleTask, pickable_downstream, sample_pick_place_task
 from mjx_grasp.pick_place.script import CARRY_PHASES, PHASES, Plan, Script
 from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, integrate, servo_command
@@ -63,7 +63,7 @@ from mjx_grasp.pick_place.world import FINGERS_CLOSED, FINGERS_OPEN, PickPlaceWo
 __all__ = [
     "CARRY_PHASES", "FINGERS_CLOSED", "FINGERS_OPEN", "OUTCOMES", "PHASES", "REACHES", "ROD_CENTRE_Y", "TURNS",
     "BeltStart", "Episode", "EpisodeLog", "EpisodeResult", "FenceStop", "NoFeasibleTask", "PickPlaceTask",
-    "PickPlaceWorld", "Placed", "Plan", "ReachPhase", "Script", "Setpoints", "TooLate", "Unreachable",
+    "PickPlaceWorld", "Placed", "Plan", "ReachPhase", "Script", "Setpoints", "Unreachable",
     "belt_start", "carry_options", "check_joint_limits", "finger_openings", "grasp_as_settled", "grasp_height",
     "grasp_task", "grasp_wrist3_options", "grip_centre", "grip_width", "ik_path", "integrate", "landing_shift",
     "lay_on_belt", "lerp", "make_carry_plan", "make_plan", "object_in_grip", "pickable_downstream",

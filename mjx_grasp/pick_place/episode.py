@@ -26,7 +26,7 @@ from mjx_grasp.pick_place.belt import BeltStart, belt_start, grasp_as_settled, t
 from mjx_grasp.pick_place.landing import carry_options
 from mjx_grasp.pick_place.outcome import OUTCOMES, EpisodeLog, EpisodeResult, object_in_grip, placement_outcome
 from mjx_grasp.pick_place.plan import make_carry_plan, make_plan, release_fingers
-from mjx_grasp.pick_place.reach_phase import ReachPhase, TooLate
+from mjx_grasp.pick_place.reach_phase import ReachPhase
 from mjx_grasp.pick_place.sampling import NoFeasibleTask, sample_pick_place_task
 from mjx_grasp.pick_place.script import PHASES, Plan
 from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, integrate, servo_command
@@ -214,8 +214,6 @@ class Episode(ReachPhase):
             reached, reach_steps = self.reach_by_ik() if reach == "ik" else self.reach(oracle=reach == "oracle")
         except FenceStop as e:
             return result("fence", len(self.log.phase), f"reach: {e}")
-        except TooLate as e:
-            return result("missed", len(self.log.phase), f"reach: {e}")
         if self.missed:
             return result("missed", reach_steps, "the belt carried a target out of its arm's reach")
         if not reached:

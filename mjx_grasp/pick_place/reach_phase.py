@@ -26,11 +26,6 @@ from mjx_grasp.pick_place.trajectory import lerp
 from mjx_grasp.pick_place.world import PickPlaceWorld
 
 
-class TooLate(Exception):
-    """The object came before the arms held its meeting points, and meeting it again further on
-    would grip it too late (``ReachPhase._meet_again``): the pick is given up at once."""
-
-
 class ReachPhase:
     """The episode's reach (see the module); ``Episode`` supplies the state and the hooks."""
 
@@ -109,7 +104,7 @@ class ReachPhase:
             if meeting and self._arrived():  # the object is here before the arms hold
                 now = self._on_object(w.task.pregrasp)
                 gap = np.linalg.norm(d.site_xpos[w.index.tcp_site] - now, axis=-1)[list(w.task.arms)]
-                if np.all(gap < env.reward.done_radius):  # the arms are on its points: the approach starts
+                if np.all(gap < self._arrival_radius()):  # the arms are on its points: the approach starts
                     self.reach_end = "arrived"
                     return True, k + 1
                 ahead = self._meet_again()
@@ -136,11 +131,15 @@ class ReachPhase:
                 return not self.missed, k + 1
         return False, env.episode_length
 
+    def _arrival_radius(self) -> float:
+        """How near its points (m) arms that have not held them yet must be, when the object
+        reaches the meeting points, for the approach to start: the reach's done radius."""
+        return self.world.env.reward.done_radius
+
     def _meet_again(self) -> float | None:
         """Where the object reached the meeting points before the arms held them: None, the
         arms track its moving points from there (the pick and place's rule); a distance (m),
-        the meeting points move that far along the belt and the arms hold them, still, again;
-        or ``TooLate`` raised where meeting it again comes too late for its grip."""
+        the meeting points move that far along the belt and the arms hold them, still, again."""
         return None
 
     def _meeting_points(self) -> np.ndarray:
