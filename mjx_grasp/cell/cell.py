@@ -82,6 +82,7 @@ class Cell:
         self.on_belt: set[int] = set()
         self.tracks: dict[int, Detection] = {}  # the latest complete view of each object on the belt
         self.jobs: dict[int, CellPick] = {}  # by arm
+        self._jobs_changed = True  # since the loop last listed the picks under way
         self.finished_jobs: list[CellPick] = []
         self.out_of_service: dict[int, str] = {}  # arms that could not get home, and why
         self.service_log: list[list] = []  # [arm, out since, back at (None: still out), why]
@@ -202,6 +203,7 @@ class Cell:
         """Give ``pick`` its arms and run it to its first move (or to its end)."""
         for a in pick.arms:
             self.jobs[a] = pick
+        self._jobs_changed = True
         pick.start()
         if pick.done:
             self._finish(pick)
@@ -211,6 +213,7 @@ class Cell:
             raise pick.error
         for a in pick.arms:
             self.jobs.pop(a, None)
+        self._jobs_changed = True
         now = float(self.world.data.time)
         for a in pick.arms:
             if pick.stuck is not None and a not in self.out_of_service:
@@ -300,10 +303,12 @@ class Cell:
                 if t >= next_dispatch - 1e-9:
                     self._dispatch()
                     next_dispatch += self.cfg.dispatch_period
-                picks = list(self._picks())
-                for a in range(N_AGENTS):
-                    if a not in self.jobs:
-                        d.ctrl[arm_act[a]] = self.commands[a]
+                if self._jobs_changed:  # the picks under way and the idle arms, as the jobs have them now
+                    picks = list(self._picks())
+                    idle = [a for a in range(N_AGENTS) if a not in self.jobs]
+                    idle_act = arm_act[idle].ravel()
+                    self._jobs_changed = False
+                d.ctrl[idle_act] = self.commands[idle].ravel()  # an idle arm's servos hold its command
                 for p in picks:
                     d.ctrl[arm_act[list(p.arms)]] = p.servo_targets()
                 mujoco.mj_step(m, d)

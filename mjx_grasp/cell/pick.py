@@ -110,6 +110,7 @@ class CellPick(Episode):
         self.meet_at = meet_at  # s: with an intercept, when the arms meet the object (``dispatch.Window``)
         self.grip_by = grip_by  # s: the last moment its window allows the grip (``dispatch.Window.closes``)
         self.cell, self.index, self.arms, self.reach_mode = cell, index, tuple(arms), reach
+        self._rows = list(self.arms)  # this pick's rows of the (2, ...) arrays
         self.cfg = cell.cfg
         self.others = [a for a in range(N_AGENTS) if a not in self.arms]
         self.q_cmd = cell.joints_of(ALL_ARMS)
@@ -142,14 +143,18 @@ class CellPick(Episode):
         its current move (the pick and place's servo law, ``servo_command``)."""
         self._steps += 1
         point, feed = self._setpoints.at(self._steps)
-        return servo_command(point, feed, self.integral, self.world.servo_lead)[list(self.arms)]
+        return servo_command(point, feed, self.integral, self.world.servo_lead)[self._rows]
 
     def move_over(self) -> bool:
         """Whether the current move is done after the physics step just taken: its joints
         settled, or its steps used up."""
-        w = self.world
         move, n = self._setpoints, self._steps
-        return move.settled(n, w.data.qpos[w.index.arm_qpos.ravel()], list(self.arms)) or n >= move.substeps
+        if n >= move.substeps:
+            return True
+        if not move.checks_settle(n):  # most steps: no need to read the joints
+            return False
+        w = self.world
+        return move.settled(n, w.data.qpos[w.index.arm_qpos.ravel()], self._rows)
 
     def resume(self) -> None:
         """The current move is done: run the pick until it hands over the next (or ends)."""

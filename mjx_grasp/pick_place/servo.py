@@ -88,10 +88,14 @@ class Setpoints:
             feed, self.previous = ((point - self.previous) / self.dt).ravel(), point
         return point, feed
 
+    def checks_settle(self, n: int) -> bool:
+        """Whether step ``n`` is one at which ``settled`` looks at the joints."""
+        return self.settle and n >= self.ramp and n % 5 == 0
+
     def settled(self, n: int, q: np.ndarray, rows: np.ndarray | None = None) -> bool:
         """A settling move is done once the ramp is over and the joints (the ``rows`` arms'
         of ``q`` (12,), all by default) are within the tolerance (checked every 5th step)."""
-        if not (self.settle and n >= self.ramp and n % 5 == 0):
+        if not self.checks_settle(n):
             return False
         err = np.abs(q.reshape(-1, 6) - self.goal.reshape(-1, 6))
         return bool(np.max(err if rows is None else err[rows]) < self.tolerance)
