@@ -90,8 +90,9 @@ class CellConfig:
     # at its drop height, the next clears the platform's end), before the pick and place's lifts
     drop_lifts: tuple[float, ...] = (0.06, 0.16)
     chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
-    # s: block_busy and rod_busy with the chutes and the trough, the 90th percentiles of their
-    # picks at 4 a minute (docs/conveyor_cell.md, "Measured: the cell at pace")
+    # s: block_busy and rod_busy with the chutes and the trough where the busy times are not
+    # predicted (``predicted_busy``): the 90th percentiles of version 0.7's picks at 4 a minute
+    # (docs/conveyor_cell.md, "Measured: the cell at pace (version 0.7)")
     chute_block_busy: float = 6.0
     chute_rod_busy: float = 7.0
     # the dispatcher's busy times from each pick's planned motion where it drops its object into a
