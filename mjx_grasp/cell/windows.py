@@ -20,7 +20,16 @@ from mjx_grasp.cell.stream import Arrival
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.modes import Mode
 from mjx_grasp.observation import N_AGENTS
-from mjx_grasp.pick_place import FINGERS_OPEN, PHASES, PickPlaceTask, grasp_task, make_plan, rod_separations, step_durations
+from mjx_grasp.pick_place import (
+    FINGERS_OPEN,
+    PHASES,
+    PickPlaceTask,
+    Plan,
+    grasp_task,
+    make_plan,
+    rod_separations,
+    step_durations,
+)
 from mjx_grasp.reach import in_reach_area as reach_area
 
 Basis = tuple[PickPlaceTask, dispatch.Window]  # a pick's task and its start window
@@ -180,49 +189,43 @@ class WindowPlanner:
         time law) and the joint move home from its end (``pick.joint_move``, timed alike).
         None where the object goes to the table (its guarded place is not planned ahead) or no
         sequence exists there."""
-        w = self.world
-        moved = _shifted(task, shift)
-        view = w.view(i, moved, task.arms)
-        drop = view.drop_point(moved.grasp)
-        if drop is None:
+        if self.cfg.placement != "chute":  # to the table (``CellWorld.drops``)
             return None
-        q = w.home_q.copy()
-        for a in task.arms:
-            q[a], reachable = kinematics.ik_near(moved.pregrasp[a] - w.bases[a], w.home_q[a])
-            if not reachable:
-                return None
-        box = moved.target
-        plan = make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos), drop=drop,
-                         lift=self.cfg.drop_lifts[0], turn_descending=self.cfg.turn_descending)
+        plan = self._plan_at(i, task, shift, turn_descending=self.cfg.turn_descending)
         if plan is None:
             return None
+        w = self.world
         carry = float(plan.duration[plan.phase >= PHASES.index("lift")].sum())
         home = joint_move(plan.q[-1], w.home_q, self.cfg)
         fingers = np.full((len(home), N_AGENTS), FINGERS_OPEN)
         return carry + float(step_durations(home, fingers, plan.q[-1], fingers[0], self.seq).sum())
 
+    def _plan_at(self, i: int, task: PickPlaceTask, shift: float, turn_descending: bool = False) -> Plan | None:
+        """The whole sequence of ``task`` carried ``shift`` m down the belt, planned from its
+        pre-grasp poses (each arm's IK nearest home); into a bin at the low lift the pick tries
+        first. None where a pre-grasp point is out of reach or no sequence exists."""
+        w = self.world
+        moved = _shifted(task, shift)
+        q = w.home_q.copy()
+        for a in task.arms:
+            q[a], reachable = kinematics.ik_near(moved.pregrasp[a] - w.bases[a], w.home_q[a])
+            if not reachable:
+                return None
+        box, view = moved.target, w.view(i, moved, task.arms)
+        drop = view.drop_point(moved.grasp)
+        return make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos), drop=drop,
+                         lift=None if drop is None else self.cfg.drop_lifts[0], turn_descending=turn_descending)
+
     def _rod_band(self, i: int, task: PickPlaceTask, start: float, stop: float) -> tuple[float, float] | None:
         """The belt travel (m from the task's position, between ``start`` and ``stop``) over
-        which a rod's whole sequence is feasible from its pre-grasp poses: the first run of
-        feasible positions, ``CellConfig.rod_band_step`` apart."""
-        w, step = self.world, self.cfg.rod_band_step
+        which a rod's whole sequence is feasible from its pre-grasp poses (``_plan_at``): the
+        first run of feasible positions, ``CellConfig.rod_band_step`` apart."""
+        step = self.cfg.rod_band_step
         feasible = []
         for shift in np.arange(start, stop + 1e-9, step):
             if feasible and feasible[-1] is False and any(feasible):
                 break  # the first run has ended
-            moved = _shifted(task, shift)
-            q = w.home_q.copy()
-            ok = True
-            for a in task.arms:
-                q_a, reachable = kinematics.ik_near(moved.pregrasp[a] - w.bases[a], w.home_q[a])
-                ok &= reachable
-                q[a] = q_a if reachable else q[a]
-            if ok:
-                box, view = moved.target, w.view(i, moved, task.arms)
-                drop = view.drop_point(moved.grasp)  # into the trough: at the low lift the pick tries first
-                ok = make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos),
-                               drop=drop, lift=None if drop is None else self.cfg.drop_lifts[0]) is not None
-            feasible.append(bool(ok))
+            feasible.append(self._plan_at(i, task, shift) is not None)
         run = dispatch.first_run(np.array(feasible, bool))
         return None if run is None else (start + run[0] * step, start + run[1] * step)
 
