@@ -78,7 +78,8 @@ def release_fingers(plan: Plan, release: int, arms: tuple[int, ...], standing: n
 
 def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
               footprint: np.ndarray | None = None, turn: str = TURNS[0], carry: bool = True,
-              drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None) -> Plan | None:
+              drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None,
+              pre_close: bool = False, blend: bool = False) -> Plan | None:
     """The scripted sequence from the reached joint angles (2, 6), or None if infeasible.
 
     The wrist3 branch is chosen once, at the align move, nearest the reached angle among those
@@ -91,7 +92,10 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     ``turn_descending``: the fingers turn to the grasp yaw on the way down, over its upper
     ``TURN_DESCENDING_SHARE``, instead of by a joint move at the pre-grasp point before it (the
     conveyor cell's faster approach; the pick and place keeps the paper's align then descend).
-    ``lift``: the carry's lift height (default ``seq.lift_height``)."""
+    ``lift``: the carry's lift height (default ``seq.lift_height``). ``pre_close``: the fingers
+    close on the way down to the release's opening about the object (``finger_openings``), so
+    the grip closes only that gap. ``blend``: a carry into a bin climbs to its lift height while
+    it already swings (``_carry``)."""
     by_arm = grasp_wrist3_options(world, q_reached)
     if by_arm is None:
         return None
@@ -101,7 +105,7 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
     for choice in itertools.product(*options):
         try:
             return _plan_with(world, q_reached, seq, dict(zip(world.task.arms, choice)), shift, turn, carry, drop,
-                              turn_descending, lift)
+                              turn_descending, lift, pre_close, blend)
         except Unreachable:
             continue
     return None
@@ -109,53 +113,66 @@ def make_plan(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig,
 
 def _plan_with(world: PickPlaceWorld, q_reached: np.ndarray, seq: SequenceConfig, align_wrist3: dict[int, float],
                shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], carry: bool = True,
-               drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None) -> Plan:
+               drop: np.ndarray | None = None, turn_descending: bool = False, lift: float | None = None,
+               pre_close: bool = False, blend: bool = False) -> Plan:
     """The plan with the given wrist3 angle per gripping arm at the align move, landing moved
     by ``shift``; raises Unreachable."""
     task = world.task
     script = Script(world, q_reached, seq)
     grasp_yaw = dict.fromkeys(task.arms, task.finger_yaw)
+    # fully open on the way down (the object may lie a little otherwise than planned), or with
+    # ``pre_close`` closing to the release's opening about it over the descent's upper half
+    n = seq.descend_steps
+    down_to = finger_openings(task, seq)[1] if pre_close else FINGERS_OPEN
+    fingers_down = np.r_[ramp(FINGERS_OPEN, down_to, n // 2), np.full(n - n // 2, down_to)]
     if turn_descending:
-        script.add("descend", _turning_descent(script, align_wrist3, seq.descend_steps), FINGERS_OPEN)
+        script.add("descend", _turning_descent(script, align_wrist3, n), fingers_down)
     else:
         script.add("align", _align(script, align_wrist3, seq.align_steps), FINGERS_OPEN)
-        # fully open on the way down: the object may lie a little otherwise than planned
-        script.line("descend", task.pregrasp, task.grasp, seq.descend_steps, FINGERS_OPEN, grasp_yaw)
+        script.line("descend", task.pregrasp, task.grasp, n, fingers_down, grasp_yaw)
     # the fingers close at finger_speed, then hold closed (shortest steps) until the timeout
-    closing = abs(FINGERS_OPEN - FINGERS_CLOSED) / seq.finger_speed
+    closing = abs(down_to - FINGERS_CLOSED) / seq.finger_speed
     waiting = max(1, math.ceil((seq.grip_timeout - closing) / seq.script_min_step))
     script.hold("grip", seq.grip_close_steps + waiting,
-                np.r_[ramp(FINGERS_OPEN, FINGERS_CLOSED, seq.grip_close_steps), np.full(waiting, FINGERS_CLOSED)])
+                np.r_[ramp(down_to, FINGERS_CLOSED, seq.grip_close_steps), np.full(waiting, FINGERS_CLOSED)])
     attached_from = script.steps
-    attached_until = _carry(script, task.grasp, grasp_yaw, seq, shift, turn, lift, drop) if carry else attached_from
+    attached_until = (_carry(script, task.grasp, grasp_yaw, seq, shift, turn, lift, drop, blend) if carry
+                      else attached_from)
     return script.finish(attached_from, attached_until)
 
 
 def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: SequenceConfig,
            place_shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0], lift: float | None = None,
-           drop: np.ndarray | None = None) -> int:
+           drop: np.ndarray | None = None, blend: bool = False) -> int:
     """Lift from the TCP points ``grasp`` (2, 3) by ``lift`` (default ``seq.lift_height``),
     transfer (to the mirror point, moved ``place_shift`` in x and y, one arm turning ``turn``
     round), place, release, retreat and settle; returns the first step after the release.
     With ``drop`` (3,), one arm swings to that TCP point and lowers to its height instead (over
     a chute: the release lets the object fall, and the plan ends with it); two arms turn the
-    object along the trough and bring their TCPs' centre there (``add_drop_turn``)."""
+    object along the trough and bring their TCPs' centre there (``add_drop_turn``). With
+    ``blend`` and ``drop``, the lift and the swing are one move, timed as one: the object climbs
+    to the lift height over the swing's first ``BLEND_CLIMB_SHARE`` (``climb_left``), so it
+    starts steeply up off the belt and levels out without a stop or a corner."""
     n = seq.interp_steps
     lift = seq.lift_height if lift is None else lift
     top = raised(grasp, lift)
     # the paper's N steps for the usual lift; a drop into a chute moves shorter ways, in
     # proportionally fewer steps (each step takes at least ``seq.script_min_step``)
     scaled = (lambda metres: n) if drop is None else (lambda metres: max(4, math.ceil(n * metres / seq.lift_height)))
-    script.line("lift", grasp, top, scaled(lift), FINGERS_CLOSED, yaw)
+    below = None  # per step of the swing, m under the lift height still to climb (a blended carry)
+    if blend and drop is not None:
+        below = lift * climb_left(n)
+    else:
+        script.line("lift", grasp, top, scaled(lift), FINGERS_CLOSED, yaw)
     if drop is not None and script.world.task.dual:  # turned along the trough, towards the bases
-        ends = add_drop_turn(script, top, yaw, n, drop)
+        ends = add_drop_turn(script, top, yaw, n, drop, below)
     else:
         if drop is not None:  # the base rotation's end moved from the mirror point to over the drop point
             a = script.arms[0]
             rel = top[a] - script.world.bases[a]
             to = np.asarray(drop, float) - script.world.bases[a]
             place_shift = (float(to[0] + rel[0]), float(to[1] - rel[1]))
-        ends = add_transfer(script, top, yaw, n, place_shift, turn)
+        ends = add_transfer(script, top, yaw, n, place_shift, turn, below)
     low = ends.copy()
     if drop is None:
         low[:, 2] = grasp[:, 2] + seq.place_clearance
@@ -177,7 +194,7 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
 
 def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfig, offset: float = 0.0,
                     footprint: np.ndarray | None = None, turn: str = TURNS[0], lift: float | None = None,
-                    drop: np.ndarray | None = None) -> Plan | None:
+                    drop: np.ndarray | None = None, blend: bool = False) -> Plan | None:
     """The carry from where the gripping arms hold the object now (joint angles (2, 6), fingers
     closed): lift, transfer to the mirror of the current position moved ``offset`` m along y,
     place and release; None if infeasible. On a moving belt the object is gripped where the
@@ -185,7 +202,7 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
     are the landings tried in turn). ``footprint``: the held object's points (n, 3) as the
     controller believes them (default: its hull where the world has it); given, the landing is
     also moved across (``landing_shift``). ``turn``: the one-arm transfer's way round;
-    ``lift``: its height (default ``seq.lift_height``); ``drop``: as ``make_plan``'s."""
+    ``lift``: its height (default ``seq.lift_height``); ``drop`` and ``blend``: as ``make_plan``'s."""
     script = Script(world, q_now, seq, fingers_start=FINGERS_CLOSED)
     grasp = world.tcp_points(q_now)
     yaw = {a: kinematics.finger_yaw(q_now[a]) for a in script.arms}
@@ -195,10 +212,23 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
         world.task.target.obj.mesh.vertices, d.xmat[world.object_body].reshape(3, 3), d.xpos[world.object_body])
     try:
         shift = (0.0, 0.0) if drop is not None else landing_shift(world, grasp, points, seq, offset, footprint is not None)
-        attached_until = _carry(script, grasp, yaw, seq, shift, turn, lift, drop)
+        attached_until = _carry(script, grasp, yaw, seq, shift, turn, lift, drop, blend)
     except Unreachable:
         return None
     return script.finish(0, attached_until)
+
+
+# share of a blended carry's swing (from its start) over which the object climbs to the lift
+# height: about a sixth of a metre of a block's swing to its chute
+BLEND_CLIMB_SHARE = 0.3
+
+
+def climb_left(n: int) -> np.ndarray:
+    """Per step of an n-step blended swing, the share of the lift still to climb (n,): a
+    parabola from 1 at the grasp to 0 at ``BLEND_CLIMB_SHARE`` of the swing, then 0. It climbs
+    steepest at the start and levels out with no kink (its slope falls to 0 there)."""
+    u = np.arange(1, n + 1) / n
+    return np.clip(1.0 - u / BLEND_CLIMB_SHARE, 0.0, None) ** 2
 
 
 # share of a turning descent (from its top) over which the fingers turn to the grasp yaw: they

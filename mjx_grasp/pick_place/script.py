@@ -82,10 +82,10 @@ class Script:
         self.fingers.append(f)
         self.phase.extend([PHASES.index(phase)] * k)
 
-    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float,
+    def line(self, phase: str, start: np.ndarray, end: np.ndarray, n: int, fingers: float | np.ndarray,
              yaw: dict[int, float]) -> None:
         """Each gripping arm's TCP in n steps along a straight line from its row of ``start``
-        (2, 3) to that of ``end``, the fingers along ``yaw[arm]``."""
+        (2, 3) to that of ``end``, the fingers along ``yaw[arm]`` (one target, or one per step)."""
         self.add(phase, {a: ik_path(lerp(start[a], end[a], n), self.world.bases[a], self.last(a), yaw[a])
                          for a in self.arms}, fingers)
 

@@ -38,10 +38,15 @@ def transfer_turns(world: PickPlaceWorld, grasp: np.ndarray) -> tuple[str, ...]:
 
 
 def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
-                 shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> np.ndarray:
+                 shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0],
+                 below: np.ndarray | None = None) -> np.ndarray:
     """Carry the object in n steps from above the belt to above the mirror of its position
-    (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs end (2, 3)."""
+    (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs
+    end (2, 3). ``below`` (n,): one arm's waypoints that much lower than ``top`` (a swing that
+    is still climbing from the grasp: ``plan._carry``'s blend)."""
     if script.world.task.dual:
+        if below is not None:
+            raise ValueError("two arms' lock-step transfer is not blended with the lift")
         ends = _lock_step_ends(top) + np.array([shift[0], shift[1], 0.0])
         start_y, end_y = top[:, 1].mean(), ends[:, 1].mean()
         # A crossing passes each TCP by its arm's base at its grasp point's distance from the
@@ -73,18 +78,22 @@ def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
     a = script.arms[0]
     base = script.world.bases[a]
     path = _base_rotation(a, base, top[a], n, shift, turn)
+    if below is not None:
+        path[:, 2] -= below
     script.add("transfer", {a: ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
     ends = top.copy()
     ends[a] = path[-1]
     return ends
 
 
-def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int, centre: np.ndarray) -> np.ndarray:
+def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int, centre: np.ndarray,
+                  below: np.ndarray | None = None) -> np.ndarray:
     """Two arms: carry the held object in n steps as one rigid body from above the belt (TCPs
     ``top`` (2, 3)) until the TCPs' centre is over ``centre`` (x, y; height kept) with the
     line between the grasp points along y (the object turned the shorter way, about the
-    centre, evenly along the move: the grip bears the least torque); each gripper turns with it. Returns
-    where the TCPs end (2, 3)."""
+    centre, evenly along the move: the grip bears the least torque); each gripper turns with it.
+    ``below`` (n,): the waypoints that much lower than ``top``'s height (``add_transfer``'s).
+    Returns where the TCPs end (2, 3)."""
     arms = list(script.arms)
     c0 = top[arms].mean(0)
     axis = top[arms[1]] - top[arms[0]]
@@ -99,6 +108,8 @@ def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int
     for a in arms:
         r = top[a] - c0
         path = centres + np.stack([cos * r[0] - sin * r[1], sin * r[0] + cos * r[1], np.full(n, r[2])], -1)
+        if below is not None:
+            path[:, 2] -= below
         moves[a] = ik_path(path, script.world.bases[a], script.last(a), yaw[a] + angle)
         ends[a] = path[-1]
     script.add("transfer", moves, FINGERS_CLOSED)
