@@ -796,20 +796,106 @@ def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the
     assert plan.duration.sum() < 0.5 * table.duration.sum()
 
 
-def test_a_shorter_hold_shortens_the_dispatchers_leads():
-    """The leads (start to grip) are for the policy's own hold; a cell hold of fewer steps
-    takes ``held_step_s`` a step off each, a longer one adds it, never below the approach."""
-    from mjx_grasp.cell.cell import held_leads
+@pytest.mark.parametrize("kind", ["gangue", "rod"])
+def test_a_blended_carry_climbs_while_it_swings_and_ends_where_the_stopping_one_does(kind):
+    """The cell's carry into a bin as one move (``blend``): it starts at the grasp and climbs
+    at once (no step of the swing lies lower than the one before), is at the lift height from
+    ``BLEND_CLIMB_SHARE`` of the swing on, never turns sharply (the stopping carry turns a
+    right angle at the top of its lift), lets go where that one does, and takes less time."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place import PHASES, make_carry_plan
+    from mjx_grasp.pick_place.plan import BLEND_CLIMB_SHARE
+    from mjx_grasp.pick_place.task import grasp_task
+
+    seq, cfg = SequenceConfig(), CellConfig(placement="chute", minutes=0.1)
+    make, arms, xy, yaw = {"gangue": (objects.make_gangue, (0,), (0.6, -0.45), 0.9),
+                           "rod": (objects.make_rod, (0, 1), (0.75, 0.0), math.pi / 2 + 0.3)}[kind]
+    placed = lay_on_belt(make(np.random.default_rng(5)), np.array(xy), yaw, SCENE.belt_top)
+    world = _one_object_world(placed, cfg)
+    task = grasp_task(placed, arms, SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, arms)
+    q = world.home_q.copy()
+    for a in arms:
+        q[a], ok = kinematics.ik_near(task.grasp[a] - world.bases[a], world.home_q[a])
+        assert ok
+    grasp = world.tcp_points(q)
+    drop = view.drop_point(grasp)
+    lift = cfg.drop_lifts[0]
+    stopping = make_carry_plan(view, q, seq, lift=lift, drop=drop)
+    blended = make_carry_plan(view, q, seq, lift=lift, drop=drop, blend=True)
+    assert stopping is not None and blended is not None
+    assert PHASES.index("lift") not in blended.phase
+    swing = blended.phase == PHASES.index("transfer")
+    release = [int(np.flatnonzero(p.phase == PHASES.index("release"))[0]) for p in (stopping, blended)]
+    assert np.allclose(blended.tcp[release[1]], stopping.tcp[release[0]], atol=1e-6)
+    for a in arms:
+        path = np.concatenate([grasp[a][None], blended.tcp[swing, a]])
+        height = path[:, 2] - grasp[a, 2]
+        assert np.all(np.diff(height) > -1e-9) and height[1] > 0.0
+        top = int(np.ceil(BLEND_CLIMB_SHARE * swing.sum()))
+        assert np.allclose(height[top:], lift, atol=1e-9) and np.all(height[1:top] < lift)
+        steps = np.diff(path, axis=0)
+        cos = np.sum(steps[1:] * steps[:-1], 1) / np.linalg.norm(steps[1:], axis=1) / np.linalg.norm(steps[:-1], axis=1)
+        assert np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))) < 10.0
+    carried = [float(p.duration[p.phase >= PHASES.index("lift")].sum()) for p in (stopping, blended)]
+    assert carried[1] < carried[0] - 0.1
+
+
+def test_fingers_closing_on_the_way_down_leave_the_grip_only_the_gap_to_close():
+    """``pre_close``: the descent starts fully open and reaches the grasp with the fingers the
+    release's gap beyond the detected box (``finger_openings``); the grip then closes from
+    there, its closing time shorter by what the descent closed; the pose is the same."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.config import SequenceConfig
+    from mjx_grasp.pick_place import PHASES, finger_openings, make_plan
+    from mjx_grasp.pick_place.task import grasp_task
+
+    seq = SequenceConfig()
+    placed = lay_on_belt(objects.make_rod(np.random.default_rng(5)), np.array([0.75, 0.0]), math.pi / 2 + 0.3,
+                         SCENE.belt_top)
+    world = _one_object_world(placed, CellConfig(minutes=0.1))
+    task = grasp_task(placed, (0, 1), SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, (0, 1))
+    q = world.home_q.copy()
+    for a in (0, 1):
+        q[a], ok = kinematics.ik_near(task.pregrasp[a] - world.bases[a], world.home_q[a])
+        assert ok
+    open_, closing = (make_plan(view, q, seq, carry=False, turn_descending=True, pre_close=pc) for pc in (False, True))
+    around = finger_openings(task, seq)[1]
+    assert around < 0.07 - 0.02  # a rod: most of the stroke is closed on the way down
+    down, open_down = (p.phase == PHASES.index("descend") for p in (closing, open_))
+    assert closing.fingers[down][0].min() > around and np.allclose(closing.fingers[down][-1], around)
+    assert np.allclose(open_.fingers[open_down], 0.07)
+    assert np.allclose(closing.q[down], open_.q[open_down])  # the same way down, to the same grasp pose
+    closes = [np.flatnonzero(p.fingers[:, 0] == 0.0)[0] for p in (open_, closing)]  # the fingers' last step to shut
+    first_grip = [int(np.flatnonzero(p.phase == PHASES.index("grip"))[0]) for p in (open_, closing)]
+    times = [float(p.duration[g:c + 1].sum()) for p, g, c in zip((open_, closing), first_grip, closes)]
+    assert times[1] == pytest.approx(times[0] * around / 0.07, rel=0.05)
+
+
+def test_a_shorter_hold_and_a_streamed_reach_shorten_the_dispatchers_leads():
+    """The leads (start to grip) are for the pick and place's reach (the policy's own hold, at
+    rest every step); a cell hold of fewer steps takes ``held_step_s`` a step off each, a
+    longer one adds it, a streamed reach takes ``streamed_reach_s`` off; never below the approach."""
+    from mjx_grasp.cell.cell import cell_leads
     from mjx_grasp.config import SequenceConfig
 
     seq = SequenceConfig()
-    base = CellConfig()
-    short = held_leads(CellConfig(reach_hold_steps=5), 50, seq)
+    base = CellConfig(stream_reach=False)
+    short = cell_leads(dataclasses.replace(base, reach_hold_steps=5), 50, seq)
     assert short.reach_lead == pytest.approx(base.reach_lead - 45 * base.held_step_s[0])
     assert short.rod_reach_lead == pytest.approx(base.rod_reach_lead - 45 * base.held_step_s[1])
-    assert held_leads(CellConfig(reach_hold_steps=50), 50, seq).reach_lead == base.reach_lead
-    assert held_leads(CellConfig(reach_hold_steps=80), 50, seq).rod_reach_lead > base.rod_reach_lead
-    assert held_leads(CellConfig(reach_hold_steps=1, held_step_s=(1.0, 1.0)), 50, seq).reach_lead == seq.approach_lead_time
+    assert cell_leads(dataclasses.replace(base, reach_hold_steps=50), 50, seq).reach_lead == base.reach_lead
+    assert cell_leads(dataclasses.replace(base, reach_hold_steps=None), 50, seq).reach_lead == base.reach_lead
+    assert cell_leads(dataclasses.replace(base, reach_hold_steps=80), 50, seq).rod_reach_lead > base.rod_reach_lead
+    assert cell_leads(dataclasses.replace(base, reach_hold_steps=1, held_step_s=(1.0, 1.0)), 50,
+                      seq).reach_lead == seq.approach_lead_time
+    streamed = cell_leads(CellConfig(reach_hold_steps=5), 50, seq)
+    block, rod = CellConfig().streamed_reach_s
+    assert streamed.reach_lead == pytest.approx(short.reach_lead - block)
+    assert streamed.rod_reach_lead == pytest.approx(short.rod_reach_lead - rod)
+    assert streamed.reach_lead >= seq.approach_lead_time
 
 
 def test_a_miss_says_whether_its_arms_were_busy_or_out_of_service():

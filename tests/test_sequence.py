@@ -517,3 +517,47 @@ def test_the_place_stops_lowering_once_the_object_touches_the_table():
     planned = np.sum(plans[0].phase == pick_place.PHASES.index("place"))
     assert len(placed) < planned  # the release came before the plan's lowest point
     assert result.max_slip < 0.02
+
+
+def test_streamed_reach_steps_run_on_at_speed_within_the_cr5s_limits_and_stop_on_the_last_command():
+    """``servo.Streamed``: a run of small commands (as a reach's policy steps) passed one after
+    the other without stopping: the set-points go on from where the last step left them, at
+    speed, never faster than the speed limit nor changing speed faster than the acceleration
+    limit between physics steps; each step hands over once it must brake; the stop comes to
+    rest exactly on the last command. It takes well under half the time of the same commands
+    run at rest each step (``Setpoints``, the pick and place's reach). The other arm holds."""
+    from mjx_grasp.pick_place.servo import Setpoints, Streamed
+
+    dt, env = 0.002, EnvConfig()
+    q0 = np.zeros((2, 6))
+    direction = np.array([1.0, -0.6, 0.4, 0.2, 0.0, 0.3])
+    commands = [q0.copy()]
+    for k in range(1, 13):  # 0.08 rad steps of the first arm that shorten towards the end, as a reach's
+        q = commands[-1].copy()
+        q[0] += direction * 0.08 * min(1.0, (13 - k) / 4)
+        commands.append(q)
+    start, velocity = q0, np.zeros_like(q0)
+    points, feeds, handed_over = [], [], []
+    for q in commands[1:]:
+        move = Streamed(start, velocity, q, [0], SEQ, dt, env.min_step_time)
+        for n in range(1, move.substeps + 1):
+            p, f = move.at(n)
+            points.append(p.copy())
+            feeds.append(f.reshape(2, 6).copy())
+        handed_over.append(np.abs(move.end[1]).max())
+        start, velocity = move.end
+    stop = Streamed(start, velocity, commands[-1], [0], SEQ, dt, env.min_step_time, stop=True)
+    for n in range(1, stop.ramp + 1):
+        p, f = stop.at(n)
+        points.append(p.copy())
+        feeds.append(f.reshape(2, 6).copy())
+    points, feeds = np.array(points), np.array(feeds)
+    assert np.allclose(points[-1], commands[-1], atol=1e-9) and np.abs(feeds[-1]).max() < 1e-9
+    assert np.allclose(points[:, 1], 0.0) and np.allclose(feeds[:, 1], 0.0)  # the other arm holds its command
+    assert np.abs(feeds).max() <= SEQ.script_joint_speed + 1e-9
+    assert np.abs(np.diff(feeds, axis=0)).max() <= SEQ.script_joint_accel * dt + 1e-9
+    assert np.allclose(np.diff(points, axis=0)[:, 0], feeds[1:, 0] * dt, atol=1e-12)  # one path, no jumps
+    assert min(handed_over[:8]) > 0.5  # in the middle of the run every step hands over at speed
+    streamed = len(points) * dt
+    at_rest = sum(Setpoints(a, b, env, SEQ, dt, 0.0, False).ramp for a, b in zip(commands, commands[1:])) * dt
+    assert streamed < 0.5 * at_rest

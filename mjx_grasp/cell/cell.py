@@ -38,17 +38,19 @@ from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place import FINGERS_OPEN, PickPlaceTask, PickPlaceWorld, Placed
 
 
-def held_leads(cfg: CellConfig, policy_hold: int, seq: SequenceConfig) -> CellConfig:
-    """``cfg`` with its leads (start to grip: ``reach_lead``, ``rod_reach_lead``, for the
-    policy's own hold of ``policy_hold`` steps) moved by what the cell's hold
-    (``reach_hold_steps``) takes off the reach or adds to it (``held_step_s`` a step); never
-    shorter than the approach. Without it a shorter hold only makes the arms wait at the
-    meeting point (measured: docs/conveyor_cell.md)."""
-    fewer = policy_hold - cfg.reach_hold_steps
+def cell_leads(cfg: CellConfig, policy_hold: int, seq: SequenceConfig) -> CellConfig:
+    """``cfg`` with its leads (start to grip: ``reach_lead``, ``rod_reach_lead``, for the pick
+    and place's reach: the policy's own hold of ``policy_hold`` steps, every step at rest) moved
+    by what the cell's reach takes off or adds: its hold (``reach_hold_steps``, ``held_step_s``
+    a step) and its streamed steps (``stream_reach``, ``streamed_reach_s``); never shorter than
+    the approach. Without it a faster reach only makes the arms wait at the meeting point
+    (measured: docs/conveyor_cell.md)."""
+    fewer = 0 if cfg.reach_hold_steps is None else policy_hold - cfg.reach_hold_steps
     block, rod = cfg.held_step_s
+    streamed_block, streamed_rod = cfg.streamed_reach_s if cfg.stream_reach else (0.0, 0.0)
     floor = seq.approach_lead_time
-    return dataclasses.replace(cfg, reach_lead=max(floor, cfg.reach_lead - fewer * block),
-                               rod_reach_lead=max(floor, cfg.rod_reach_lead - fewer * rod))
+    return dataclasses.replace(cfg, reach_lead=max(floor, cfg.reach_lead - fewer * block - streamed_block),
+                               rod_reach_lead=max(floor, cfg.rod_reach_lead - fewer * rod - streamed_rod))
 
 
 class Cell:
@@ -59,8 +61,8 @@ class Cell:
                  frame_callback=None, progress=None, stream: Stream | None = None) -> None:
         cfg.validate()
         seq.validate()
+        cfg = cell_leads(cfg, env.reward.done_hold_steps, seq)
         if cfg.reach_hold_steps is not None:  # the picks' reach ends after this hold (the policy acts the same)
-            cfg = held_leads(cfg, env.reward.done_hold_steps, seq)
             env = dataclasses.replace(env, reward=dataclasses.replace(env.reward, done_hold_steps=cfg.reach_hold_steps))
         self.cfg, self.env, self.seq, self.scene, self.policy = cfg, env, seq, scene, policy
         self.intercept = seq.belt_reach == "intercept"  # the arms may set off before an object is in reach

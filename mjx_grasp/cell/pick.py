@@ -31,6 +31,7 @@ sees the cell only through ``PickHost``.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import threading
 from collections.abc import Iterator, Sequence
@@ -39,7 +40,7 @@ from typing import Protocol
 
 import numpy as np
 
-from mjx_grasp import objects
+from mjx_grasp import kinematics, objects
 from mjx_grasp.cell.cell_world import CellWorld
 from mjx_grasp.config import CellConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
@@ -62,7 +63,7 @@ from mjx_grasp.pick_place import (
     transfer_turns,
 )
 from mjx_grasp.pick_place.outcome import placement_outcome
-from mjx_grasp.pick_place.servo import FenceStop, Setpoints, check_joint_limits, servo_command
+from mjx_grasp.pick_place.servo import FenceStop, Setpoints, Streamed, check_joint_limits, servo_command
 
 PARTING = 1e-4  # m: a command that widens the arms' distance by more than this moves them apart
 ALL_ARMS = tuple(range(N_AGENTS))
@@ -131,6 +132,7 @@ class CellPick(Episode):
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
         self.dropped_at: float | None = None  # s: when the object was let go over a bin
         self.free_at = math.inf  # s: when the dispatcher expects this pick's arms home (``dispatch.free_at``)
+        self._stream: tuple[np.ndarray, np.ndarray] | None = None  # a streamed reach's set-points and velocity, moving
 
     # -- the coroutine ----------------------------------------------------------------------
     def start(self) -> None:
@@ -215,11 +217,54 @@ class CellPick(Episode):
     # -- the episode's hooks ----------------------------------------------------------------
     def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None,
                 settle: bool | None = None, ride: np.ndarray | None = None) -> None:
-        """The episode's control step with the other arm's rows taken from that arm."""
+        """The episode's control step with the other arm's rows taken from that arm; a step
+        that is not streamed (``_streams``) first lets a streamed reach come to rest."""
+        if not self._streams(phase, duration, settle, ride):
+            self._brake()
         q_cmd, fingers = q_cmd.copy(), np.asarray(fingers, float).copy()
         q_cmd[self.others] = self.q_cmd[self.others] = self.cell.joints_of(self.others)
         fingers[self.others] = self.cell.fingers_of(self.others)
         super().control(q_cmd, fingers, phase, duration, settle, ride)
+
+    def _streams(self, phase: str, duration: float | None, settle: bool | None, ride: np.ndarray | None) -> bool:
+        """Whether a control step is one of the reach's streamed steps (``CellConfig.stream_reach``):
+        a policy step (no duration, settling) towards still points (not riding the belt)."""
+        return self.cfg.stream_reach and phase == "reach" and duration is None and settle is not False and ride is None
+
+    def _setpoints_for(self, q_from: np.ndarray, q_cmd: np.ndarray, phase: str, settle: bool, duration: float | None,
+                   ride: np.ndarray | None) -> Setpoints:
+        """A streamed reach step (``servo.Streamed``) goes on from where the last left the set-points."""
+        if not self._streams(phase, duration, settle, ride):
+            return super()._setpoints_for(q_from, q_cmd, phase, settle, duration, ride)
+        w = self.world
+        start, velocity = self._stream if self._stream is not None else (q_from, np.zeros_like(q_from))
+        move = Streamed(start, velocity, q_cmd, self._rows, self.seq, w.model.opt.timestep, w.env.min_step_time)
+        self._stream = move.end
+        return move
+
+    def _brake(self) -> None:
+        """A streamed reach comes to rest on its last command and settles there (counted to
+        the reach; contacts judged as after any step)."""
+        if self._stream is None:
+            return
+        (start, velocity), self._stream = self._stream, None
+        w, d = self.world, self.world.data
+        t0 = float(d.time)
+        self._move(Streamed(start, velocity, self.q_cmd, self._rows, self.seq, w.model.opt.timestep,
+                            w.env.min_step_time, stop=True))
+        self.phase_time["reach"] = self.phase_time.get("reach", 0.0) + float(d.time) - t0
+        self.collisions.extend(f"reach: {h}" for h in w.arm_collisions(d, fingers_on_object=False))
+        self.log.record("reach", w)
+
+    def _observed(self) -> tuple[np.ndarray, np.ndarray]:
+        """While the reach streams, the policy observes the arms where they are commanded (the
+        kinematics of its last command, as in training, where the arm is where it was told):
+        their set-points are still on the way there."""
+        if self._stream is None:
+            return super()._observed()
+        anchors, tcp = kinematics.chain_points(self.q_cmd)
+        bases = self.world.bases
+        return anchors + bases[:, None], tcp + bases
 
     def fence(self, q_cmd: np.ndarray) -> None:
         """The pick and place's fence, shared with the other arm: a command that would bring the arms
@@ -257,6 +302,7 @@ class CellPick(Episode):
         return dist
 
     def _hold(self, seconds: float) -> None:
+        self._brake()
         w = self.world
         self._move(Setpoints(self.q_cmd, self.q_cmd, w.env, self.seq, w.model.opt.timestep, w.belt_speed, False,
                              seconds))
@@ -310,21 +356,24 @@ class CellPick(Episode):
     def _first_plan(self):
         """As the pick and place's, with the landing kept inside the placement area for the detected
         box (an object may lie anywhere across the belt), and swept with it; the fingers turn
-        on the way down (``CellConfig.turn_descending``) where that plan is clear. The carry is
-        planned again at the grip, where the belt will have taken the object, so where no
-        whole sequence from here is clear the approach alone will do (swept; the carry's own
-        sweep then comes at the grip)."""
+        on the way down (``CellConfig.turn_descending``) and close to a gap about the box
+        (``CellConfig.pre_close``), the carry into a bin is blended (``CellConfig.blend_carry``),
+        where such a plan is clear. The carry is planned again at the grip, where the belt will
+        have taken the object, so where no whole sequence from here is clear the approach alone
+        will do (swept; the carry's own sweep then comes at the grip)."""
         box = self._believed()
         footprint = objects.posed(box.obj.mesh.vertices, box.rot, box.pos)
         drop = self._drop()
         lift = None if drop is None else self.cfg.drop_lifts[0]  # into a bin: the low lift the carry tries first
-        for descending in dict.fromkeys((self.cfg.turn_descending, False)):  # the faster approach first
+        cfg = self.cfg
+        approaches = dict.fromkeys([(cfg.turn_descending, cfg.pre_close), (cfg.turn_descending, False), (False, False)])
+        for descending, pre_close in approaches:  # the faster approach first
             for turn in transfer_turns(self.world, self.world.task.grasp):
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop,
-                                 turn_descending=descending, lift=lift)
+                                 turn_descending=descending, lift=lift, pre_close=pre_close, blend=cfg.blend_carry)
                 if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                     plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
-                                     turn_descending=descending)
+                                     turn_descending=descending, pre_close=pre_close)
                 if plan is not None and self._clear(plan):
                     return plan
         plan = make_plan(self.world, self.q_cmd.copy(), self.seq, carry=False)
@@ -345,9 +394,10 @@ class CellPick(Episode):
             # and first the low lifts (the bins' rims are the belt top)
             options = list(dict.fromkeys([(low, 0.0, turn) for low in self.cfg.drop_lifts for _, _, turn in options]
                                          + [(lift, 0.0, turn) for lift, _, turn in options]))
-        for lift, offset, turn in options:
+        blends = dict.fromkeys((self.cfg.blend_carry and drop is not None, False))  # blended first, where it is clear
+        for (lift, offset, turn), blend in itertools.product(options, blends):
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
-                                   footprint=footprint, drop=drop)
+                                   footprint=footprint, drop=drop, blend=blend)
             if plan is not None and self._clear(plan):
                 self.carry = plan
                 return plan
@@ -535,6 +585,7 @@ class CellPick(Episode):
 
     def _run_path(self, path: np.ndarray, fingers: np.ndarray) -> None:
         """Joint targets (K, 2, 6) for this pick's arms, timed by the scripted segments' law."""
+        self._brake()
         w = self.world
         seconds = step_durations(path, np.repeat(fingers[None], len(path), 0), self.q_cmd, fingers, self.seq)
         for q_k, dt_k in zip(path, seconds):

@@ -191,7 +191,10 @@ class WindowPlanner:
         sequence exists there."""
         if self.cfg.placement != "chute":  # to the table (``CellWorld.drops``)
             return None
-        plan = self._plan_at(i, task, shift, turn_descending=self.cfg.turn_descending)
+        for blend in dict.fromkeys((self.cfg.blend_carry, False)):  # the carry the pick tries first, then the other
+            plan = self._plan_at(i, task, shift, turn_descending=self.cfg.turn_descending, blend=blend)
+            if plan is not None:
+                break
         if plan is None:
             return None
         w = self.world
@@ -200,10 +203,12 @@ class WindowPlanner:
         fingers = np.full((len(home), N_AGENTS), FINGERS_OPEN)
         return carry + float(step_durations(home, fingers, plan.q[-1], fingers[0], self.seq).sum())
 
-    def _plan_at(self, i: int, task: PickPlaceTask, shift: float, turn_descending: bool = False) -> Plan | None:
+    def _plan_at(self, i: int, task: PickPlaceTask, shift: float, turn_descending: bool = False,
+                 blend: bool = False) -> Plan | None:
         """The whole sequence of ``task`` carried ``shift`` m down the belt, planned from its
         pre-grasp poses (each arm's IK nearest home); into a bin at the low lift the pick tries
-        first. None where a pre-grasp point is out of reach or no sequence exists."""
+        first (``blend``: lifted and swung as one move). None where a pre-grasp point is out of
+        reach or no sequence exists."""
         w = self.world
         moved = _shifted(task, shift)
         q = w.home_q.copy()
@@ -214,7 +219,8 @@ class WindowPlanner:
         box, view = moved.target, w.view(i, moved, task.arms)
         drop = view.drop_point(moved.grasp)
         return make_plan(view, q, self.seq, footprint=objects.posed(box.obj.mesh.vertices, box.rot, box.pos), drop=drop,
-                         lift=None if drop is None else self.cfg.drop_lifts[0], turn_descending=turn_descending)
+                         lift=None if drop is None else self.cfg.drop_lifts[0], turn_descending=turn_descending,
+                         blend=blend)
 
     def _rod_band(self, i: int, task: PickPlaceTask, start: float, stop: float) -> tuple[float, float] | None:
         """The belt travel (m from the task's position, between ``start`` and ``stop``) over

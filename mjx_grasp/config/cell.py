@@ -103,6 +103,19 @@ class CellConfig:
     # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
     # by a joint move at the pre-grasp point first (the pick and place's, the paper's)
     turn_descending: bool = True
+    # the reach's steps stream into each other: each command of the policy takes over from the
+    # last at speed (``servo.Streamed``), where the pick and place's reach stops at every step
+    stream_reach: bool = True
+    # s a streamed reach takes off a block's / a rod's lead (with the 5-step hold: what the arms
+    # waited at the meeting point with the unstreamed leads, at the lower quartile; measured:
+    # docs/conveyor_cell.md, "The dispatcher")
+    streamed_reach_s: tuple[float, float] = (0.8, 0.75)
+    # the fingers close on the way down to a finger gap about the detected box, so the grip
+    # closes only that gap (the pick and place's descend fully open)
+    pre_close: bool = True
+    # a carry into a bin lifts and swings as one move (``plan._carry``'s blend), else it lifts,
+    # stops, and swings, as the pick and place's carry does
+    blend_carry: bool = True
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
     dispatch_period: float = 0.1  # s between the dispatcher's decisions
@@ -187,8 +200,9 @@ class CellConfig:
               f"cell.chute_inner must be two sizes > 0 m, got {self.chute_inner}")
         for name in ("chute_depth", "drop_height", "chute_rest_wait", "chute_block_busy", "chute_rod_busy"):
             check(getattr(self, name) > 0, f"cell.{name} must be > 0, got {getattr(self, name)}")
-        check(len(self.held_step_s) == 2 and min(self.held_step_s) >= 0,
-              f"cell.held_step_s must be two seconds >= 0 (block, rod), got {self.held_step_s}")
+        for name in ("held_step_s", "streamed_reach_s"):
+            value = getattr(self, name)
+            check(len(value) == 2 and min(value) >= 0, f"cell.{name} must be two seconds >= 0 (block, rod), got {value}")
         check(len(self.drop_lifts) >= 1 and min(self.drop_lifts) >= self.drop_height,
               f"cell.drop_lifts must be heights >= drop_height ({self.drop_height} m), got {self.drop_lifts}")
         check(self.meet_again is None or self.meet_again > 0,

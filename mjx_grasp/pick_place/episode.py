@@ -94,8 +94,7 @@ class Episode(ReachPhase):
         self.q_cmd = q_cmd.copy()
         self.finger_cmd = np.asarray(fingers, float).copy()
         settle = phase == "reach" if settle is None else settle
-        move = Setpoints(q_from, q_cmd, self.world.env, self.seq, w.model.opt.timestep, w.belt_speed, settle,
-                         duration, ride)
+        move = self._setpoints_for(q_from, q_cmd, phase, settle, duration, ride)
         t_start = d.time
         goal = self._move(move)
         if ride is not None:
@@ -104,8 +103,9 @@ class Episode(ReachPhase):
         self.phase_time[phase] = self.phase_time.get(phase, 0.0) + d.time - t_start
         # the joint controller's integral action (``servo.integrate``): the set-point drifts to
         # cancel steady errors under load
-        err = self.q_cmd - d.qpos[w.index.arm_qpos]
-        self.integral = integrate(self.integral, err, d.time - t_start, self.seq)
+        if move.integrates:
+            err = self.q_cmd - d.qpos[w.index.arm_qpos]
+            self.integral = integrate(self.integral, err, d.time - t_start, self.seq)
         # fingers may touch the object from the descent on (straddling it, holding it, letting go)
         hits = w.arm_collisions(d, fingers_on_object=PHASES.index(phase) >= PHASES.index("descend"))
         if hits:
@@ -113,6 +113,12 @@ class Episode(ReachPhase):
         self.log.record(phase, w)
         if self.frame_callback is not None:
             self.frame_callback(w.model, d)
+
+    def _setpoints_for(self, q_from: np.ndarray, q_cmd: np.ndarray, phase: str, settle: bool, duration: float | None,
+                   ride: np.ndarray | None) -> Setpoints:
+        """The servo set-points of a control step (``control``'s rules; the conveyor cell streams its reach's)."""
+        w = self.world
+        return Setpoints(q_from, q_cmd, w.env, self.seq, w.model.opt.timestep, w.belt_speed, settle, duration, ride)
 
     def _move(self, move: Setpoints) -> np.ndarray:
         """Run the physics through one commanded move (both arms); returns its final goal."""

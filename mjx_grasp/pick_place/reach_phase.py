@@ -101,9 +101,10 @@ class ReachPhase:
             q[:, kinematics.WRIST3] = self._turn_wrist(q, wrist_goal)
             self.control(q, self.finger_cmd, "reach", ride=has_target if tracking and not meeting else None)
             out_of_area = None
+            anchors, tcp_now = self._observed()
             if meeting and self._arrived():  # the object is here before the arms hold
                 now = self._on_object(w.task.pregrasp)
-                gap = np.linalg.norm(d.site_xpos[w.index.tcp_site] - now, axis=-1)[list(w.task.arms)]
+                gap = np.linalg.norm(tcp_now - now, axis=-1)[list(w.task.arms)]
                 if np.all(gap < self._arrival_radius()):  # the arms are on its points: the approach starts
                     self.reach_end = "arrived"
                     return True, k + 1
@@ -120,9 +121,8 @@ class ReachPhase:
                 state = state.replace(task=state.task.replace(targets=targets))
                 out_of_area, entered = reach_core.area_exit(state.entered, targets, w.scene, np)
                 state = state.replace(entered=entered)
-            state = reach_core.advance(state.replace(pending=pending), q, d.xanchor[w.index.arm_joint_ids].copy(),
-                                       d.site_xpos[w.index.tcp_site].copy(), no_contact, self._target_draw(), env,
-                                       np, out_of_area)
+            state = reach_core.advance(state.replace(pending=pending), q, anchors, tcp_now, no_contact,
+                                       self._target_draw(), env, np, out_of_area)
             if state.terminated:  # every targeted arm holds, or one missed its target
                 self.missed = bool(np.any(state.failed))
                 if meeting and not self.missed:
@@ -130,6 +130,12 @@ class ReachPhase:
                     self._wait_for_object()
                 return not self.missed, k + 1
         return False, env.episode_length
+
+    def _observed(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arms' joint anchors (2, 6, 3) and TCPs (2, 3) the policy observes after a step:
+        the simulator's, the arms having settled on their command (each step does)."""
+        w, d = self.world, self.world.data
+        return d.xanchor[w.index.arm_joint_ids].copy(), d.site_xpos[w.index.tcp_site].copy()
 
     def _arrival_radius(self) -> float:
         """How near its points (m) arms that have not held them yet must be, when the object

@@ -55,6 +55,8 @@ class Setpoints:
     arms whose set-points ride a running belt (conveyor tracking), settling included. The
     pick and place's episode and the conveyor cell's arms both run their moves through this."""
 
+    integrates = True  # the move ends on its command: what is left is a steady error, for the integral action
+
     def __init__(self, q_from: np.ndarray, q_cmd: np.ndarray, env: EnvConfig, seq: SequenceConfig, dt: float,
                  belt_speed: float, settle: bool, duration: float | None = None, ride: np.ndarray | None = None) -> None:
         if duration is None:  # the env's step: a point-to-point move at the CR5's limits, then the wait to settle
@@ -99,3 +101,62 @@ class Setpoints:
             return False
         err = np.abs(q.reshape(-1, 6) - self.goal.reshape(-1, 6))
         return bool(np.max(err if rows is None else err[rows]) < self.tolerance)
+
+
+class Streamed(Setpoints):
+    """A reach step streamed into the next (the conveyor cell's reach in operation), where
+    ``Setpoints`` stops at every step: each joint of the ``rows`` arms heads from where the last
+    step left its set-point (``start``, ``velocity``: (2, 6) each) to ``q_cmd`` as fast as the
+    CR5's speed and acceleration limits allow, and the step is over once every joint that
+    places the TCP must brake to stop there (the next command takes over at speed), but no
+    sooner than ``min_time``. With ``stop`` it brakes to rest at ``q_cmd`` and then settles
+    there as a policy step does. The other arms' rows hold ``q_cmd``.
+
+    The commands are the policy's, step by step as ever; only the time between them shrinks.
+    ``end`` is where the step leaves the set-points, and their velocity, for the next. The
+    settling rule is ``Setpoints``'s."""
+
+    integrates = False  # a streamed step ends short of its command by design: no steady error to integrate
+
+    def __init__(self, start: np.ndarray, velocity: np.ndarray, q_cmd: np.ndarray, rows: list[int],
+                 seq: SequenceConfig, dt: float, min_time: float, stop: bool = False) -> None:
+        speed, accel = seq.script_joint_speed, seq.script_joint_accel
+        goal = q_cmd[rows]
+        p, v = start[rows].astype(float), velocity[rows].astype(float)
+        shortest = max(1, round(min_time / dt))
+        points, feeds = [], []
+        for n in range(1, (8 if stop else 4) * seq.max_substeps + 1):
+            left = goal - p
+            # the fastest speed from which braking at ``accel`` still stops at the goal, no faster
+            # than one physics step's way there
+            wanted = np.sign(left) * np.minimum(np.minimum(speed, np.sqrt(2.0 * accel * np.abs(left))),
+                                                np.abs(left) / dt)
+            v = v + np.clip(wanted - v, -accel * dt, accel * dt)
+            p = p + v * dt
+            points.append(p.copy())
+            feeds.append(v.copy())
+            if stop:
+                if np.abs(goal - p).max() < 1e-9 and np.abs(v).max() < 1e-9:
+                    break
+            elif n >= shortest:
+                placing = np.s_[:, :kinematics.WRIST3]
+                braking = np.abs(goal - p)[placing] <= (v * v / (2.0 * accel) + np.abs(v) * dt)[placing] + 1e-12
+                if np.all(braking):
+                    break
+        self.ramp = len(points)
+        self._points = np.repeat(q_cmd[None], self.ramp, 0)
+        self._points[:, rows] = np.array(points)
+        self._feeds = np.zeros_like(self._points)
+        self._feeds[:, rows] = np.array(feeds)
+        self.q_cmd = self.goal = q_cmd
+        self.settle = stop
+        self.tolerance = seq.settle_tolerance
+        self.substeps = self.ramp + (seq.max_substeps if stop else 0)
+        last_v = np.zeros_like(q_cmd) if stop else self._feeds[-1]
+        self.end = (q_cmd.copy() if stop else self._points[-1], last_v)
+
+    def at(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The set-point (2, 6) and its velocity (12,) at physics step ``n`` (from 1)."""
+        if n <= self.ramp:
+            return self._points[n - 1], self._feeds[n - 1].ravel()
+        return self.q_cmd, np.zeros(self.q_cmd.size)
