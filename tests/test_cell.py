@@ -798,10 +798,11 @@ def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the
 
 @pytest.mark.parametrize("kind", ["gangue", "rod"])
 def test_a_blended_carry_climbs_while_it_swings_and_ends_where_the_stopping_one_does(kind):
-    """The cell's carry into a bin as one move (``blend``): it starts at the grasp and climbs
-    at once (no step of the swing lies lower than the one before), is at the lift height from
-    ``BLEND_CLIMB_SHARE`` of the swing on, never turns sharply (the stopping carry turns a
-    right angle at the top of its lift), lets go where that one does, and takes less time."""
+    """The cell's carry into a bin as one move (``blend``): it leaves the grasp straight up (its
+    first step climbs ten times more than it swings) and climbs all along (no step lower than the
+    one before) to the lift height by ``BLEND_CLIMB_SHARE`` of its steps, never turns sharply
+    (the stopping carry turns a right angle at the top of its lift) nor accelerates the object
+    harder than that one does, lets go where it does, and takes less time."""
     from mjx_grasp import kinematics
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place import PHASES, make_carry_plan
@@ -832,7 +833,9 @@ def test_a_blended_carry_climbs_while_it_swings_and_ends_where_the_stopping_one_
     for a in arms:
         path = np.concatenate([grasp[a][None], blended.tcp[swing, a]])
         height = path[:, 2] - grasp[a, 2]
-        assert np.all(np.diff(height) > -1e-9) and height[1] > 0.0
+        assert np.all(np.diff(height) > -1e-9)
+        first = path[1] - path[0]
+        assert first[2] > 10.0 * np.linalg.norm(first[:2])
         top = int(np.ceil(BLEND_CLIMB_SHARE * swing.sum()))
         assert np.allclose(height[top:], lift, atol=1e-9) and np.all(height[1:top] < lift)
         steps = np.diff(path, axis=0)
@@ -840,6 +843,23 @@ def test_a_blended_carry_climbs_while_it_swings_and_ends_where_the_stopping_one_
         assert np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))) < 10.0
     carried = [float(p.duration[p.phase >= PHASES.index("lift")].sum()) for p in (stopping, blended)]
     assert carried[1] < carried[0] - 0.1
+    hardest = [_hardest_push(p, grasp[arms[0]], arms[0]) for p in (stopping, blended)]
+    assert hardest[1] <= 1.15 * hardest[0]
+
+
+def _hardest_push(plan, start: np.ndarray, arm: int, dt: float = 0.005) -> float:
+    """The largest acceleration (m/s^2, averaged over 20 ms) of ``arm``'s TCP from ``start``
+    along the plan's carry (lift to place), at the plan's step durations."""
+    from mjx_grasp.pick_place import PHASES
+
+    carry = (plan.phase >= PHASES.index("lift")) & (plan.phase <= PHASES.index("place"))
+    t = np.r_[0.0, np.cumsum(plan.duration[carry])]
+    x = np.concatenate([start[None], plan.tcp[carry, arm]])
+    ts = np.arange(0.0, t[-1], dt)
+    xs = np.stack([np.interp(ts, t, x[:, i]) for i in range(3)], 1)
+    acc = np.gradient(np.gradient(xs, dt, axis=0), dt, axis=0)
+    smooth = np.stack([np.convolve(acc[:, i], np.ones(4) / 4, "same") for i in range(3)], 1)
+    return float(np.linalg.norm(smooth, axis=1)[5:-5].max())
 
 
 def test_fingers_closing_on_the_way_down_leave_the_grip_only_the_gap_to_close():

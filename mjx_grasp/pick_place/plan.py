@@ -151,28 +151,29 @@ def _carry(script: Script, grasp: np.ndarray, yaw: dict[int, float], seq: Sequen
     a chute: the release lets the object fall, and the plan ends with it); two arms turn the
     object along the trough and bring their TCPs' centre there (``add_drop_turn``). With
     ``blend`` and ``drop``, the lift and the swing are one move, timed as one: the object climbs
-    to the lift height over the swing's first ``BLEND_CLIMB_SHARE`` (``climb_left``), so it
-    starts steeply up off the belt and levels out without a stop or a corner."""
+    to the lift height while the swing gathers way (``blend_profile``): it leaves the belt
+    straight up and levels out without a stop or a corner."""
     n = seq.interp_steps
     lift = seq.lift_height if lift is None else lift
     top = raised(grasp, lift)
     # the paper's N steps for the usual lift; a drop into a chute moves shorter ways, in
     # proportionally fewer steps (each step takes at least ``seq.script_min_step``)
     scaled = (lambda metres: n) if drop is None else (lambda metres: max(4, math.ceil(n * metres / seq.lift_height)))
-    below = None  # per step of the swing, m under the lift height still to climb (a blended carry)
+    progress = below = None  # a blended carry: per step, the share of the swing done and m still to climb
     if blend and drop is not None:
-        below = lift * climb_left(n)
+        progress, left = blend_profile(n)
+        below = lift * left
     else:
         script.line("lift", grasp, top, scaled(lift), FINGERS_CLOSED, yaw)
     if drop is not None and script.world.task.dual:  # turned along the trough, towards the bases
-        ends = add_drop_turn(script, top, yaw, n, drop, below)
+        ends = add_drop_turn(script, top, yaw, n, drop, progress, below)
     else:
         if drop is not None:  # the base rotation's end moved from the mirror point to over the drop point
             a = script.arms[0]
             rel = top[a] - script.world.bases[a]
             to = np.asarray(drop, float) - script.world.bases[a]
             place_shift = (float(to[0] + rel[0]), float(to[1] - rel[1]))
-        ends = add_transfer(script, top, yaw, n, place_shift, turn, below)
+        ends = add_transfer(script, top, yaw, n, place_shift, turn, progress, below)
     low = ends.copy()
     if drop is None:
         low[:, 2] = grasp[:, 2] + seq.place_clearance
@@ -218,17 +219,22 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
     return script.finish(0, attached_until)
 
 
-# share of a blended carry's swing (from its start) over which the object climbs to the lift
-# height: about a sixth of a metre of a block's swing to its chute
+# share of a blended carry's steps (from its start) over which the object climbs to the lift
+# height while the swing gathers way: about the first sixth of a metre of a block's swing
 BLEND_CLIMB_SHARE = 0.3
 
 
-def climb_left(n: int) -> np.ndarray:
-    """Per step of an n-step blended swing, the share of the lift still to climb (n,): a
-    parabola from 1 at the grasp to 0 at ``BLEND_CLIMB_SHARE`` of the swing, then 0. It climbs
-    steepest at the start and levels out with no kink (its slope falls to 0 there)."""
+def blend_profile(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of an n-step blended carry, the share of the swing done (n,) and the share of
+    the lift still to climb (n,). Over the first ``BLEND_CLIMB_SHARE`` of the steps the climb
+    falls from 1 to 0 and the swing grows from rest, both as parabolas, so the object leaves the
+    belt straight up (the swing starts with no slope: nothing is dragged over the belt) and
+    levels out with no kink; the swing then goes on evenly."""
     u = np.arange(1, n + 1) / n
-    return np.clip(1.0 - u / BLEND_CLIMB_SHARE, 0.0, None) ** 2
+    c = BLEND_CLIMB_SHARE
+    gain = 1.0 / (c * (2.0 - c))  # the swing's parabola and its straight part meet smoothly and end at 1
+    swing = np.where(u < c, gain * u * u, gain * c * c + 2.0 * gain * c * (u - c))
+    return swing, np.clip(1.0 - u / c, 0.0, None) ** 2
 
 
 # share of a turning descent (from its top) over which the fingers turn to the grasp yaw: they

@@ -39,13 +39,14 @@ def transfer_turns(world: PickPlaceWorld, grasp: np.ndarray) -> tuple[str, ...]:
 
 def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
                  shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0],
-                 below: np.ndarray | None = None) -> np.ndarray:
+                 progress: np.ndarray | None = None, below: np.ndarray | None = None) -> np.ndarray:
     """Carry the object in n steps from above the belt to above the mirror of its position
     (x -> -x; then moved by ``shift`` in x and y) in the placement area; returns where the TCPs
-    end (2, 3). ``below`` (n,): one arm's waypoints that much lower than ``top`` (a swing that
-    is still climbing from the grasp: ``plan._carry``'s blend)."""
+    end (2, 3). One arm may follow a blended carry's profile (``plan.blend_profile``):
+    ``progress`` (n,), the share of the way done at each step (default evenly, k / n), and
+    ``below`` (n,), m under ``top``'s height still to climb there."""
     if script.world.task.dual:
-        if below is not None:
+        if progress is not None or below is not None:
             raise ValueError("two arms' lock-step transfer is not blended with the lift")
         ends = _lock_step_ends(top) + np.array([shift[0], shift[1], 0.0])
         start_y, end_y = top[:, 1].mean(), ends[:, 1].mean()
@@ -77,7 +78,7 @@ def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
         return ends
     a = script.arms[0]
     base = script.world.bases[a]
-    path = _base_rotation(a, base, top[a], n, shift, turn)
+    path = _base_rotation(a, base, top[a], n, shift, turn, progress)
     if below is not None:
         path[:, 2] -= below
     script.add("transfer", {a: ik_path(path, base, script.last(a))}, FINGERS_CLOSED)  # wrist3 held
@@ -87,19 +88,19 @@ def add_transfer(script: Script, top: np.ndarray, yaw: dict[int, float], n: int,
 
 
 def add_drop_turn(script: Script, top: np.ndarray, yaw: dict[int, float], n: int, centre: np.ndarray,
-                  below: np.ndarray | None = None) -> np.ndarray:
+                  progress: np.ndarray | None = None, below: np.ndarray | None = None) -> np.ndarray:
     """Two arms: carry the held object in n steps as one rigid body from above the belt (TCPs
     ``top`` (2, 3)) until the TCPs' centre is over ``centre`` (x, y; height kept) with the
     line between the grasp points along y (the object turned the shorter way, about the
     centre, evenly along the move: the grip bears the least torque); each gripper turns with it.
-    ``below`` (n,): the waypoints that much lower than ``top``'s height (``add_transfer``'s).
+    ``progress`` and ``below`` (n,): a blended carry's profile, as ``add_transfer``'s.
     Returns where the TCPs end (2, 3)."""
     arms = list(script.arms)
     c0 = top[arms].mean(0)
     axis = top[arms[1]] - top[arms[0]]
     psi = math.atan2(axis[1], axis[0])
     turn = (math.pi / 2 - psi + math.pi / 2) % math.pi - math.pi / 2  # to +y or -y, whichever is nearer
-    s = np.arange(1, n + 1) / n
+    s = np.arange(1, n + 1) / n if progress is None else progress
     angle = turn * s
     c1 = np.array([centre[0], centre[1], c0[2]])
     centres = c0 + s[:, None] * (c1 - c0)
@@ -137,14 +138,19 @@ def _turn(arm: int, phi0: float, phi1: float, turn: str) -> float:
 
 
 def _base_rotation(arm: int, base: np.ndarray, start: np.ndarray, n: int,
-                   shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0]) -> np.ndarray:
+                   shift: tuple[float, float] = (0.0, 0.0), turn: str = TURNS[0],
+                   progress: np.ndarray | None = None) -> np.ndarray:
     """One arm: n TCP points (n, 3) swinging about the arm's base at constant height from
     ``start`` to its mirror point (x -> -x, then moved by ``shift`` in x and y), turning
-    ``turn`` round; the radius changes linearly if ``shift`` moves the end (else it stays constant)."""
+    ``turn`` round; the radius changes linearly if ``shift`` moves the end (else it stays
+    constant). ``progress`` (n,): the share of the way at each point (default evenly)."""
     rel = start - base
     radius, phi0 = math.hypot(rel[0], rel[1]), math.atan2(rel[1], rel[0])
     end = np.array([-rel[0] + shift[0], rel[1] + shift[1]])
     radius1, phi1 = math.hypot(*end), math.atan2(end[1], end[0])  # the (moved) mirror point, same height
-    phis = ramp(phi0, phi0 + _turn(arm, phi0, phi1, turn), n)
-    radii = ramp(radius, radius1, n)
+    turned = phi0 + _turn(arm, phi0, phi1, turn)
+    if progress is None:
+        phis, radii = ramp(phi0, turned, n), ramp(radius, radius1, n)
+    else:
+        phis, radii = (1 - progress) * phi0 + progress * turned, (1 - progress) * radius + progress * radius1
     return np.stack([base[0] + radii * np.cos(phis), base[1] + radii * np.sin(phis), np.full(n, start[2])], -1)
