@@ -82,9 +82,16 @@ def test_cell_config_refuses_bad_values():
                          (dict(camera=CameraConfig(fps=0.0)), "fps"), (dict(dispatch_period=0.0), "dispatch_period"),
                          (dict(plan_jobs=0), "plan_jobs"), (dict(return_steps=0), "return_steps"),
                          (dict(fell_below=-0.01), "fell_below"),
-                         (dict(camera=CameraConfig(top_percentile=101.0)), "top_percentile")]:
+                         (dict(camera=CameraConfig(top_percentile=101.0)), "top_percentile"),
+                         (dict(streamed_reach_s=(0.8,)), "streamed_reach_s"), (dict(blend_belt_speed=-0.1), "blend_belt")]:
         with pytest.raises(ConfigError, match=message):
             CellConfig(**bad).validate()
+
+
+def test_carries_into_the_bins_are_blended_only_on_a_slow_belt():
+    assert CellConfig().blends and CellConfig(belt_speed=0.1).blends
+    assert not CellConfig(belt_speed=0.3).blends and not CellConfig(blend_carry=False).blends
+    assert CellConfig(belt_speed=0.3, blend_belt_speed=0.3).blends
 
 
 # ------------------------------------------------------------------------------- camera -----

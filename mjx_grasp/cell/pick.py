@@ -357,7 +357,7 @@ class CellPick(Episode):
         """As the pick and place's, with the landing kept inside the placement area for the detected
         box (an object may lie anywhere across the belt), and swept with it; the fingers turn
         on the way down (``CellConfig.turn_descending``) and close to a gap about the box
-        (``CellConfig.pre_close``), the carry into a bin is blended (``CellConfig.blend_carry``),
+        (``CellConfig.pre_close``), the carry into a bin is blended (``CellConfig.blends``),
         where such a plan is clear. The carry is planned again at the grip, where the belt will
         have taken the object, so where no whole sequence from here is clear the approach alone
         will do (swept; the carry's own sweep then comes at the grip)."""
@@ -370,7 +370,7 @@ class CellPick(Episode):
         for descending, pre_close in approaches:  # the faster approach first
             for turn in transfer_turns(self.world, self.world.task.grasp):
                 plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, footprint=footprint, drop=drop,
-                                 turn_descending=descending, lift=lift, pre_close=pre_close, blend=cfg.blend_carry)
+                                 turn_descending=descending, lift=lift, pre_close=pre_close, blend=cfg.blends)
                 if plan is None:  # the carry is planned again at the grip: the approach is what must exist now
                     plan = make_plan(self.world, self.q_cmd.copy(), self.seq, turn=turn, drop=drop,
                                      turn_descending=descending, pre_close=pre_close)
@@ -394,7 +394,7 @@ class CellPick(Episode):
             # and first the low lifts (the bins' rims are the belt top)
             options = list(dict.fromkeys([(low, 0.0, turn) for low in self.cfg.drop_lifts for _, _, turn in options]
                                          + [(lift, 0.0, turn) for lift, _, turn in options]))
-        blends = dict.fromkeys((self.cfg.blend_carry and drop is not None, False))  # blended first, where it is clear
+        blends = dict.fromkeys((self.cfg.blends and drop is not None, False))  # blended first, where it is clear
         for (lift, offset, turn), blend in itertools.product(options, blends):
             plan = make_carry_plan(self.world, self.q_cmd.copy(), self.seq, offset, turn=turn, lift=lift,
                                    footprint=footprint, drop=drop, blend=blend)

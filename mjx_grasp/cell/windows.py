@@ -191,7 +191,7 @@ class WindowPlanner:
         sequence exists there."""
         if self.cfg.placement != "chute":  # to the table (``CellWorld.drops``)
             return None
-        for blend in dict.fromkeys((self.cfg.blend_carry, False)):  # the carry the pick tries first, then the other
+        for blend in dict.fromkeys((self.cfg.blends, False)):  # the carry the pick tries first, then the other
             plan = self._plan_at(i, task, shift, turn_descending=self.cfg.turn_descending, blend=blend)
             if plan is not None:
                 break

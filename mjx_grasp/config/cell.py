@@ -114,8 +114,11 @@ class CellConfig:
     # closes only that gap (the pick and place's descend fully open)
     pre_close: bool = True
     # a carry into a bin lifts and swings as one move (``plan._carry``'s blend), else it lifts,
-    # stops, and swings, as the pick and place's carry does
+    # stops, and swings, as the pick and place's carry does ...
     blend_carry: bool = True
+    # ... on a belt no faster than this (m/s): at 0.3 m/s blended carries let 2 of 30 objects slip
+    # out of the fingers in the swing, carries lifted first none (docs/conveyor_cell.md, "The picks")
+    blend_belt_speed: float = 0.1
     plan_jobs: int = 5  # the most urgent waiting jobs whose orders the dispatcher tries (5! = 120 schedules)
     # the loop
     dispatch_period: float = 0.1  # s between the dispatcher's decisions
@@ -160,6 +163,11 @@ class CellConfig:
         return dataclasses.replace(self, block_busy=block, rod_busy=rod, predicted_busy=False)
 
     @property
+    def blends(self) -> bool:
+        """Whether carries into the bins are blended on this belt (``blend_carry``, ``blend_belt_speed``)."""
+        return self.blend_carry and self.belt_speed <= self.blend_belt_speed + 1e-9
+
+    @property
     def late_meeting_s(self) -> float | None:
         """s after which a late object is met again (``meet_again``), or None where the arms
         track it instead (off, or the belt too fast for ``meet_again_reach``)."""
@@ -185,8 +193,9 @@ class CellConfig:
         check(sum(w for _, w in self.mix) > 0, "cell.mix: the weights must not all be 0")
         check(self.feed_y < self.exit_y, f"cell.feed_y ({self.feed_y}) must lie upstream of cell.exit_y ({self.exit_y})")
         check(self.coal_per_metre >= 0, f"cell.coal_per_metre must be >= 0, got {self.coal_per_metre}")
-        for name in ("coal_clearance", "fence_wait", "block_busy", "rod_busy", "reach_lead", "rod_reach_lead", "belt_clear",
-                     "fell_below", "clash_clearance", "return_raise", "return_safe_height", "edge_margin"):
+        for name in ("blend_belt_speed", "coal_clearance", "fence_wait", "block_busy", "rod_busy", "reach_lead",
+                     "rod_reach_lead", "belt_clear", "fell_below", "clash_clearance", "return_raise", "return_safe_height",
+                     "edge_margin"):
             check(getattr(self, name) >= 0, f"cell.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("dispatch_period", "retire_period", "home_retry", "window_step", "rod_band_step", "clash_step",
                      "wait_step", "return_step_rad", "feed_wait"):
