@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = [run_once(tree, policy, args.rate, args.minutes, args.seed, cell_args) for _ in range(args.repeats)]
         per_minute = [r["wall_s_per_simulated_minute"] for r in runs]
         out["trees"][str(tree)] = {
-            "wall_s_per_simulated_minute": statistics.median(per_minute), "runs": per_minute,
+            "wall_s_per_simulated_minute": round(statistics.median(per_minute), 2), "runs": per_minute,
             "objects": runs[0]["objects"], "removed": runs[0]["removed"], "camera_frames": runs[0]["camera_frames"],
             "arm_arm_contacts": runs[0]["arm_arm_contacts"]}
     first = next(iter(out["trees"].values()))
