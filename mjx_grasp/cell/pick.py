@@ -232,7 +232,7 @@ class CellPick(Episode):
         return self.cfg.stream_reach and phase == "reach" and duration is None and settle is not False and ride is None
 
     def _setpoints_for(self, q_from: np.ndarray, q_cmd: np.ndarray, phase: str, settle: bool, duration: float | None,
-                   ride: np.ndarray | None) -> Setpoints:
+                       ride: np.ndarray | None) -> Setpoints:
         """A streamed reach step (``servo.Streamed``) goes on from where the last left the set-points."""
         if not self._streams(phase, duration, settle, ride):
             return super()._setpoints_for(q_from, q_cmd, phase, settle, duration, ride)

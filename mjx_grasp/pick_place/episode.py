@@ -115,7 +115,7 @@ class Episode(ReachPhase):
             self.frame_callback(w.model, d)
 
     def _setpoints_for(self, q_from: np.ndarray, q_cmd: np.ndarray, phase: str, settle: bool, duration: float | None,
-                   ride: np.ndarray | None) -> Setpoints:
+                       ride: np.ndarray | None) -> Setpoints:
         """The servo set-points of a control step (``control``'s rules; the conveyor cell streams its reach's)."""
         w = self.world
         return Setpoints(q_from, q_cmd, w.env, self.seq, w.model.opt.timestep, w.belt_speed, settle, duration, ride)
