@@ -501,6 +501,34 @@ def test_a_short_run_removes_well_spaced_blocks_and_a_rod(conveyor_policy):
     assert 3 <= summary["camera_frames"] < 0.2 * (summary["camera_frames"] + summary["camera_frames_skipped"])
 
 
+def test_a_streamed_reach_takes_the_same_block_in_a_quarter_less_time_at_least(conveyor_policy):
+    """One block, picked by a reach whose policy steps stream into each other and by one that
+    stops at every step (the pick and place's): both remove it with no contact, the stream has
+    come to rest before the approach, and the streamed reach (the wait at the meeting point
+    apart) takes at most three quarters of the stopping one's time (the test policy's reach
+    with the 5-step hold is short: 1 s; the conveyor policy's halves, docs/conveyor_cell.md)."""
+    require_rendering()
+    from mjx_grasp.cell import Cell
+    from mjx_grasp.cell.report import summarize
+
+    policy, trained = conveyor_policy
+    placed = lay_on_belt(objects.make_gangue(np.random.default_rng(4)), np.array([0.62, CellConfig().feed_y]), 0.4,
+                         SCENE.belt_top)
+    stream = Stream(arrivals=[Arrival(index=0, time=1.0, placed=placed)], coal_meshes=[], coal=[], horizon=22.0)
+    reach = {}
+    for streamed in (True, False):
+        cfg = CellConfig(minutes=0.3, stream_reach=streamed)
+        cell = Cell(policy, cfg, seed=3, env=trained.env, stream=stream)
+        records = cell.run()
+        summary = summarize(cell)
+        assert [r.outcome for r in records] == ["removed"], [r.line() for r in records]
+        assert summary["arm_arm_contacts"] == 0
+        (pick,) = cell.finished_jobs
+        assert not pick.collisions and pick._stream is None  # the stream came to rest before the approach
+        reach[streamed] = pick.result.phase_time["reach"] - pick.result.meet_wait
+    assert reach[True] < 0.75 * reach[False]
+
+
 @pytest.mark.long
 def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(conveyor_policy):
     """With chutes, each block is let go over its arm's chute, a short swing from the belt
