@@ -106,9 +106,9 @@ class CellConfig:
     # the reach's steps stream into each other: each command of the policy takes over from the
     # last at speed (``servo.Streamed``), where the pick and place's reach stops at every step
     stream_reach: bool = True
-    # s a streamed reach takes off a block's / a rod's lead (with the 5-step hold: what the arms
-    # waited at the meeting point with the unstreamed leads, at the lower quartile; measured:
-    # docs/conveyor_cell.md, "The dispatcher")
+    # s a streamed reach takes off a block's / a rod's lead: with the 5-step hold and the
+    # unstreamed leads its arms waited 0.9-1.4 s at the meeting point; these leave 0.3-0.5 s of
+    # that as a margin (measured: docs/conveyor_cell.md, "The dispatcher")
     streamed_reach_s: tuple[float, float] = (0.8, 0.75)
     # the fingers close on the way down to a finger gap about the detected box, so the grip
     # closes only that gap (the pick and place's descend fully open)

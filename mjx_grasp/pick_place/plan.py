@@ -220,7 +220,8 @@ def make_carry_plan(world: PickPlaceWorld, q_now: np.ndarray, seq: SequenceConfi
 
 
 # share of a blended carry's steps (from its start) over which the object climbs to the lift
-# height while the swing gathers way: about the first sixth of a metre of a block's swing
+# height while the swing gathers way (by then the swing has gone a sixth of its way: some 10 cm
+# of a block's)
 BLEND_CLIMB_SHARE = 0.3
 
 
