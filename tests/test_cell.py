@@ -613,6 +613,22 @@ def _one_object_world(placed, cfg: CellConfig):
     return CellWorld(stream, cfg, SCENE, EnvConfig())
 
 
+def _posed_at(placed, arms: tuple[int, ...], cfg: CellConfig, seq, points: str):
+    """A one-object world for ``placed``, its task for ``arms`` and the planner's view of it, with
+    those arms posed tool-down at the task's ``points`` ("grasp" or "pregrasp"; the others home)."""
+    from mjx_grasp import kinematics
+    from mjx_grasp.pick_place.task import grasp_task
+
+    world = _one_object_world(placed, cfg)
+    task = grasp_task(placed, arms, SCENE, EnvConfig(), seq, check_reach=False)
+    view = world.view(0, task, arms)
+    q = world.home_q.copy()
+    for a in arms:
+        q[a], ok = kinematics.ik_near(getattr(task, points)[a] - world.bases[a], world.home_q[a])
+        assert ok
+    return world, task, view, q
+
+
 def test_a_rod_let_go_over_the_trough_comes_to_rest_on_its_floor():
     """The trough between the platform and the belt is a real bin: a rod let go along it,
     just above the belt top, falls onto its floor inside its walls and the judge says so; the
@@ -757,16 +773,10 @@ def test_the_cells_approach_turns_the_fingers_on_the_way_down_and_grips_where_th
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place import PHASES, make_plan
     from mjx_grasp.pick_place.plan import TURN_DESCENDING_SHARE
-    from mjx_grasp.pick_place.task import grasp_task
 
     seq = SequenceConfig()
     placed = lay_on_belt(objects.make_wood(np.random.default_rng(9)), np.array([0.6, -0.45]), 0.9, SCENE.belt_top)
-    world = _one_object_world(placed, CellConfig(minutes=0.1))
-    task = grasp_task(placed, (0,), SCENE, EnvConfig(), seq, check_reach=False)
-    view = world.view(0, task, (0,))
-    q = world.home_q.copy()
-    q[0], ok = kinematics.ik_near(task.pregrasp[0] - world.bases[0], world.home_q[0])
-    assert ok
+    world, task, view, q = _posed_at(placed, (0,), CellConfig(minutes=0.1), seq, "pregrasp")
     paper = make_plan(view, q, seq, carry=False)
     turning = make_plan(view, q, seq, carry=False, turn_descending=True)
     phases = [PHASES[i] for i in turning.phase]
@@ -792,22 +802,14 @@ def test_two_arms_turn_a_rod_along_the_trough_and_let_it_go_without_crossing_the
     the bases' line, as the carry to the table does); where it lets go the rod's believed box
     lies inside the trough, a drop height above its rim, and the carry takes much less time
     than the one to the table."""
-    from mjx_grasp import kinematics
     from mjx_grasp.cell.cell_world import trough_inside
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place import PHASES, make_carry_plan
-    from mjx_grasp.pick_place.task import grasp_task
 
     seq, cfg = SequenceConfig(), CellConfig(placement="chute", minutes=0.1)
     placed = lay_on_belt(objects.make_rod(np.random.default_rng(5)), np.array([0.75, 0.0]), math.pi / 2 + 0.3,
                          SCENE.belt_top)
-    world = _one_object_world(placed, cfg)
-    task = grasp_task(placed, (0, 1), SCENE, EnvConfig(), seq, check_reach=False)
-    view = world.view(0, task, (0, 1))
-    q = world.home_q.copy()
-    for a in (0, 1):
-        q[a], ok = kinematics.ik_near(task.grasp[a] - world.bases[a], world.home_q[a])
-        assert ok
+    world, task, view, q = _posed_at(placed, (0, 1), cfg, seq, "grasp")
     grasp = world.tcp_points(q)
     drop = view.drop_point(grasp)
     lift = cfg.drop_lifts[0]
@@ -838,23 +840,15 @@ def test_a_blended_carry_climbs_while_it_swings_and_ends_where_the_stopping_one_
     one before) to the lift height by ``BLEND_CLIMB_SHARE`` of its steps, never turns sharply
     (the stopping carry turns a right angle at the top of its lift) nor accelerates the object
     harder than that one does, lets go where it does, and takes less time."""
-    from mjx_grasp import kinematics
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place import PHASES, make_carry_plan
     from mjx_grasp.pick_place.plan import BLEND_CLIMB_SHARE
-    from mjx_grasp.pick_place.task import grasp_task
 
     seq, cfg = SequenceConfig(), CellConfig(placement="chute", minutes=0.1)
     make, arms, xy, yaw = {"gangue": (objects.make_gangue, (0,), (0.6, -0.45), 0.9),
                            "rod": (objects.make_rod, (0, 1), (0.75, 0.0), math.pi / 2 + 0.3)}[kind]
     placed = lay_on_belt(make(np.random.default_rng(5)), np.array(xy), yaw, SCENE.belt_top)
-    world = _one_object_world(placed, cfg)
-    task = grasp_task(placed, arms, SCENE, EnvConfig(), seq, check_reach=False)
-    view = world.view(0, task, arms)
-    q = world.home_q.copy()
-    for a in arms:
-        q[a], ok = kinematics.ik_near(task.grasp[a] - world.bases[a], world.home_q[a])
-        assert ok
+    world, task, view, q = _posed_at(placed, arms, cfg, seq, "grasp")
     grasp = world.tcp_points(q)
     drop = view.drop_point(grasp)
     lift = cfg.drop_lifts[0]
@@ -901,21 +895,13 @@ def test_fingers_closing_on_the_way_down_leave_the_grip_only_the_gap_to_close():
     """``pre_close``: the descent starts fully open and reaches the grasp with the fingers the
     release's gap beyond the detected box (``finger_openings``); the grip then closes from
     there, its closing time shorter by what the descent closed; the pose is the same."""
-    from mjx_grasp import kinematics
     from mjx_grasp.config import SequenceConfig
     from mjx_grasp.pick_place import PHASES, finger_openings, make_plan
-    from mjx_grasp.pick_place.task import grasp_task
 
     seq = SequenceConfig()
     placed = lay_on_belt(objects.make_rod(np.random.default_rng(5)), np.array([0.75, 0.0]), math.pi / 2 + 0.3,
                          SCENE.belt_top)
-    world = _one_object_world(placed, CellConfig(minutes=0.1))
-    task = grasp_task(placed, (0, 1), SCENE, EnvConfig(), seq, check_reach=False)
-    view = world.view(0, task, (0, 1))
-    q = world.home_q.copy()
-    for a in (0, 1):
-        q[a], ok = kinematics.ik_near(task.pregrasp[a] - world.bases[a], world.home_q[a])
-        assert ok
+    world, task, view, q = _posed_at(placed, (0, 1), CellConfig(minutes=0.1), seq, "pregrasp")
     open_, closing = (make_plan(view, q, seq, carry=False, turn_descending=True, pre_close=pc) for pc in (False, True))
     around = finger_openings(task, seq)[1]
     assert around < 0.07 - 0.02  # a rod: most of the stroke is closed on the way down
