@@ -277,6 +277,48 @@ def test_the_dispatcher_expects_an_arm_back_when_its_planned_motion_says():
     assert taken == [(1, (0,), 1.0), (2, (0,), pytest.approx(6.9))]
 
 
+def test_an_arm_left_over_its_bin_sets_off_from_there_or_after_its_way_home():
+    """A block's pick with a predicted carry and way home (``Candidate.home``) frees its arm at
+    the release over the bin (``chain_picks``): its next job starts from there if it can start
+    within a dispatch period, else only once the arm is home; a rod's pick, or constants asked
+    for, or ``chain_picks`` off, frees it at home. The capacity search follows the same rule
+    and stays exact against brute force."""
+    from mjx_grasp.cell import capacity
+
+    cell = CellConfig(placement="chute", reach_lead=2.0, rod_reach_lead=3.0)
+    job = dispatch.Candidate(key=1, arms=(0,), window=dispatch.Window(0.0, 20.0), work=2.0, home=0.7)
+    rod = dataclasses.replace(job, arms=(0, 1))
+    assert dispatch.ends_at_bin(job, cell) and not dispatch.ends_at_bin(rod, cell)
+    assert dispatch.free_at(job, 1.0, cell) == pytest.approx(1.0 + 2.0 + 2.0)  # free at the release
+    assert dispatch.free_at(rod, 1.0, cell) == pytest.approx(1.0 + 3.0 + 2.0 + 0.7)
+    off = dataclasses.replace(cell, chain_picks=False)
+    assert not dispatch.ends_at_bin(job, off) and dispatch.free_at(job, 1.0, off) == pytest.approx(5.7)
+    assert not dispatch.ends_at_bin(job, cell.with_busy(6.0, 7.0))
+    ready, at_bin = {0: 5.0, 1: 0.0}, {0: 0.7}
+    soon = dispatch.Candidate(key=2, arms=(0,), window=dispatch.Window(5.05, 20.0))
+    later = dispatch.Candidate(key=3, arms=(0,), window=dispatch.Window(5.3, 20.0))
+    assert dispatch.earliest_start(soon, ready, at_bin, cell) == pytest.approx(5.05)  # from over the bin
+    assert dispatch.earliest_start(later, ready, at_bin, cell) == pytest.approx(5.7)  # home first
+    assert dispatch.earliest_start(later, ready, {}, cell) == pytest.approx(5.3)
+    both = dispatch.Candidate(key=4, arms=(0, 1), window=dispatch.Window(0.0, 20.0))
+    assert dispatch.earliest_start(both, {0: 5.0, 1: 5.3}, at_bin, cell) == pytest.approx(5.7)  # waits for arm 2
+    # in the schedule: the second block right at the first's release, the third after the way home
+    second = dispatch.Candidate(key=2, arms=(0,), window=dispatch.Window(5.0, 30.0), work=2.0, home=0.7)
+    third = dispatch.Candidate(key=3, arms=(0,), window=dispatch.Window(9.5, 30.0))
+    taken = dispatch.schedule([1, 2, 3], {1: [job], 2: [second], 3: [third]}, {0: 1.0, 1: 1.0}, cell)
+    assert taken == [(1, (0,), 1.0), (2, (0,), pytest.approx(5.0)), (3, (0,), pytest.approx(9.7))]
+    rng = np.random.default_rng(11)
+    for _ in range(25):
+        windows = {}
+        for key in range(5):
+            opens = float(rng.uniform(0.0, 20.0))
+            arms = (0, 1) if rng.random() < 0.3 else (int(rng.integers(2)),)
+            windows[key] = [dispatch.Candidate(key=key, arms=arms,
+                                               window=dispatch.Window(opens, opens + float(rng.uniform(4.0, 10.0))),
+                                               work=float(rng.uniform(1.0, 3.0)), home=float(rng.uniform(0.3, 1.5)))]
+        assert capacity.best_schedule(windows, cell).most == _most_by_brute_force(windows, cell)
+
+
 def test_a_rod_takes_both_arms_and_blocks_wait_for_it():
     rod = _c(7, (0, 1), 0.0, 9.0)
     later_block = _c(1, (0,), 0.0, 15.0)
@@ -353,7 +395,8 @@ def test_clashing_blocks_are_not_worked_by_both_arms_at_once():
 
 
 def _most_by_brute_force(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig) -> int:
-    """Every subset in every order, each job on every arm option, as early as it can start."""
+    """Every subset in every order, each job on every arm option, as early as it can start (an
+    arm over its bin within a dispatch period of its release or after its way home)."""
     import itertools
 
     keys = list(windows)
@@ -362,14 +405,19 @@ def _most_by_brute_force(windows: dict[int, list[dispatch.Candidate]], cell: Cel
         for subset in itertools.combinations(keys, n):
             for order in itertools.permutations(subset):
                 for choice in itertools.product(*(windows[k] for k in order)):
-                    ready, ok = [-math.inf, -math.inf], True
+                    ready, home, ok = [-math.inf, -math.inf], [None, None], True
                     for c in choice:
                         start = max([c.window.opens, *(ready[a] for a in c.arms)])
+                        for _ in range(2):  # an arm over its bin: within a dispatch period, or once home
+                            for a in c.arms:
+                                if home[a] is not None and start > ready[a] + cell.dispatch_period + 1e-9:
+                                    start = max(start, ready[a] + home[a])
                         if start > dispatch.last_start(c, cell):
                             ok = False
                             break
                         for a in c.arms:
-                            ready[a] = start + dispatch.busy(c.arms, cell)
+                            ready[a] = dispatch.free_at(c, start, cell)
+                            home[a] = c.home if dispatch.ends_at_bin(c, cell) else None
                     if ok:
                         best = max(best, n)
                         break
@@ -530,6 +578,42 @@ def test_a_streamed_reach_takes_the_same_block_in_a_quarter_less_time_at_least(c
 
 
 @pytest.mark.long
+def test_an_arm_takes_its_next_block_from_over_its_chute_without_going_home(conveyor_policy):
+    """Three blocks 2 s apart on the belt: an arm that has let one go over its chute sets off on
+    the next from there, by one joint move to where the policy's reach from home ends (never
+    home between), within a dispatch period of its release; all three are removed with no
+    arm-arm contact, and only once nothing is left to start does an arm go home."""
+    require_rendering()
+    from mjx_grasp.cell import Cell
+    from mjx_grasp.cell.pick import Return
+    from mjx_grasp.cell.report import summarize
+
+    policy, trained = conveyor_policy
+    rng = np.random.default_rng(4)
+    cfg = CellConfig(minutes=0.3)
+    kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_wood, 0.66, -0.5), (objects.make_gangue, 0.6, 1.0)]
+    arrivals = [Arrival(index=i, time=1.0 + 2.0 * i, placed=lay_on_belt(make(rng), np.array([x, cfg.feed_y]), yaw,
+                                                                          SCENE.belt_top))
+                for i, (make, x, yaw) in enumerate(kinds)]
+    cell = Cell(policy, cfg, seed=3, env=trained.env, stream=Stream(arrivals=arrivals, coal_meshes=[], coal=[],
+                                                                      horizon=30.0))
+    records = cell.run()
+    summary = summarize(cell)
+    assert [r.outcome for r in records] == ["removed"] * 3, [r.line() for r in records]
+    assert summary["arm_arm_contacts"] == 0
+    picks = sorted(cell.finished_jobs, key=lambda p: p.started)
+    assert all(p.at_bin and p.return_time == 0.0 for p in picks)  # each ended over its chute
+    chained = [p for p in picks if p.from_bin]
+    assert chained and all(p.transit == "direct" and not p.collisions for p in chained)
+    for p in chained:  # set off as soon as the arm's last pick let go
+        last = max((q for q in picks if q.arms == p.arms and q.finished <= p.started), key=lambda q: q.finished)
+        assert p.started - last.finished <= cfg.dispatch_period + 1e-9
+    returns = [h for h in cell.homings if isinstance(h, Return)]
+    assert returns and all(h.started >= max(p.finished for p in picks if p.arms == h.arms) for h in returns)
+    assert summary["pick_time_s"]["single"]["from_bin"] == len(chained)
+
+
+@pytest.mark.long
 def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(conveyor_policy):
     """With chutes, each block is let go over its arm's chute, a short swing from the belt
     (the table is half a turn away), and lands inside it; a rod is let go into the trough in
@@ -559,7 +643,11 @@ def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(con
     for a in blocks:  # a swing of about 70 degrees: well under the 2 s of the half turn to the table
         assert a.phase_time["transfer"] < 1.5, a.phase_time
     assert records[1].attempts[-1].phase_time["transfer"] < 1.2  # towards the bases, not past them to the table
-    assert summary["pick_time_s"]["single"]["phases_median"]["home"] < 1.1
+    # each block's arm stays over its chute until it is plain that no job starts from there, then
+    # goes home: a short joint move (the way from the table is half a turn)
+    assert "home" not in summary["pick_time_s"]["single"]["phases_median"]
+    assert summary["pick_time_s"]["single"]["ended_at_bin"] == 2 and summary["returns_from_bin_s"]["n"] == 2
+    assert summary["returns_from_bin_s"]["max"] < 1.1
     assert summary["pick_time_s"]["dual"]["phases_median"]["home"] < 1.5  # from the table: back along the carry, ~1.8 s
     assert summary["placement"] == "chute" and summary["reach_hold_steps"] == 5
     # the dispatcher expected each arm home when its planned motion said: within a second of it

@@ -42,7 +42,8 @@ class _Budget(Exception):
 
 def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig) -> Bound:
     """The most objects of ``windows`` (object -> its candidates, one per arm option) that two
-    arms can take, each pick inside its window and holding its arms until ``dispatch.free_at``."""
+    arms can take, each pick inside its window and holding its arms until ``dispatch.free_at`` (an arm
+    left over its bin starts its next pick from there or after its way home: ``dispatch.earliest_start``)."""
     jobs = []
     for options in windows.values():
         usable = tuple((c.arms, c.window.opens, dispatch.last_start(c, cell), c) for c in options)
@@ -52,25 +53,27 @@ def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig
     latest = [max(u[2] for u in job) for job in jobs]
     memo: dict[tuple, int] = {}
 
-    def most(last: float, ready: tuple[float, ...], done: frozenset[int]) -> int:
-        key = (last, ready, done)
+    def most(last: float, ready: tuple[float, ...], home: tuple[float | None, ...], done: frozenset[int]) -> int:
+        key = (last, ready, home, done)
         if key in memo:
             return memo[key]
         if len(memo) >= cell.capacity_states:
             raise _Budget
         best = 0
+        at_bin = {a: h for a, h in enumerate(home) if h is not None}
         for k, job in enumerate(jobs):
             if k in done or latest[k] < last:
                 continue
-            for arms, opens, last_start, c in job:
-                start = max(opens, last, *(ready[a] for a in arms))
+            for arms, _, last_start, c in job:
+                start = dispatch.earliest_start(c, ready, at_bin, cell, last)
                 if start > last_start:
                     continue
-                after = list(ready)
+                after, after_home = list(ready), list(home)
                 for a in arms:
                     after[a] = round(dispatch.free_at(c, start, cell), 3)
+                    after_home[a] = c.home if dispatch.ends_at_bin(c, cell) else None
                 still = frozenset(j for j in done | {k} if latest[j] >= start)  # the rest can no longer start
-                best = max(best, 1 + most(start, tuple(after), still))
+                best = max(best, 1 + most(start, tuple(after), tuple(after_home), still))
         memo[key] = best
         return best
 
@@ -78,6 +81,6 @@ def best_schedule(windows: dict[int, list[dispatch.Candidate]], cell: CellConfig
         return Bound(jobs=0, most=0)
     first = min(u[1] for job in jobs for u in job)
     try:
-        return Bound(jobs=len(jobs), most=most(first, (first,) * N_AGENTS, frozenset()))
+        return Bound(jobs=len(jobs), most=most(first, (first,) * N_AGENTS, (None,) * N_AGENTS, frozenset()))
     except _Budget:
         return Bound(jobs=len(jobs), most=None)

@@ -29,13 +29,14 @@ from mjx_grasp import objects
 from mjx_grasp.cell import dispatch, perception
 from mjx_grasp.cell.camera import Camera, Detection
 from mjx_grasp.cell.cell_world import CellWorld
-from mjx_grasp.cell.pick import CellPick, Homing
+from mjx_grasp.cell.pick import CellPick, Homing, Return
 from mjx_grasp.cell.records import Attempt, ObjectRecord, why_missed
 from mjx_grasp.cell.stream import Stream, draw_stream
 from mjx_grasp.cell.windows import WindowPlanner
 from mjx_grasp.config import CellConfig, EnvConfig, SceneConfig, SequenceConfig
 from mjx_grasp.observation import N_AGENTS
 from mjx_grasp.pick_place import FINGERS_OPEN, PickPlaceTask, PickPlaceWorld, Placed
+from mjx_grasp.pick_place.outcome import placement_outcome
 
 
 def cell_leads(cfg: CellConfig, policy_hold: int, seq: SequenceConfig) -> CellConfig:
@@ -88,7 +89,9 @@ class Cell:
         self.finished_jobs: list[CellPick] = []
         self.out_of_service: dict[int, str] = {}  # arms that could not get home, and why
         self.service_log: list[list] = []  # [arm, out since, back at (None: still out), why]
-        self.homings: list[Homing] = []
+        self.homings: list[Homing] = []  # ways home of arms that were out of service, and of idle ones from their bin
+        self.at_bin: dict[int, CellPick] = {}  # idle arms left over their bin by their last pick (``chain_picks``)
+        self.falling: list[CellPick] = []  # picks whose object was let go over a bin, not yet judged
         self._stuck_views: dict[int, PickPlaceWorld] = {}  # the world view each stuck arm's pick had
         self._next_home_try = 0.0
         self.arm_contacts: list[tuple[float, str]] = []
@@ -146,6 +149,18 @@ class Cell:
     def _dispatch(self) -> None:
         if self.out_of_service:
             self._send_home()
+        self._start_jobs()
+        for a in [a for a in self.at_bin if a not in self.jobs]:  # no job from over its bin: home to wait
+            self._return(a)
+
+    def _return(self, a: int) -> None:
+        """Send arm ``a`` home from over its bin (``pick.Return``), in the time its pick predicted."""
+        last = self.at_bin.pop(a)
+        ret = Return(self, last.world, (a,), self.seq)
+        ret.free_at = float(self.world.data.time) + (last.home_s or 0.0)
+        self._launch(ret)
+
+    def _start_jobs(self) -> None:
         if not self.tracks:
             return
         found = self.planner.candidates(self.tracks, {j.index for j in self.jobs.values()})
@@ -159,16 +174,19 @@ class Cell:
         if not free:
             return
         busy_until = {a: math.inf for a in self.out_of_service}
-        for a, pick in self.jobs.items():  # when each pick under way is expected home
+        at_bin = {a: pick.home_s for a, pick in self.at_bin.items()}
+        for a, pick in self.jobs.items():  # when each pick under way is expected free, and where
             busy_until[a] = pick.free_at
+            if pick.stays_at_bin:
+                at_bin[a] = pick.home_s
         for key, arms in dispatch.choose([c for c, _, _ in found], free, now, self.cfg, busy_until, self.running(),
-                                         self.planner.clash):
+                                         self.planner.clash, at_bin):
             c, task, det = next((c, t, d) for c, t, d in found if c.key == key and c.arms == arms)
             self._start(c, task, det)
 
     def picked(self) -> set[int]:
         """The objects a pick holds (an arm on its way back into service holds none)."""
-        return {p.index for p in self.jobs.values() if not isinstance(p, Homing)}
+        return {p.index for p in self.jobs.values() if not isinstance(p, Homing)} | {p.index for p in self.falling}
 
     def needs_a_view(self) -> bool:
         """Whether the camera's next frame can change anything: some object on the belt that no
@@ -195,8 +213,10 @@ class Cell:
             meet_at = win.meeting_time(now, dispatch.lead(arms, self.cfg) - self.seq.approach_lead_time)
         pick = CellPick(self, view, i, arms, det.time, self.policy, self.seq,
                         np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at,
-                        grip_by=win.closes)
+                        grip_by=win.closes, stays_at_bin=dispatch.ends_at_bin(c, self.cfg))
+        pick.over_bin = any(self.at_bin.pop(a, None) is not None for a in arms)  # it sets off from there
         pick.free_at = dispatch.free_at(c, float(self.world.data.time), self.cfg)  # for the dispatcher's plans
+        pick.home_s = c.home
         self.records[i].attempts.append(Attempt(arms=arms, start=float(self.world.data.time)))
         self.tracks.pop(i, None)
         self._launch(pick)
@@ -231,6 +251,26 @@ class Cell:
             self.homings.append(pick)
             return
         self.finished_jobs.append(pick)
+        if pick.at_bin:  # free from over its bin; its object is judged where it comes to rest
+            self.at_bin[pick.arms[0]] = pick
+            self.falling.append(pick)
+            return
+        self._conclude(pick)
+
+    def _judge_drops(self, final: bool = False) -> None:
+        """Each object let go over a bin by a pick that stayed there, judged as the pick judges
+        its own (``CellPick._judge_drop``): a success once it rests inside its bin, else what
+        it is ``CellConfig.chute_rest_wait`` after the release (or at the run's end)."""
+        now = float(self.world.data.time)
+        for pick in list(self.falling):
+            outcome, detail = placement_outcome(pick.world, self.seq, self.true_object(pick.index))
+            if outcome == "success" or final or now - pick.dropped_at >= self.cfg.chute_rest_wait - 1e-9:
+                pick.result = dataclasses.replace(pick.result, outcome=outcome, detail=detail)
+                self.falling.remove(pick)
+                self._conclude(pick)
+
+    def _conclude(self, pick: CellPick) -> None:
+        """The finished pick's attempt and its object's record."""
         self.planner.replan(pick.index)  # a retry is planned from a new view
         rec = self.records[pick.index]
         att = rec.attempts[-1]
@@ -260,7 +300,7 @@ class Cell:
         self.tracks.pop(i, None)
 
     def _retire_departed(self) -> None:
-        busy = {j.index for j in self.jobs.values()}
+        busy = {j.index for j in self.jobs.values()} | {p.index for p in self.falling}
         for i in sorted(self.on_belt):
             if i in busy:
                 continue
@@ -300,6 +340,7 @@ class Cell:
                         self.frames_skipped += 1
                     next_frame += frame_period
                 if t >= next_retire - 1e-9:
+                    self._judge_drops()
                     self._retire_departed()
                     next_retire += self.cfg.retire_period
                 if t >= next_dispatch - 1e-9:
@@ -332,6 +373,7 @@ class Cell:
                 p.cancel()
             self.camera.close()
             self.wall_time = time.perf_counter() - t_wall
+        self._judge_drops(final=True)
         for rec in self.records:
             if rec.outcome == "pending":
                 rec.outcome = "missed"

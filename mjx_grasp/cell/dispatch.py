@@ -123,10 +123,11 @@ class Candidate:
     key: int  # the object's id in the cell
     arms: tuple[int, ...]  # (a,) for a block: the arm whose window this is; (0, 1) for a rod
     window: Window
-    # s from the grip until the arms are home: the planned carry and the joint move home (None:
-    # not predicted, the cell's constant busy time holds)
+    # s from the grip until the arms are free: the planned carry to the release over the bin, and
+    # with ``home`` None the way home too (None: not predicted, the cell's constant busy time holds)
     work: float | None = None
     grips_from: float | None = None  # s: the earliest grip its window allows (its first meeting, then the approach)
+    home: float | None = None  # s: the planned joint move home from the release (None: counted in ``work``)
 
 
 def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
@@ -135,18 +136,38 @@ def busy(arms: tuple[int, ...], cell: CellConfig) -> float:
 
 
 def free_at(c: Candidate, start: float, cell: CellConfig) -> float:
-    """When job ``c``, started at ``start``, is expected to have its arms home again: from its
+    """When job ``c``, started at ``start``, is expected to have its arms free again: from its
     planned motion where the cell predicts it (``CellConfig.predicted_busy`` and a predicted
     ``work``): the grip a ``lead`` after the start, or at the window's earliest grip if that is
-    later (arms that set off early wait at the meeting point), then the planned carry and the way
-    home; else ``busy`` seconds after the start. Never earlier for a later start, so the
-    capacity search's earliest starts stay exact."""
+    later (arms that set off early wait at the meeting point), then the planned carry, and the
+    way home unless the arm stays at its bin (``ends_at_bin``); else ``busy`` seconds after the
+    start. Never earlier for a later start, so the capacity search's earliest starts stay exact."""
     if c.work is None or not cell.predicted_busy:
         return start + busy(c.arms, cell)
     grip = start + lead(c.arms, cell)
     if c.grips_from is not None:
         grip = max(grip, c.grips_from)
-    return grip + c.work
+    return grip + c.work + (c.home or 0.0) * (not ends_at_bin(c, cell))
+
+
+def ends_at_bin(c: Candidate, cell: CellConfig) -> bool:
+    """Whether job ``c``'s arm stays over its bin after the drop (``CellConfig.chain_picks``): a
+    block's pick whose carry and way home are predicted. From there the arm sets off on its next
+    job if one starts within a dispatch period; else it goes home, ``c.home`` s (``earliest_start``)."""
+    return cell.chain_picks and cell.predicted_busy and c.home is not None and len(c.arms) == 1
+
+
+def earliest_start(c: Candidate, ready: dict[int, float] | tuple[float, ...], at_bin: dict[int, float],
+                   cell: CellConfig, not_before: float = -np.inf) -> float:
+    """The earliest start of job ``c`` from ``not_before``: once its window opens and its arms
+    are ``ready``; an arm free over its bin (``at_bin``: arm -> s its way home takes) starts it
+    from there only within a dispatch period of being free, else it has gone home first."""
+    start = max([not_before, c.window.opens, *(ready[a] for a in c.arms)])
+    for _ in c.arms:  # a start moved on by one arm's way home may move past the other's period
+        for a in c.arms:
+            if a in at_bin and start > ready[a] + cell.dispatch_period + 1e-9:
+                start = max(start, ready[a] + at_bin[a])
+    return start
 
 
 def lead(arms: tuple[int, ...], cell: CellConfig) -> float:
@@ -163,12 +184,14 @@ def last_start(c: Candidate, cell: CellConfig) -> float:
 
 def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell: CellConfig,
            busy_until: dict[int, float] | None = None, running: tuple[tuple[int, tuple[int, ...], float], ...] = (),
-           clash: Clash | None = None) -> list[tuple[int, tuple[int, ...]]]:
+           clash: Clash | None = None, at_bin: dict[int, float] | None = None) -> list[tuple[int, tuple[int, ...]]]:
     """The jobs to start now: (object key, arms) pairs by the rule above. ``candidates`` may
     list one object once per arm that could take it (a block passes both arms' areas);
-    ``busy_until``: when each arm not in ``free`` is expected home (default: a block's
+    ``busy_until``: when each arm not in ``free`` is expected free (default: a block's
     ``block_busy`` from now); ``running``: (key, arms, start) of the picks under way, which
-    ``clash`` judges the waiting blocks against (None: no pair clashes)."""
+    ``clash`` judges the waiting blocks against (None: no pair clashes); ``at_bin``: the arms
+    that are, or will be when free, over their bin, and the seconds their way home takes
+    (``earliest_start``)."""
     options: dict[int, list[Candidate]] = {}
     for c in candidates:
         if last_start(c, cell) >= now:  # it can still start, now or later
@@ -185,7 +208,7 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
     head, tail = keys[:cell.plan_jobs], keys[cell.plan_jobs:]
     best: tuple[int, list[tuple[int, tuple[int, ...], float]]] | None = None
     for order in itertools.permutations(head):
-        taken = schedule([*order, *tail], options, ready, cell, running, clash)
+        taken = schedule([*order, *tail], options, ready, cell, running, clash, at_bin)
         if best is None or len(taken) > best[0]:
             best = (len(taken), taken)
         if best[0] == len(keys):  # every job fits: no later order can do better
@@ -194,19 +217,21 @@ def choose(candidates: list[Candidate], free: tuple[int, ...], now: float, cell:
 
 
 def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[int, float], cell: CellConfig,
-             running: tuple[tuple[int, tuple[int, ...], float], ...] = (), clash: Clash | None = None
-             ) -> list[tuple[int, tuple[int, ...], float]]:
+             running: tuple[tuple[int, tuple[int, ...], float], ...] = (), clash: Clash | None = None,
+             at_bin: dict[int, float] | None = None) -> list[tuple[int, tuple[int, ...], float]]:
     """The list schedule of ``order``: (key, arms, start) of each job that can start inside its
-    window, each as early as its arms are ``ready`` (arm -> s), its window allows, and no
-    clashing block on the other arm (``running`` or scheduled before it) is on the belt."""
-    ready = dict(ready)
+    window, each as early as its arms are ``ready`` (arm -> s; ``at_bin``: those free over their
+    bin, ``earliest_start``), its window allows, and no clashing block on the other arm
+    (``running`` or scheduled before it) is on the belt."""
+    ready, at_bin = dict(ready), dict(at_bin or {})
     taken: list[tuple[int, tuple[int, ...], float]] = []
     for key in order:
         pick = None
         for c in options[key]:
-            start = max([c.window.opens, *(ready[a] for a in c.arms)])
+            start = earliest_start(c, ready, at_bin, cell)
             if clash is not None and len(c.arms) == 1:
-                start = _after_clashes(c, start, [*running, *taken], cell, clash)
+                cleared = _after_clashes(c, start, [*running, *taken], cell, clash)
+                start = start if cleared == start else earliest_start(c, ready, at_bin, cell, cleared)
             if start > last_start(c, cell):
                 continue
             # the arm that can start it first; of two at once, the one it has longer left with
@@ -219,6 +244,10 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
         c, start = pick
         for a in c.arms:
             ready[a] = free_at(c, start, cell)
+            if ends_at_bin(c, cell):
+                at_bin[a] = c.home
+            else:
+                at_bin.pop(a, None)
         taken.append((key, c.arms, start))
     return taken
 

@@ -106,7 +106,7 @@ class CellPick(Episode):
 
     def __init__(self, cell: PickHost, world: CellWorld, index: int, arms: tuple[int, ...], planned_at: float,
                  policy, seq: SequenceConfig, rng: np.random.Generator, noise: float = 0.0, reach: str = "policy",
-                 meet_at: float | None = None, grip_by: float | None = None) -> None:
+                 meet_at: float | None = None, grip_by: float | None = None, stays_at_bin: bool = False) -> None:
         super().__init__(world, policy, seq, noise, rng)
         self.meet_at = meet_at  # s: with an intercept, when the arms meet the object (``dispatch.Window``)
         self.grip_by = grip_by  # s: the last moment its window allows the grip (``dispatch.Window.closes``)
@@ -131,8 +131,17 @@ class CellPick(Episode):
         self._thread = threading.Thread(target=self._main, daemon=True)
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
         self.dropped_at: float | None = None  # s: when the object was let go over a bin
-        self.free_at = math.inf  # s: when the dispatcher expects this pick's arms home (``dispatch.free_at``)
+        # whether the arm starts over a bin (the last pick's drop) and whether it stays over its
+        # own after the drop, for the next job (``CellConfig.chain_picks``; the cell judges the drop)
+        self.over_bin = False  # the cell says so where it starts a pick from there
+        self.from_bin = False  # whether it set off from over a bin (``_transit``) ...
+        self.transit = ""  # ... and how: "direct" to the rehearsed reach's end, or "home" first
+        self.stays_at_bin = stays_at_bin
+        self.at_bin = False  # it ended there, the object let go and still falling
+        self.free_at = math.inf  # s: when the dispatcher expects this pick's arms free (``dispatch.free_at``)
+        self.home_s: float | None = None  # s its way home from the bin is predicted to take (``dispatch.Candidate.home``)
         self._stream: tuple[np.ndarray, np.ndarray] | None = None  # a streamed reach's set-points and velocity, moving
+        self._rehearsing = False  # the policy's reach run in the kinematics alone (``_rehearse``)
 
     # -- the coroutine ----------------------------------------------------------------------
     def start(self) -> None:
@@ -176,12 +185,16 @@ class CellPick(Episode):
     def _main(self) -> None:
         try:
             self._episode()
-            try:
-                self._go_home()
-            except FenceStop as e:
-                self.stuck = f"return home: {e}"
-            if self.dropped_at is not None and self.result.outcome == "success":
-                self._judge_drop()
+            if self.stays_at_bin and len(self.arms) == 1 and self.dropped_at is not None \
+                    and self.result.outcome == "success":
+                self.at_bin = True  # free for its next job from here; the cell judges the drop
+            else:
+                try:
+                    self._go_home()
+                except FenceStop as e:
+                    self.stuck = f"return home: {e}"
+                if self.dropped_at is not None and self.result.outcome == "success":
+                    self._judge_drop()
         except Cancelled:
             return
         except BaseException as e:  # noqa: BLE001 - handed to the cell's loop, which raises it
@@ -218,7 +231,12 @@ class CellPick(Episode):
     def control(self, q_cmd: np.ndarray, fingers: np.ndarray, phase: str, duration: float | None = None,
                 settle: bool | None = None, ride: np.ndarray | None = None) -> None:
         """The episode's control step with the other arm's rows taken from that arm; a step
-        that is not streamed (``_streams``) first lets a streamed reach come to rest."""
+        that is not streamed (``_streams``) first lets a streamed reach come to rest. While the
+        reach is rehearsed (``_rehearse``) a step only sets the command."""
+        if self._rehearsing:
+            self.q_cmd = q_cmd.copy()
+            self.q_cmd[self.others] = self.cell.joints_of(self.others)
+            return
         if not self._streams(phase, duration, settle, ride):
             self._brake()
         q_cmd, fingers = q_cmd.copy(), np.asarray(fingers, float).copy()
@@ -259,12 +277,67 @@ class CellPick(Episode):
     def _observed(self) -> tuple[np.ndarray, np.ndarray]:
         """While the reach streams, the policy observes the arms where they are commanded (the
         kinematics of its last command, as in training, where the arm is where it was told):
-        their set-points are still on the way there."""
-        if self._stream is None:
+        their set-points are still on the way there; so does a rehearsal."""
+        if self._stream is None and not self._rehearsing:
             return super()._observed()
         anchors, tcp = kinematics.chain_points(self.q_cmd)
         bases = self.world.bases
         return anchors + bases[:, None], tcp + bases
+
+    def reach(self, oracle: bool = False) -> tuple[bool, int]:
+        """The pick and place's reach; an arm that starts away from home (over the bin of its
+        last pick) first goes to where that reach would take it from home (``_transit``)."""
+        if self._away_from_home():
+            self._transit(oracle)
+        return super().reach(oracle)
+
+    def _away_from_home(self) -> bool:
+        return bool(np.abs(self.q_cmd[self._rows] - self.world.home_q[self._rows]).max() > 1e-9)
+
+    def _transit(self, oracle: bool) -> None:
+        """From over a bin to the reach's end: the policy was trained to reach from home, so its
+        reach is run from there in the kinematics alone (``_rehearse``) and the arm goes by one
+        joint move at the CR5's limits from where it is to that reach's last command, swept and
+        under the fence (the reach that follows then holds there, the policy's own test). Where
+        the rehearsed reach fails or the move is not clear, the arm goes home first and the
+        reach starts there. Counted to the reach."""
+        w = self.world
+        t0 = float(w.data.time)
+        self.from_bin = self.over_bin
+        self.finger_cmd[self._rows] = FINGERS_OPEN
+        goal = self._rehearse(oracle)
+        path = None if goal is None else joint_move(self.q_cmd, goal, self.cfg)
+        self.transit = "direct" if path is not None and self._swept_clear(path) and self._keeps_margin(path) else "home"
+        if self.transit == "direct":
+            self._run_path(path, self.finger_cmd)
+        else:
+            for part in self._way_home(self.arms):
+                self._run_path(part, self.finger_cmd)
+        self.over_bin = False
+        self.phase_time["reach"] = self.phase_time.get("reach", 0.0) + float(w.data.time) - t0
+        self.collisions.extend(f"reach: {h}" for h in w.arm_collisions(w.data, fingers_on_object=False))
+        self.log.record("reach", w)
+
+    def _rehearse(self, oracle: bool) -> np.ndarray | None:
+        """The joint command (2, 6) the reach ends on when run from home in the kinematics
+        alone: each step the policy observes its arm where it was commanded, as in training and
+        in the streamed reach; the meeting points are still, so no time need pass. None where
+        that reach fails or its targets move (no intercept)."""
+        if self.meet is None:
+            return None
+        kept = (self.q_cmd.copy(), self.missed, self.reach_end, self.meet.copy(), self.met_again, self.meet_wait)
+        self.q_cmd[self._rows] = self.world.home_q[self._rows]
+        self._rehearsing = True
+        try:
+            reached, _ = super().reach(oracle)
+            goal = self.q_cmd.copy() if reached and not self.missed else None
+        finally:
+            self._rehearsing = False
+            self.q_cmd, self.missed, self.reach_end, self.meet, self.met_again, self.meet_wait = kept
+        return goal
+
+    def _arrived(self) -> bool:
+        return False if self._rehearsing else super()._arrived()
 
     def fence(self, q_cmd: np.ndarray) -> None:
         """The pick and place's fence, shared with the other arm: a command that would bring the arms
@@ -415,6 +488,7 @@ class CellPick(Episode):
         the episode ends as a success until then."""
         if self._drop() is not None:
             self.dropped_at = float(self.world.data.time)
+            self.over_bin = True
             return "success", ""
         return super().judge_placement(self.cell.true_object(self.index))
 
@@ -519,9 +593,9 @@ class CellPick(Episode):
 
     def _straight_home(self, q: np.ndarray, home: np.ndarray, fold: bool) -> bool:
         """Whether a low gripper may go home by the joint move alone, not raised first: only
-        from over a bin it has just dropped into (elsewhere the rule of the raise stands), and
+        from over a bin it has dropped into (elsewhere the rule of the raise stands), and
         only where that move's sweep touches nothing."""
-        return self.dropped_at is not None and not fold and self._swept_clear(joint_move(q, home, self.cfg))
+        return self.over_bin and not fold and self._swept_clear(joint_move(q, home, self.cfg))
 
     def _way_home_together(self, fold: bool = False) -> list[np.ndarray]:
         """Both arms home at once: each gripper that is low up first (both together), then one
@@ -610,3 +684,14 @@ class Homing(CellPick):
 
     def _episode(self) -> None:
         """No pick: straight to the way home."""
+
+
+class Return(Homing):
+    """An arm left over its bin after a drop with no job to start from there, sent home (the
+    reach's start) to wait: the way home of ``CellPick`` from over a bin."""
+
+    parts_arms = False
+
+    def __init__(self, cell: PickHost, world: CellWorld, arms: tuple[int, ...], seq: SequenceConfig) -> None:
+        super().__init__(cell, world, arms, seq)
+        self.over_bin = True

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from mjx_grasp.cell import capacity
+from mjx_grasp.cell.pick import Return
 from mjx_grasp.evaluation import rate
 from mjx_grasp.files import atomic_path
 from mjx_grasp.observation import N_AGENTS
@@ -35,9 +36,11 @@ def _stats(values: list[float], scale: float = 1.0, digits: int = 1) -> dict[str
 
 def pick_times(cell) -> dict[str, Any]:
     """Each successful pick's time from its start until its arms are free for the next (the way
-    home included), less the wait at the meeting point for the object, which is reported apart;
-    by one arm and two: the distribution, and each phase's median (``home`` the way back,
-    ``other`` fence waits and what no phase holds)."""
+    home included, or, for an arm that stays over its bin, ``CellConfig.chain_picks``, the
+    release), less the wait at the meeting point for the object, which is reported apart;
+    by one arm and two: the distribution, each phase's median (``home`` the way back, ``other``
+    fence waits and what no phase holds), how many set off from over a bin and how many ended
+    there (an idle arm's way home from there is not a pick's: ``returns_from_bin_s``)."""
     out: dict[str, Any] = {}
     for label, n_arms in (("single", 1), ("dual", 2)):
         picks = [p for p in cell.finished_jobs if len(p.arms) == n_arms and p.result is not None and p.result.success
@@ -61,6 +64,7 @@ def pick_times(cell) -> dict[str, Any]:
         out[label] = {"n": len(picks), "median": round(float(np.median(t)), 2), "p90": round(float(np.percentile(t, 90)), 2),
                       "max": round(float(t.max()), 2), "meeting_wait_median": round(float(np.median(waits)), 2),
                       "met_again": int(sum(p.met_again > 0 for p in picks)),  # picks whose object came before the arms held
+                      "from_bin": int(sum(p.from_bin for p in picks)), "ended_at_bin": int(sum(p.at_bin for p in picks)),
                       "phases_median": {k: round(float(np.median(v)), 2) for k, v in phases.items()
                                         if np.any(np.asarray(v) > 1e-9)}}
     return out
@@ -125,6 +129,9 @@ def summarize(cell) -> dict[str, Any]:
         "arm_utilisation": {f"arm{a + 1}": round(busy[a] / sim, 3) if sim else None for a in range(N_AGENTS)},
         "cycle_time_s": {k: _stats(v, digits=2) for k, v in cycles.items()},
         "pick_time_s": pick_times(cell),
+        # the ways home of arms left idle over their bin (no job to set off on from there)
+        "returns_from_bin_s": _stats([p.finished - p.started for p in cell.homings
+                                      if isinstance(p, Return) and p.finished is not None], digits=2),
         "localisation_error_mm": _stats([r.centre_error for r in seen], 1000.0),
         "height_error_mm": _stats([r.height_error for r in seen], 1000.0),
         "yaw_error_deg": _stats([r.yaw_error for r in seen if r.yaw_error is not None], 180.0 / np.pi),

@@ -179,29 +179,30 @@ class WindowPlanner:
             approach = self.seq.approach_lead_time if self.intercept else dispatch.lead(arms, self.cfg)
             grips_from = (win.meets if win.meets is not None else win.opens) + approach
             task = self._bases[key][0]
-            self._predicted[key] = (self._work(i, task, (grips_from - det.time) * self.cfg.belt_speed), grips_from)
-        work, grips_from = self._predicted[key]
-        return dispatch.Candidate(key=i, arms=arms, window=win, work=work, grips_from=grips_from)
+            work, home = self._work(i, task, (grips_from - det.time) * self.cfg.belt_speed)
+            self._predicted[key] = (work, home, grips_from)
+        work, home, grips_from = self._predicted[key]
+        return dispatch.Candidate(key=i, arms=arms, window=win, work=work, grips_from=grips_from, home=home)
 
-    def _work(self, i: int, task: PickPlaceTask, shift: float) -> float | None:
-        """Seconds from the grip until the arms are home, for ``task`` carried ``shift`` m down
-        the belt: the planned carry (the lift until the release over the bin, at the script's
-        time law) and the joint move home from its end (``pick.joint_move``, timed alike).
-        None where the object goes to the table (its guarded place is not planned ahead) or no
-        sequence exists there."""
+    def _work(self, i: int, task: PickPlaceTask, shift: float) -> tuple[float | None, float | None]:
+        """Seconds from the grip until the release over the bin is over, and from there home,
+        for ``task`` carried ``shift`` m down the belt: the planned carry (the lift until the
+        release, at the script's time law) and the joint move home from its end
+        (``pick.joint_move``, timed alike). None, None where the object goes to the table (its
+        guarded place is not planned ahead) or no sequence exists there."""
         if self.cfg.placement != "chute":  # to the table (``CellWorld.drops``)
-            return None
+            return None, None
         for blend in dict.fromkeys((self.cfg.blends, False)):  # the carry the pick tries first, then the other
             plan = self._plan_at(i, task, shift, turn_descending=self.cfg.turn_descending, blend=blend)
             if plan is not None:
                 break
         if plan is None:
-            return None
+            return None, None
         w = self.world
         carry = float(plan.duration[plan.phase >= PHASES.index("lift")].sum())
         home = joint_move(plan.q[-1], w.home_q, self.cfg)
         fingers = np.full((len(home), N_AGENTS), FINGERS_OPEN)
-        return carry + float(step_durations(home, fingers, plan.q[-1], fingers[0], self.seq).sum())
+        return carry, float(step_durations(home, fingers, plan.q[-1], fingers[0], self.seq).sum())
 
     def _plan_at(self, i: int, task: PickPlaceTask, shift: float, turn_descending: bool = False,
                  blend: bool = False) -> Plan | None:

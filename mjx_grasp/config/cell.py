@@ -89,7 +89,7 @@ class CellConfig:
     # m above the grasp: the lifts a carry into a bin tries first (the low one carries the object
     # at its drop height, the next clears the platform's end), before the pick and place's lifts
     drop_lifts: tuple[float, ...] = (0.06, 0.16)
-    chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests (the arm waits at home for it)
+    chute_rest_wait: float = 1.0  # s after a drop, at most, until the object rests in its bin (then it is judged)
     # s: block_busy and rod_busy with the chutes and the trough where the busy times are not
     # predicted (``predicted_busy``): the 90th percentiles of version 0.7's picks at 4 a minute
     # (docs/conveyor_cell.md, "Measured: the cell at pace (version 0.7)")
@@ -99,6 +99,11 @@ class CellConfig:
     # bin (``dispatch.free_at``: its grip, then the planned carry and the joint move home); False,
     # or a placement on the table: the constants above
     predicted_busy: bool = True
+    # after dropping a block into its bin the arm sets off on its next job from over the bin, with
+    # no way home between, where the dispatcher starts one within a dispatch period; else it goes
+    # home (the reach's start) to wait. The way there is a joint move to the pose the policy's
+    # reach from home ends in (``pick.CellPick._transit``). Only with predicted busy times
+    chain_picks: bool = True
     belt_clear: float = 1.0  # s after a block's grip until its arm has lifted it clear of the belt (the lift: 0.8 s)
     # the approach turns the fingers to the grasp yaw on the way down (``plan.make_plan``), not
     # by a joint move at the pre-grasp point first (the pick and place's, the paper's)

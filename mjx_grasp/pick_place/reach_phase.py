@@ -64,10 +64,10 @@ class ReachPhase:
         and the policy sees a stopped belt; arms that hold them wait there for the object, and
         if it arrives first the targets become its moving points, tracked, from then on (or,
         where ``_meet_again`` says so, still points further along the belt)."""
-        w, d, env = self.world, self.world.data, self.world.env
+        w, env = self.world, self.world.env
         has_target = np.zeros(N_AGENTS, bool)
         has_target[list(w.task.arms)] = True
-        tcp = d.site_xpos[w.index.tcp_site].copy()
+        anchors, tcp = self._observed()
         meeting = self.meet is not None and w.belt_speed > 0  # until the object reaches the meeting points
         # the idle arm's target is its own TCP: it is done from the start
         targets = np.where(has_target[:, None], self._meeting_points() if meeting else w.task.pregrasp, tcp)
@@ -77,7 +77,7 @@ class ReachPhase:
         levels = reach_core.Levels(action_noise=self.noise, target_noise=self.obs_noise,
                                    target_offset=np.zeros((N_AGENTS, 3)), delayed=np.array(self.delay))
         belt = np.array([0.0, w.belt_speed, 0.0], np.float32)
-        state = reach_core.initial_state(self.q_cmd.copy(), d.xanchor[w.index.arm_joint_ids].copy(), tcp, goal,
+        state = reach_core.initial_state(self.q_cmd.copy(), anchors, tcp, goal,
                                          self.policy.step_size, levels, self._target_draw(),
                                          None, reward_lib.term_names(env.reward), np,
                                          belt=belt * (not meeting), cfg=env)
