@@ -276,7 +276,7 @@ class Cell:
         att = rec.attempts[-1]
         res = pick.result
         att.end, att.outcome, att.detail = pick.finished, res.outcome, res.detail
-        att.cycle_time, att.phase_time = res.cycle_time, dict(res.phase_time)
+        att.cycle_time, att.phase_time, att.from_bin = res.cycle_time, dict(res.phase_time), pick.from_bin
         i = pick.index
         if res.success:
             rec.outcome, rec.left = "removed", float(self.world.data.time)

@@ -18,6 +18,7 @@ class Attempt:
     detail: str = ""
     cycle_time: float | None = None
     phase_time: dict[str, float] = field(default_factory=dict)
+    from_bin: bool = False  # it set off from over its arm's chute, not from home (``CellConfig.chain_picks``)
 
 
 @dataclass
@@ -53,7 +54,7 @@ class ObjectRecord:
                 "cycle_time_s": _r(a.cycle_time) if a else None, "left_s": _r(self.left),
                 "centre_error_mm": _r(None if self.centre_error is None else 1000 * self.centre_error, 1),
                 "picks": [{"arms": [x + 1 for x in t.arms], "start_s": _r(t.start), "outcome": t.outcome,
-                           "detail": t.detail} for t in self.attempts]}
+                           "detail": t.detail, "from_bin": t.from_bin} for t in self.attempts]}
 
 
 def _r(x: float | None, n: int = 2) -> float | None:
