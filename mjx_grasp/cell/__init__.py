@@ -8,7 +8,7 @@ the pick and place's picks driven concurrently in one MuJoCo world (``eval.py co
   windows     pick windows and candidates per arm option, the clash rule between two blocks
   dispatch    which job starts when: earliest deadline first, rods reserve both arms
   cell_world  the long driven belt, the camera, the stream's bodies
-  pick        the pick and place's episode as one concurrent pick (``CellPick``, ``Homing``)
+  pick        the pick and place's episode as one concurrent pick (``CellPick``, ``Homing``, ``Return``)
   records     what happened to each object and each of its picks
   cell        ``Cell``: the loop that runs all of the above, physics step by physics step
   run         ``run_conveyor``: one run end to end, with its summary, plots and video

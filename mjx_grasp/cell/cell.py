@@ -92,6 +92,7 @@ class Cell:
         self.homings: list[Homing] = []  # ways home of arms that were out of service, and of idle ones from their bin
         self.at_bin: dict[int, CellPick] = {}  # idle arms left over their bin by their last pick (``chain_picks``)
         self.falling: list[CellPick] = []  # picks whose object was let go over a bin, not yet judged
+        self._at_rest: dict[int, int] = {}  # by object: how many of the last judgements found it at rest
         self._stuck_views: dict[int, PickPlaceWorld] = {}  # the world view each stuck arm's pick had
         self._next_home_try = 0.0
         self.arm_contacts: list[tuple[float, str]] = []
@@ -258,13 +259,16 @@ class Cell:
         self._conclude(pick)
 
     def _judge_drops(self, final: bool = False) -> None:
-        """Each object let go over a bin by a pick that stayed there, judged as the pick judges
-        its own (``CellPick._judge_drop``): a success once it rests inside its bin, else what
-        it is ``CellConfig.chute_rest_wait`` after the release (or at the run's end)."""
+        """Each object let go over a bin by a pick that stayed there, judged on every call (the
+        loop's ``retire_period``) from the release on: a success once it rests inside its bin on
+        two calls in a row (one still moment, so soon after the drop, may be a bounce's top),
+        else what it is ``CellConfig.chute_rest_wait`` after the release (or at the run's end)."""
         now = float(self.world.data.time)
         for pick in list(self.falling):
             outcome, detail = placement_outcome(pick.world, self.seq, self.true_object(pick.index))
-            if outcome == "success" or final or now - pick.dropped_at >= self.cfg.chute_rest_wait - 1e-9:
+            still = self._at_rest.get(pick.index, 0) + 1 if outcome == "success" else 0
+            self._at_rest[pick.index] = still
+            if still >= 2 or final or now - pick.dropped_at >= self.cfg.chute_rest_wait - 1e-9:
                 pick.result = dataclasses.replace(pick.result, outcome=outcome, detail=detail)
                 self.falling.remove(pick)
                 self._conclude(pick)

@@ -18,10 +18,12 @@ moves reach the servos:
   waits for the other arm (in steps of ``CellConfig.wait_step``) for up to
   ``CellConfig.fence_wait`` seconds before the pick is given up; a two-arm pick's own fence
   stop is immediate, as in the replay.
-- **Back home.** After its episode the arm returns to the home pose (the reach's start), raised
-  first if it is low (from over a bin it has just dropped into: straight, where that is clear),
-  at the CR5's limits (two arms that carried a rod: back along the carry
-  only as far as a clear joint move home needs, ``CellPick._go_home``).
+- **Back home, or on from the bin.** After its episode the arm returns to the home pose (the
+  reach's start), raised first if it is low (from over a bin it has just dropped into: straight,
+  where that is clear), at the CR5's limits (two arms that carried a rod: back along the carry
+  only as far as a clear joint move home needs, ``CellPick._go_home``). A block's pick that the
+  cell lets stay over its bin (``stays_at_bin``) ends at the release instead; the next pick of
+  that arm then starts from there (``_transit``), or ``Return`` takes the idle arm home.
 
 **One interface each way.** The loop drives a pick by ``start``, ``servo_targets`` (its arms'
 actuator targets for the next physics step), ``move_over``, ``resume`` and ``cancel``; the pick
