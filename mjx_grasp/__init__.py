@@ -4,4 +4,4 @@ Importing the package imports nothing heavy: ``mjx_grasp.policy`` runs exported 
 numpy alone, in processes where JAX is not installed.
 """
 
-__version__ = "0.9.0"
+__version__ = "0.10.0"

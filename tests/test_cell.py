@@ -613,6 +613,42 @@ def test_an_arm_takes_its_next_block_from_over_its_chute_without_going_home(conv
     assert summary["pick_time_s"]["single"]["from_bin"] == len(chained)
 
 
+def test_the_rehearsed_reach_ends_where_the_streamed_reach_from_home_ends(conveyor_policy, monkeypatch):
+    """The reach an arm over its chute goes to (``CellPick._rehearse``: the policy run from home
+    in the kinematics alone) is the reach it would have made from home: for a block's pick and a
+    rod's, rehearsed at the start and then run in the physics, the last commands agree to 1e-6
+    rad, and rehearsing takes no simulated time and leaves the pick's state as it was."""
+    require_rendering()
+    from mjx_grasp.cell import Cell
+    from mjx_grasp.cell.pick import CellPick
+    from mjx_grasp.pick_place.reach_phase import ReachPhase
+
+    policy, trained = conveyor_policy
+    compared = []
+
+    def reach(self, oracle=False):
+        t0, q0 = float(self.world.data.time), self.q_cmd.copy()
+        goal = self._rehearse(oracle)
+        assert float(self.world.data.time) == t0 and np.array_equal(self.q_cmd, q0) and self.meet_wait == 0.0
+        reached = ReachPhase.reach(self, oracle)
+        if goal is not None and reached[0]:
+            compared.append((self.arms, float(np.abs(goal[list(self.arms)] - self.q_cmd[list(self.arms)]).max())))
+        return reached
+
+    monkeypatch.setattr(CellPick, "reach", reach)
+    rng = np.random.default_rng(4)
+    cfg = CellConfig(minutes=0.3)
+    kinds = [(objects.make_gangue, 0.62, 0.4), (objects.make_rod, 0.65, math.pi / 2)]
+    arrivals = [Arrival(index=i, time=1.0 + 9.0 * i, placed=lay_on_belt(make(rng), np.array([x, cfg.feed_y]), yaw,
+                                                                          SCENE.belt_top))
+                for i, (make, x, yaw) in enumerate(kinds)]
+    cell = Cell(policy, cfg, seed=3, env=trained.env, stream=Stream(arrivals=arrivals, coal_meshes=[], coal=[],
+                                                                      horizon=30.0))
+    cell.run()
+    assert sorted(len(arms) for arms, _ in compared) == [1, 2], compared
+    assert all(gap < 1e-6 for _, gap in compared), compared
+
+
 @pytest.mark.long
 def test_blocks_go_into_the_chutes_beside_the_belt_and_a_rod_into_the_trough(conveyor_policy):
     """With chutes, each block is let go over its arm's chute, a short swing from the belt

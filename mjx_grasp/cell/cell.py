@@ -90,7 +90,7 @@ class Cell:
         self.out_of_service: dict[int, str] = {}  # arms that could not get home, and why
         self.service_log: list[list] = []  # [arm, out since, back at (None: still out), why]
         self.homings: list[Homing] = []  # ways home of arms that were out of service, and of idle ones from their bin
-        self.at_bin: dict[int, CellPick] = {}  # idle arms left over their bin by their last pick (``chain_picks``)
+        self.idle_at_bin: dict[int, CellPick] = {}  # idle arms left over their bin by their last pick (``chain_picks``)
         self.falling: list[CellPick] = []  # picks whose object was let go over a bin, not yet judged
         self._at_rest: dict[int, int] = {}  # by object: how many of the last judgements found it at rest
         self._stuck_views: dict[int, PickPlaceWorld] = {}  # the world view each stuck arm's pick had
@@ -151,12 +151,12 @@ class Cell:
         if self.out_of_service:
             self._send_home()
         self._start_jobs()
-        for a in [a for a in self.at_bin if a not in self.jobs]:  # no job from over its bin: home to wait
+        for a in [a for a in self.idle_at_bin if a not in self.jobs]:  # no job from over its bin: home to wait
             self._return(a)
 
     def _return(self, a: int) -> None:
         """Send arm ``a`` home from over its bin (``pick.Return``), in the time its pick predicted."""
-        last = self.at_bin.pop(a)
+        last = self.idle_at_bin.pop(a)
         ret = Return(self, last.world, (a,), self.seq)
         ret.free_at = float(self.world.data.time) + (last.home_s or 0.0)
         self._launch(ret)
@@ -175,7 +175,7 @@ class Cell:
         if not free:
             return
         busy_until = {a: math.inf for a in self.out_of_service}
-        at_bin = {a: pick.home_s for a, pick in self.at_bin.items()}
+        at_bin = {a: pick.home_s for a, pick in self.idle_at_bin.items()}
         for a, pick in self.jobs.items():  # when each pick under way is expected free, and where
             busy_until[a] = pick.free_at
             if pick.stays_at_bin:
@@ -215,7 +215,7 @@ class Cell:
         pick = CellPick(self, view, i, arms, det.time, self.policy, self.seq,
                         np.random.default_rng(self.pick_rng.integers(2**63)), self.noise, self.reach_mode, meet_at,
                         grip_by=win.closes, stays_at_bin=dispatch.ends_at_bin(c, self.cfg))
-        pick.over_bin = any(self.at_bin.pop(a, None) is not None for a in arms)  # it sets off from there
+        pick.over_bin = any(self.idle_at_bin.pop(a, None) is not None for a in arms)  # it sets off from there
         pick.free_at = dispatch.free_at(c, float(self.world.data.time), self.cfg)  # for the dispatcher's plans
         pick.home_s = c.home
         self.records[i].attempts.append(Attempt(arms=arms, start=float(self.world.data.time)))
@@ -253,7 +253,7 @@ class Cell:
             return
         self.finished_jobs.append(pick)
         if pick.at_bin:  # free from over its bin; its object is judged where it comes to rest
-            self.at_bin[pick.arms[0]] = pick
+            self.idle_at_bin[pick.arms[0]] = pick
             self.falling.append(pick)
             return
         self._conclude(pick)
@@ -271,6 +271,7 @@ class Cell:
             if still >= 2 or final or now - pick.dropped_at >= self.cfg.chute_rest_wait - 1e-9:
                 pick.result = dataclasses.replace(pick.result, outcome=outcome, detail=detail)
                 self.falling.remove(pick)
+                self._at_rest.pop(pick.index)
                 self._conclude(pick)
 
     def _conclude(self, pick: CellPick) -> None:
