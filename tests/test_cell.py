@@ -229,6 +229,28 @@ def test_box_of_points_stands_on_the_belt():
     assert yaw == pytest.approx(0.0)
 
 
+@pytest.mark.parametrize("height", [0.045, 0.065, 0.09])  # under, between and over the footprint's sides
+def test_the_planned_box_stands_as_the_camera_saw_it(height):
+    """A lump seen 80 x 60 mm across at 30 degrees of yaw, ``height`` tall: the planner's box
+    keeps that footprint along that yaw and that top, whichever of its extents the height is
+    (laid on its largest face, a box taller than 60 mm would be planned lower than seen)."""
+    from mjx_grasp.cell.camera import Detection
+    from mjx_grasp.cell.perception import detected_placed
+
+    yaw, top = 0.5236, SCENE.belt_top
+    det = Detection(geom=0, time=0.0, centre=np.array([0.6, -0.4, top + height / 2]), yaw=yaw,
+                    extents=np.sort([0.08, 0.06, height])[::-1], pixels=300, complete=True)
+    placed = detected_placed(det, top)
+    v = objects.posed(placed.obj.mesh.vertices, placed.rot, placed.pos)
+    assert v[:, 2].min() == pytest.approx(top) and v[:, 2].max() == pytest.approx(top + height)
+    along = v[:, :2] @ np.array([math.cos(yaw), math.sin(yaw)])
+    across = v[:, :2] @ np.array([-math.sin(yaw), math.cos(yaw)])
+    assert np.ptp(along) == pytest.approx(0.08) and np.ptp(across) == pytest.approx(0.06)
+    np.testing.assert_allclose(v.mean(axis=0)[:2], [0.6, -0.4], atol=1e-12)
+    assert placed.obj.grasp == det.mode and placed.yaw == yaw
+    np.testing.assert_allclose(placed.obj.mbb.extents, det.extents)
+
+
 # --------------------------------------------------------------------------- dispatcher -----
 CELL = CellConfig(reach_lead=2.0, rod_reach_lead=4.0, placement="table", block_busy=11.0, rod_busy=14.0)
 

@@ -28,16 +28,27 @@ def yaw_gap(a: float, b: float) -> float:
 
 
 def detected_placed(det: Detection, belt_top: float) -> Placed:
-    """The detected box as a placed object the planner can use (its mesh is the box)."""
-    d1, d2, d3 = det.extents
-    mesh = trimesh.creation.box(extents=[d1, d2, d3])
-    eye = np.eye(4)
+    """The detected box as a placed object the planner can use (its mesh is the box), standing
+    as the camera saw it: its footprint's two sides on the belt, along the detected yaw, and
+    its height up. (Laid on its largest face instead, a box whose height exceeds its
+    footprint's short side would take the height into its footprint and its top would be
+    planned lower than seen by the difference: a third of the gangue lumps' views, up to 11 mm
+    under the 12 mm the palm keeps clear; docs/conveyor_cell.md, "The camera".)"""
+    height = 2.0 * (float(det.centre[2]) - belt_top)  # the box's centre sits at half its height
+    sides = list(det.extents)
+    sides.pop(int(np.argmin(np.abs(np.asarray(sides) - height))))  # the sorted extents less the height
+    long_side, short_side = sides
+    mesh = trimesh.creation.box(extents=[long_side, short_side, height])
+    # the mesh's axes of the sorted extents d1 >= d2 >= d3 (the box's minimum bounding box)
+    axes = np.eye(3)[:, np.argsort([-long_side, -short_side, -height], kind="stable")]
     shape, mode = objects.classify(det.extents)
     box = objects.ForeignObject(kind="detected", mesh=mesh,
-                                mbb=objects.MinimumBoundingBox(extents=np.array(det.extents), transform=eye, axes=np.eye(3)),
+                                mbb=objects.MinimumBoundingBox(extents=np.array(det.extents), transform=np.eye(4),
+                                                               axes=axes),
                                 shape=shape, grasp=mode)
-    rot = objects.rest_rotation(box, det.yaw)
-    return Placed(obj=box, pos=np.array([det.centre[0], det.centre[1], belt_top + d3 / 2]), rot=rot, yaw=det.yaw)
+    c, s = math.cos(det.yaw), math.sin(det.yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # the mesh's x along the footprint's long side
+    return Placed(obj=box, pos=np.array([det.centre[0], det.centre[1], belt_top + height / 2]), rot=rot, yaw=det.yaw)
 
 
 def look(cell: Cell) -> None:
