@@ -11,8 +11,9 @@ The rule: **plan the queue, start what the best plan starts now.** Every dispatc
 ahead over the waiting jobs: for each order of the (at most ``CellConfig.plan_jobs``) most
 urgent ones it builds the schedule a list scheduler would (each job in turn starts as early as
 its window and its arms allow: a block on whichever arm can start it first, a rod when both
-are free; an arm is then busy until the pick is expected home, ``free_at``: from its planned
-motion, or a constant busy time; a job that cannot start inside its window is dropped), and
+are free; an arm is then busy until the pick is expected to free it, ``free_at``: from its planned
+motion, or a constant busy time; a block's arm is free over its bin, and starts its next job from
+there or after its way home, ``earliest_start``; a job that cannot start inside its window is dropped), and
 keeps the schedule that takes the most objects; among those, the first in earliest-deadline
 order. The jobs that schedule starts now, on the free arms, are started. What this gets right that a greedy rule does not:
 
