@@ -231,8 +231,7 @@ def schedule(order: list[int], options: dict[int, list[Candidate]], ready: dict[
         for c in options[key]:
             start = earliest_start(c, ready, at_bin, cell)
             if clash is not None and len(c.arms) == 1:
-                cleared = _after_clashes(c, start, [*running, *taken], cell, clash)
-                start = start if cleared == start else earliest_start(c, ready, at_bin, cell, cleared)
+                start = earliest_start(c, ready, at_bin, cell, _after_clashes(c, start, [*running, *taken], cell, clash))
             if start > last_start(c, cell):
                 continue
             # the arm that can start it first; of two at once, the one it has longer left with

@@ -134,7 +134,8 @@ class CellPick(Episode):
         self.carry = None  # the carry planned at the grip (a two-arm pick goes back along it)
         self.dropped_at: float | None = None  # s: when the object was let go over a bin
         # whether the arm starts over a bin (the last pick's drop) and whether it stays over its
-        # own after the drop, for the next job (``CellConfig.chain_picks``; the cell judges the drop)
+        # own after the drop, for the next job (``CellConfig.chain_picks``: a block's pick only,
+        # ``dispatch.ends_at_bin``; the cell judges the drop)
         self.over_bin = False  # the cell says so where it starts a pick from there
         self.from_bin = False  # whether it set off from over a bin (``_transit``) ...
         self.transit = ""  # ... and how: "direct" to the rehearsed reach's end, or "home" first
@@ -187,8 +188,7 @@ class CellPick(Episode):
     def _main(self) -> None:
         try:
             self._episode()
-            if self.stays_at_bin and len(self.arms) == 1 and self.dropped_at is not None \
-                    and self.result.outcome == "success":
+            if self.stays_at_bin and self.dropped_at is not None and self.result.outcome == "success":
                 self.at_bin = True  # free for its next job from here; the cell judges the drop
             else:
                 try:
@@ -272,8 +272,14 @@ class CellPick(Episode):
         t0 = float(d.time)
         self._move(Streamed(start, velocity, self.q_cmd, self._rows, self.seq, w.model.opt.timestep,
                             w.env.min_step_time, stop=True))
-        self.phase_time["reach"] = self.phase_time.get("reach", 0.0) + float(d.time) - t0
-        self.collisions.extend(f"reach: {h}" for h in w.arm_collisions(d, fingers_on_object=False))
+        self._counted_to_reach(t0)
+
+    def _counted_to_reach(self, t0: float) -> None:
+        """Moves made outside ``control`` since ``t0`` (a stream's braking, the way from a bin)
+        counted to the reach: their time, the contacts after them, the log."""
+        w = self.world
+        self.phase_time["reach"] = self.phase_time.get("reach", 0.0) + float(w.data.time) - t0
+        self.collisions.extend(f"reach: {h}" for h in w.arm_collisions(w.data, fingers_on_object=False))
         self.log.record("reach", w)
 
     def _observed(self) -> tuple[np.ndarray, np.ndarray]:
@@ -316,9 +322,7 @@ class CellPick(Episode):
             for part in self._way_home(self.arms):
                 self._run_path(part, self.finger_cmd)
         self.over_bin = False
-        self.phase_time["reach"] = self.phase_time.get("reach", 0.0) + float(w.data.time) - t0
-        self.collisions.extend(f"reach: {h}" for h in w.arm_collisions(w.data, fingers_on_object=False))
-        self.log.record("reach", w)
+        self._counted_to_reach(t0)
 
     def _rehearse(self, oracle: bool) -> np.ndarray | None:
         """The joint command (2, 6) the reach ends on when run from home in the kinematics
